@@ -1,0 +1,1 @@
+"""MAVLink transports behind one small interface (:class:`companion.backends.base.Backend`)."""

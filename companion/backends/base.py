@@ -1,0 +1,60 @@
+"""The transport interface the live companion runs on.
+
+A backend moves MAVLink messages; it knows nothing of heights. ``companion.run`` drives any
+backend through this interface, so the same behaviour and the same end-to-end tests apply
+to the pymavlink and the MAVSDK backends.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any
+
+
+@dataclass(slots=True)
+class Received:
+    """One message as it arrived.
+
+    t: arrival time, ``time.monotonic()`` seconds (the companion's clock).
+    msg: an object with ``get_type()``, ``get_srcSystem()``, ``get_srcComponent()`` and the
+    MAVLink fields as attributes, in pymavlink's units (pymavlink's own message objects, or
+    an equivalent built by the backend).
+    """
+
+    t: float
+    msg: Any
+
+
+class Backend(ABC):
+    """A MAVLink connection: receive decoded messages, send messages by name."""
+
+    name: str = "abstract"
+
+    @abstractmethod
+    def open(self) -> None:
+        """Open the connection (no waiting for a peer)."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Close it; safe to call twice."""
+
+    @abstractmethod
+    def recv(self, timeout_s: float) -> list[Received]:
+        """All messages available now, waiting at most ``timeout_s`` for the first."""
+
+    @abstractmethod
+    def send(self, name: str, **fields: Any) -> None:
+        """Send MAVLink message ``name`` (e.g. "HEARTBEAT") with its fields, in pymavlink's
+        units and field names, from our own system/component id."""
+
+    @abstractmethod
+    def set_source(self, sysid: int, compid: int) -> None:
+        """Our own system and component id for what we send from now on."""
+
+    def __enter__(self) -> Backend:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

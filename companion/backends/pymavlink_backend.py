@@ -1,0 +1,181 @@
+"""The pymavlink transport: one :func:`pymavlink.mavutil.mavlink_connection`.
+
+Connection strings are pymavlink's: ``udpin:0.0.0.0:14540`` (listen; replies go to the last
+sender), ``udpout:127.0.0.1:14550`` (we talk first), ``tcp:host:port``, ``tcpin:...``, or a
+serial device ``/dev/ttyAMA0,921600`` (device, baud).
+
+MAVLink 2 is forced (``MAVLINK20=1`` before the dialect is chosen): ODOMETRY and the
+extension fields of the messages we send exist only in MAVLink 2. Frames that fail to parse
+come back from pymavlink as ``BAD_DATA``; they are counted in :attr:`bad_frames` and dropped
+here, never passed on.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import select
+import struct
+import time
+from typing import Any
+
+from companion.backends.base import Backend, Received
+
+log = logging.getLogger(__name__)
+
+DIALECT = "ardupilotmega"  # a superset of common.xml: both autopilots' messages decode
+MAX_BATCH = 2000  # messages drained per recv() call at most (bounded work per loop turn)
+
+
+def _mavutil() -> Any:
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink import mavutil
+
+    mavutil.set_dialect(DIALECT)
+    return mavutil
+
+
+def parse_url(url: str) -> tuple[str, int | None]:
+    """(device, baud) for pymavlink: ``"/dev/ttyS0,921600"`` → ("/dev/ttyS0", 921600)."""
+    if not url or not url.strip():
+        raise ValueError("empty connection string")
+    url = url.strip()
+    prefixes = ("udp:", "udpin:", "udpout:", "udpbcast:", "tcp:", "tcpin:", "serial:")
+    if url.startswith(prefixes):
+        return url, None
+    if "," in url:
+        dev, _, baud = url.rpartition(",")
+        try:
+            return dev, int(baud)
+        except ValueError as exc:
+            raise ValueError(f"bad baud rate in {url!r}") from exc
+    return url, None
+
+
+class PymavlinkBackend(Backend):
+    """A :class:`~companion.backends.base.Backend` over a pymavlink connection."""
+
+    name = "pymavlink"
+
+    def __init__(self, url: str, source_system: int = 1, source_component: int = 197) -> None:
+        self.url = url
+        self._device, self._baud = parse_url(url)
+        self._src = (int(source_system), int(source_component))
+        self._conn: Any = None
+        self.bad_frames = 0
+        self.send_errors = 0
+        self.received = 0
+        self.sent = 0
+
+    # -- Backend ---------------------------------------------------------------------------
+    def open(self) -> None:
+        if self._conn is not None:
+            return
+        mavutil = _mavutil()
+        kwargs: dict[str, Any] = {
+            "source_system": self._src[0],
+            "source_component": self._src[1],
+            "dialect": DIALECT,
+            "autoreconnect": True,
+        }
+        if self._baud is not None:
+            kwargs["baud"] = self._baud
+        try:
+            self._conn = mavutil.mavlink_connection(self._device, **kwargs)
+        except (OSError, ValueError) as exc:
+            raise OSError(f"cannot open {self.url}: {exc}") from exc
+        self._conn.mav.robust_parsing = True
+        log.debug("opened %s", self.url)
+
+    def close(self) -> None:
+        conn, self._conn = self._conn, None
+        if conn is not None:
+            try:
+                conn.close()
+            except OSError:
+                pass
+
+    def fileno(self) -> int | None:
+        """The descriptor to wait on, when the connection has one."""
+        conn = self._conn
+        if conn is None:
+            return None
+        fd = getattr(conn, "fd", None)
+        if fd is None and getattr(conn, "port", None) is not None:
+            try:
+                fd = conn.port.fileno()
+            except (OSError, AttributeError, ValueError):
+                fd = None
+        return fd
+
+    def _wait(self, timeout_s: float) -> None:
+        fd = self.fileno()
+        if timeout_s <= 0:
+            return
+        if fd is None:
+            time.sleep(min(timeout_s, 0.002))
+            return
+        try:
+            select.select([fd], [], [], timeout_s)
+        except (OSError, ValueError):
+            time.sleep(min(timeout_s, 0.01))
+
+    def recv(self, timeout_s: float) -> list[Received]:
+        conn = self._conn
+        if conn is None:
+            raise OSError("connection not open")
+        out: list[Received] = []
+        msg = self._recv_one()
+        if msg is None:
+            self._wait(timeout_s)
+            msg = self._recv_one()
+        while msg is not None and len(out) < MAX_BATCH:
+            t = time.monotonic()
+            if msg.get_type() == "BAD_DATA":
+                self.bad_frames += 1
+            else:
+                self.received += 1
+                out.append(Received(t, msg))
+            msg = self._recv_one()
+        return out
+
+    def _recv_one(self) -> Any:
+        conn = self._conn
+        if conn is None:
+            return None
+        try:
+            return conn.recv_msg()
+        except (struct.error, ValueError, IndexError, TypeError, KeyError) as exc:
+            # a malformed frame pymavlink could not even turn into BAD_DATA
+            self.bad_frames += 1
+            log.debug("malformed frame: %s", exc)
+            return None
+        except OSError as exc:
+            log.debug("receive error on %s: %s", self.url, exc)
+            return None
+        except Exception as exc:  # pymavlink's MAVError and friends
+            if type(exc).__name__ == "MAVError":
+                self.bad_frames += 1
+                return None
+            raise
+
+    def send(self, name: str, **fields: Any) -> None:
+        conn = self._conn
+        if conn is None:
+            raise OSError("connection not open")
+        encoder = getattr(conn.mav, name.lower() + "_encode", None)
+        if encoder is None:
+            raise ValueError(f"unknown MAVLink message {name!r}")
+        msg = encoder(**fields)
+        try:
+            conn.mav.send(msg)
+            self.sent += 1
+        except OSError as exc:
+            self.send_errors += 1
+            log.debug("send %s failed on %s: %s", name, self.url, exc)
+
+    def set_source(self, sysid: int, compid: int) -> None:
+        self._src = (int(sysid), int(compid))
+        if self._conn is not None:
+            self._conn.mav.srcSystem = self._src[0]
+            self._conn.mav.srcComponent = self._src[1]

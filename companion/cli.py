@@ -1,0 +1,66 @@
+"""The ``heightfuse`` command line: one sub-command per job.
+
+Each job lives in its own module exposing ``add_parser(subparsers)`` (which sets
+``func`` on its parser) so that importing the CLI stays cheap.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+# sub-command -> module implementing add_parser()
+COMMANDS = {
+    "replay": "companion.replay",
+    "run": "companion.run",
+    "demo": "companion.demo",
+    "calibrate": "companion.calibrate",
+    "bench": "companion.bench",
+}
+
+
+class UsageError(Exception):
+    """A user error worth one clear line and exit status 2."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="heightfuse",
+        description="Drift-free height from an autopilot's IMU and barometer.",
+    )
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging")
+    parser.add_argument("-q", "--quiet", action="store_true", help="warnings only")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, module in COMMANDS.items():
+        try:
+            mod = importlib.import_module(module)
+        except ImportError as exc:  # a job whose module is missing must not break the rest
+            logging.getLogger(__name__).debug("command %s unavailable: %s", name, exc)
+            continue
+        mod.add_parser(sub)
+    return parser
+
+
+def setup_logging(verbose: int, quiet: bool) -> None:
+    level = logging.WARNING if quiet else (logging.DEBUG if verbose > 1 else logging.INFO)
+    logging.basicConfig(
+        level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    setup_logging(args.verbose, args.quiet)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except UsageError as exc:
+        print(f"heightfuse {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130

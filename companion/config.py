@@ -1,0 +1,186 @@
+"""TOML configuration (read with :mod:`tomllib`) onto dataclasses with working defaults.
+
+Layout of a config file (every table and key optional; see ``config/default.toml``)::
+
+    [filter] [baro] [reference] [zero_velocity] [site] [calibration]   -> fusion.config
+    [link] [output] [replay]                                           -> this module
+
+CLI flags override the file: callers pass them as ``overrides`` ("table.key" -> value).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from fusion.config import EstimatorConfig
+from fusion.imu_model import AccelCalibration
+
+
+class ConfigError(ValueError):
+    """A config file that cannot be used (message says which key and why)."""
+
+
+@dataclass(slots=True)
+class LinkConfig:
+    connect: str = "udpin:0.0.0.0:14540"
+    reference: str | None = None  # a second connection for the reference barometer
+    source_system: int | None = None  # our sysid; None: follow the autopilot's
+    source_component: int = 197  # MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY
+    vehicle_sysid: int | None = None  # None: the first autopilot heard
+    reference_sysid: int | None = None  # None: any other system's SCALED_PRESSURE
+    imu_rate_hz: float = 250.0  # asked for; use what arrives
+    attitude_rate_hz: float = 100.0
+    pressure_rate_hz: float = 50.0
+    heartbeat_rate_hz: float = 1.0
+    answer_timesync: bool = True
+    link_timeout_s: float = 3.0
+
+
+@dataclass(slots=True)
+class OutputConfig:
+    message: str = "auto"  # auto | odometry | vision | distance
+    rate_hz: float = 30.0
+    autopilot: str = "auto"  # auto | px4 | ardupilot
+    echo_local_xy: bool = True  # x, y from the autopilot's LOCAL_POSITION_NED (else 0, 0)
+    datum_from_autopilot: bool = True
+    quality: int = 100
+    distance_min_cm: int = 1
+    distance_max_cm: int = 10000
+    status_period_s: float = 5.0
+
+
+@dataclass(slots=True)
+class ReplayConfig:
+    smooth: bool = False
+    progress: bool = True
+
+
+@dataclass(slots=True)
+class AppConfig:
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    link: LinkConfig = field(default_factory=LinkConfig)
+    output: OutputConfig = field(default_factory=OutputConfig)
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
+    source: str = "defaults"  # where the config came from (for the summary)
+    calibration_source: str = "none"
+
+
+_ESTIMATOR_TABLES = ("filter", "baro", "reference", "zero_velocity", "site")
+_APP_TABLES = ("link", "output", "replay")
+
+
+def _coerce(value: Any, tp: Any, key: str) -> Any:
+    """Check/convert one TOML value against the dataclass field's annotation."""
+    origin = typing.get_origin(tp)
+    if origin in (types.UnionType, typing.Union):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        return _coerce(value, args[0], key)
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{key}: expected a number, got {value!r}")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key}: expected an integer, got {value!r}")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key}: expected true or false, got {value!r}")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key}: expected a string, got {value!r}")
+        return value
+    return value
+
+
+def _apply(obj: Any, table: dict[str, Any], prefix: str) -> None:
+    hints = typing.get_type_hints(type(obj))
+    names = {f.name for f in dataclasses.fields(obj)}
+    for key, value in table.items():
+        if key not in names:
+            raise ConfigError(f"unknown option {prefix}.{key}")
+        setattr(obj, key, _coerce(value, hints[key], f"{prefix}.{key}"))
+
+
+def calibration_from_table(table: dict[str, Any]) -> AccelCalibration:
+    """The ``[calibration]`` table written by ``heightfuse calibrate --out``."""
+    try:
+        bias = tuple(float(v) for v in table.get("accel_bias_mps2", (0.0, 0.0, 0.0)))
+        gain = tuple(float(v) for v in table.get("accel_gain", (1.0, 1.0, 1.0)))
+        gravity = float(table.get("gravity_mps2", 9.80665))
+        if len(bias) != 3 or len(gain) != 3:
+            raise ConfigError("calibration: accel_bias_mps2 and accel_gain need 3 values")
+        return AccelCalibration(bias=bias, gain=gain, gravity=gravity,  # type: ignore[arg-type]
+                                source=str(table.get("source", "config")))
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"calibration: {exc}") from exc
+
+
+def merge_tables(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in extra.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = merge_tables(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def config_from_tables(data: dict[str, Any], source: str = "defaults") -> AppConfig:
+    cfg = AppConfig(source=source)
+    for name, table in data.items():
+        if not isinstance(table, dict):
+            raise ConfigError(f"top-level key {name!r} must be a table")
+        if name in _ESTIMATOR_TABLES:
+            _apply(getattr(cfg.estimator, name), table, name)
+        elif name in _APP_TABLES:
+            _apply(getattr(cfg, name), table, name)
+        elif name == "calibration":
+            cfg.estimator.calibration = calibration_from_table(table)
+            cfg.calibration_source = f"{source} [calibration]"
+        elif name in ("meta", "residuals"):
+            continue  # informational tables written by tools
+        else:
+            raise ConfigError(f"unknown table [{name}]")
+    return cfg
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    p = Path(path)
+    try:
+        with p.open("rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError as exc:
+        raise ConfigError(f"config file not found: {p}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: not valid TOML: {exc}") from exc
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read: {exc}") from exc
+
+
+def load_config(
+    paths: str | Path | list[str | Path] | None = None,
+    overrides: dict[str, Any] | None = None,
+) -> AppConfig:
+    """Defaults, then each file in order (later wins), then ``overrides`` ("table.key")."""
+    if paths is None:
+        paths = []
+    elif isinstance(paths, str | Path):
+        paths = [paths]
+    data: dict[str, Any] = {}
+    for p in paths:
+        data = merge_tables(data, read_toml(p))
+    for dotted, value in (overrides or {}).items():
+        if value is None:
+            continue
+        table, _, key = dotted.partition(".")
+        data.setdefault(table, {})[key] = value
+    source = ", ".join(str(p) for p in paths) or "defaults"
+    return config_from_tables(data, source)

@@ -1,0 +1,24 @@
+"""heightfuse.fusion — pure height estimation: no I/O, no clocks, no MAVLink.
+
+Everything here takes plain samples in SI units (seconds on the vehicle's clock, metres,
+pascals, m/s², rad) and returns plain estimates. Heights are up-positive; the one place
+where the NED "down" axis meets our "up" is :mod:`fusion.frames`.
+"""
+
+from fusion.samples import (
+    AttitudeSample,
+    BaroSample,
+    Estimate,
+    Health,
+    ImuSample,
+    ReferenceSample,
+)
+
+__all__ = [
+    "AttitudeSample",
+    "BaroSample",
+    "Estimate",
+    "Health",
+    "ImuSample",
+    "ReferenceSample",
+]

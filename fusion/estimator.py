@@ -1,0 +1,554 @@
+"""Samples in, estimates out: the one pipeline behind replay and the live companion.
+
+The estimator owns the default :class:`~fusion.filters.height.HeightFilter` and the
+measurement sources (barometer, reference barometer, zero velocity). Per IMU sample (the
+hot path, plain floats):
+
+1. calibrate the specific force, ``f = (y − b) / k`` (:mod:`fusion.imu_model`);
+2. vertical acceleration, the paper's eq. 1 (:func:`fusion.frames.vertical_accel_up`);
+3. vibration: ``σ²_vib ≈ E[(a_k − a_{k−1})²] / 2`` (first differences remove the motion),
+   which sets the accelerometer noise of the next covariance propagation;
+4. rest detection → zero-velocity updates; propagate the mean.
+
+Barometer samples become heights (hypsometric with the best temperature known, or the
+paper's eq. 5), minus the reference's weather correction when a reference is heard, and
+are gated, down-weighted or fused by :mod:`fusion.sources.baro.control`.
+
+Time: every ``t`` is on the vehicle clock. Non-finite values, backward or repeated
+timestamps and implausible pressures are skipped and counted in :attr:`stats`. A backward
+jump of more than a second is an autopilot reboot: the state is kept, the time base moves.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from fusion.atmosphere import G0, hypsometric_scale, local_gravity
+from fusion.config import EstimatorConfig
+from fusion.filters.height import HeightFilter, HeightNoise
+from fusion.frames import down_row_from_euler, down_row_from_quaternion
+from fusion.samples import (
+    AttitudeSample,
+    BaroSample,
+    Estimate,
+    Health,
+    ImuSample,
+    ReferenceSample,
+)
+from fusion.smoother import EpochRecorder, smooth_track
+from fusion.sources.baro.control import BaroControl, Decision, TemperatureChoice
+from fusion.sources.baro.fusion import (
+    baro_hvec,
+    huber_noise,
+    normalised_innovation,
+    pressure_height,
+)
+from fusion.sources.reference.control import ReferenceControl, ReferenceState
+from fusion.sources.zero_velocity.control import RestDetector
+from fusion.sources.zero_velocity.fusion import ZUPT_HVEC, zupt_noise
+
+_ACC_LIMIT = 2000.0  # m/s²: beyond any MEMS range; also rejects NaN/inf by comparison
+_GYRO_LIMIT = 100.0  # rad/s
+_HUBER_K = 3.0
+_CLOCK_RESET_S = 1.0
+_ZUPT_GATE2 = 9.0  # 3σ χ² gate on the zero-velocity innovation
+
+
+@dataclass(slots=True)
+class EstimatorStats:
+    imu_used: int = 0
+    imu_nonfinite: int = 0
+    imu_backwards: int = 0
+    imu_no_attitude: int = 0
+    imu_gaps: int = 0
+    clock_resets: int = 0
+    attitude_used: int = 0
+    attitude_invalid: int = 0
+    baro_used: int = 0
+    baro_rejected: int = 0
+    baro_downweighted: int = 0
+    baro_invalid: int = 0
+    baro_stuck: int = 0
+    baro_early: int = 0
+    baro_resets: int = 0
+    reference_used: int = 0
+    reference_invalid: int = 0
+    reference_out_of_order: int = 0
+    reference_regained: int = 0
+    zupt_updates: int = 0
+    zupt_rejected: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return asdict(self)
+
+
+class Estimator:
+    """The default height estimator (see the module docstring)."""
+
+    def __init__(self, config: EstimatorConfig | None = None, record: bool = False) -> None:
+        self.config = cfg = config or EstimatorConfig()
+        cal = cfg.calibration
+        if cal is not None:
+            self.gravity = cal.gravity
+            self._bias = cal.bias
+            self._gain_inv = tuple(1.0 / k for k in cal.gain)
+            self.calibration_source = cal.source
+        else:
+            self.gravity = local_gravity(cfg.site.latitude_deg, cfg.site.altitude_m)
+            self._bias = (0.0, 0.0, 0.0)
+            self._gain_inv = (1.0, 1.0, 1.0)
+            self.calibration_source = "none (raw accelerometer)"
+        self.gravity_source = (
+            "calibration"
+            if cal is not None
+            else ("WGS-84 at site" if self.gravity != G0 else "standard 9.80665")
+        )
+        self.stats = EstimatorStats()
+        self.baro_ctl = BaroControl(cfg.baro)
+        self.ref_ctl = ReferenceControl(cfg.reference)
+        self.rest = RestDetector(cfg.zero_velocity)
+        self.temperature = TemperatureChoice()
+        if cfg.site.air_temperature_c is not None:
+            self.temperature.offer(cfg.site.air_temperature_c, 2, "configured air temperature")
+        self.filter: HeightFilter | None = None
+        self._recorder = EpochRecorder() if record else None
+        self._rec_t: list[float] = []
+        self._rec_h: list[float] = []
+        self._rec_v: list[float] = []
+        # time and attitude
+        self.t = -math.inf
+        self._t_init = math.nan
+        self._row: tuple[float, float, float] | None = None
+        self._tilt_acc = 0.0  # Σ |Δ down row (x, y)|² since the last propagation
+        self._last_imu_t = -math.inf
+        # vibration
+        self._a_prev = math.nan
+        self._vib_var = 0.0
+        self._vib_alpha = 0.0
+        self._imu_dt = 0.005
+        # barometer
+        self._p0 = math.nan
+        self._baro_h = math.nan
+        self._ref_corr = 0.0
+        self._innovation = 0.0
+        self._ref_state = ReferenceState.NONE
+        self._ground_h = 0.0
+        self._armed: bool | None = None
+        self._datum = 0.0
+        self._reset_flag_until = -math.inf
+        self._accel_up = 0.0
+
+    # ================================================================ inputs
+    def add(self, sample: object) -> bool:
+        """Dispatch any sample type of :mod:`fusion.samples`."""
+        if isinstance(sample, ImuSample):
+            s = sample
+            return self.imu(s.t, s.ax, s.ay, s.az, s.gx, s.gy, s.gz)
+        if isinstance(sample, AttitudeSample):
+            return self.attitude(sample.t, sample.roll, sample.pitch, sample.yaw)
+        if isinstance(sample, BaroSample):
+            return self.baro(sample.t, sample.pressure_pa, sample.temperature_c)
+        if isinstance(sample, ReferenceSample):
+            return self.reference(sample.t, sample.pressure_pa, sample.temperature_c)
+        raise TypeError(f"not a sample: {type(sample).__name__}")
+
+    def attitude(self, t: float, roll: float, pitch: float, yaw: float = 0.0) -> bool:
+        if not (-7.0 < roll < 7.0 and -7.0 < pitch < 7.0):
+            self.stats.attitude_invalid += 1
+            return False
+        self._set_row(down_row_from_euler(roll, pitch))
+        return True
+
+    def attitude_quaternion(self, t: float, w: float, x: float, y: float, z: float) -> bool:
+        try:
+            row = down_row_from_quaternion(w, x, y, z)
+        except ValueError:
+            self.stats.attitude_invalid += 1
+            return False
+        if not all(math.isfinite(v) for v in row):
+            self.stats.attitude_invalid += 1
+            return False
+        self._set_row(row)
+        return True
+
+    def _set_row(self, row: tuple[float, float, float]) -> None:
+        old = self._row
+        if old is not None:
+            dx, dy = row[0] - old[0], row[1] - old[1]
+            self._tilt_acc += dx * dx + dy * dy
+        self._row = row
+        self.stats.attitude_used += 1
+
+    def set_armed(self, t: float, armed: bool) -> None:
+        if armed and not self._armed and self.filter is not None:
+            self._ground_h = self.filter.h  # take-off height: the ground-effect zone
+        self._armed = armed
+        self.rest.set_armed(armed)
+
+    def set_datum(self, height_m: float) -> None:
+        """Shift our zero so that the current height reads ``height_m``."""
+        if self.filter is None:
+            self._datum = height_m
+        else:
+            self._datum = height_m - self.filter.h
+
+    # ---------------------------------------------------------------- IMU: the hot path
+    def imu(
+        self,
+        t: float,
+        ax: float,
+        ay: float,
+        az: float,
+        gx: float = 0.0,
+        gy: float = 0.0,
+        gz: float = 0.0,
+    ) -> bool:
+        L = _ACC_LIMIT
+        if not (
+            -L < ax < L
+            and -L < ay < L
+            and -L < az < L
+            and -_GYRO_LIMIT < gx < _GYRO_LIMIT
+            and -_GYRO_LIMIT < gy < _GYRO_LIMIT
+            and -_GYRO_LIMIT < gz < _GYRO_LIMIT
+            and -1e12 < t < 1e12
+        ):
+            self.stats.imu_nonfinite += 1
+            return False
+        dt = t - self.t
+        if dt <= 0.0:
+            if dt < -_CLOCK_RESET_S and self.filter is not None:
+                self._clock_reset(t)
+                return False
+            self.stats.imu_backwards += 1
+            return False
+        row = self._row
+        if row is None:
+            self.stats.imu_no_attitude += 1
+            self.t = t
+            return False
+        b, k = self._bias, self._gain_inv
+        fx, fy, fz = (ax - b[0]) * k[0], (ay - b[1]) * k[1], (az - b[2]) * k[2]
+        g = self.gravity
+        a_up = -(row[0] * fx + row[1] * fy + row[2] * fz + g)
+        self._accel_up = a_up
+        self.t = t
+        self._last_imu_t = t
+        self.stats.imu_used += 1
+        # vibration (first differences)
+        a_prev = self._a_prev
+        self._a_prev = a_up
+        if a_prev == a_prev:  # not NaN
+            d = a_up - a_prev
+            self._vib_var += self._vib_alpha * (0.5 * d * d - self._vib_var)
+        flt = self.filter
+        if flt is None:
+            self._imu_dt = min(max(dt, 1e-4), 0.05)
+            self._vib_alpha = min(1.0, self._imu_dt / self.config.filter.vibration_tau_s)
+            return True
+        rec = self._recorder
+        if rec is not None and rec.open:
+            rec.posterior(flt)
+        if dt > self.config.filter.max_imu_gap_s:
+            # a gap: coast without the (unknown) acceleration, with its uncertainty
+            self.stats.imu_gaps += 1
+            flt.predict(dt, flt.ba)
+        else:
+            self._imu_dt += 0.01 * (dt - self._imu_dt)
+            flt.predict(dt, a_up)
+        # rest detection
+        pb = flt.p[10]
+        if self.rest.sample(
+            t, a_up - flt.ba, gx * gx + gy * gy + gz * gz, math.sqrt(pb) if pb > 0.0 else 0.0
+        ):
+            self._propagate_noise()
+            r = zupt_noise(self.config.zero_velocity.noise_mps)
+            nu, hph = flt.innovation(ZUPT_HVEC, 0.0)
+            if nu * nu > _ZUPT_GATE2 * (hph + r):
+                # still, but the filter sees it moving (a steady climb): not at rest
+                self.stats.zupt_rejected += 1
+                self.rest.still_since = math.inf
+            else:
+                flt.update(ZUPT_HVEC, 0.0, r)
+                self.stats.zupt_updates += 1
+        if rec is not None:
+            self._rec_t.append(t)
+            self._rec_h.append(flt.h)
+            self._rec_v.append(flt.v)
+            rec.sample(flt)
+        return True
+
+    def _clock_reset(self, t: float) -> None:
+        """The vehicle clock went back (a reboot): keep the state, move the time base."""
+        self.stats.clock_resets += 1
+        shift = t - self.t
+        self.t = t
+        self._last_imu_t = t
+        self.baro_ctl.last_sample_t += shift
+        self.baro_ctl.last_fused_t += shift
+        self.ref_ctl.last_t += shift
+        self.rest.still_since = math.inf
+        self.rest.last_zupt_t = -math.inf
+        self._t_init += shift
+
+    # ---------------------------------------------------------------- noise
+    def _noise(self) -> HeightNoise:
+        fc = self.config.filter
+        sa2 = fc.accel_noise_mps2**2
+        if fc.adapt_vibration:
+            sa2 += fc.vibration_scale * self._vib_var
+        ref_on = self._ref_state in (ReferenceState.ACTIVE, ReferenceState.LOST)
+        return HeightNoise(
+            q_accel=sa2 * self._imu_dt,
+            q_bias=fc.accel_bias_instability_mps2**2,
+            baro_bias_std=fc.baro_bias_std_with_reference_m if ref_on else fc.baro_bias_std_m,
+            baro_bias_tau=fc.baro_bias_tau_s,
+        )
+
+    def _propagate_noise(self) -> None:
+        """Propagate the covariance so far with the noise that held over it, then set the
+        noise for the next interval (it may change only at these points)."""
+        flt = self.filter
+        assert flt is not None
+        tau = flt._tau
+        flt.flush()
+        if self._tilt_acc > 0.0:
+            # the vertical share of the body-frame bias changes as the vehicle tilts
+            sb = self.config.filter.accel_bias_init_std_mps2
+            flt.add_variance(2, min(self._tilt_acc, 0.5) * sb * sb)
+            self._tilt_acc = 0.0
+        if self._recorder is not None and tau > 0.0:
+            self._recorder.prior(flt, tau)
+        flt.noise = self._noise()
+
+    # ---------------------------------------------------------------- barometer
+    def baro(self, t: float, pressure_pa: float, temperature_c: float | None = None) -> bool:
+        ctl = self.baro_ctl
+        if not ctl.valid(pressure_pa) or not -1e12 < t < 1e12:
+            self.stats.baro_invalid += 1
+            return False
+        if ctl.check_stuck(t, pressure_pa):
+            self.stats.baro_stuck += 1
+            return False
+        if self.filter is None:
+            return self._initialise(t, pressure_pa, temperature_c)
+        delay = self.t - t
+        if not -0.5 < delay < 2.0:
+            self.stats.baro_early += 1
+            return False
+        self._ref_update_state(t)
+        scale_t = self.temperature.value_c
+        formula = self.config.baro.formula
+        h_baro = pressure_height(pressure_pa, self._p0, scale_t, formula)
+        self._baro_h = h_baro
+        corr, corr_var = (0.0, 0.0)
+        if self._ref_state != ReferenceState.NONE:
+            corr, corr_var = self.ref_ctl.correction(t, hypsometric_scale(scale_t))
+        self._ref_corr = corr
+        z = h_baro - corr
+        flt = self.filter
+        self._propagate_noise()
+        in_ge = (
+            bool(self._armed) and (flt.h - self._ground_h) < self.config.baro.ground_effect_height_m
+        )
+        r, gate = ctl.noise_and_gate(in_ge)
+        r += corr_var
+        hvec = baro_hvec(max(delay, 0.0))
+        nu, hph = flt.innovation(hvec, z)
+        self._innovation = nu
+        nis = normalised_innovation(nu, hph, r)
+        decision = ctl.decide(t, nu, nis, gate)
+        if decision == Decision.REJECT:
+            self.stats.baro_rejected += 1
+            return False
+        if decision == Decision.RESET:
+            # a lasting step: open the height up to it, then fuse
+            self.stats.baro_resets += 1
+            flt.add_variance(0, ctl.last_step**2)
+            self._reset_flag_until = t + 5.0
+        elif nis > _HUBER_K:
+            self.stats.baro_downweighted += 1
+            r = huber_noise(r, nis, _HUBER_K)
+        flt.update(hvec, z, r)
+        self.stats.baro_used += 1
+        return True
+
+    def _initialise(self, t: float, pressure_pa: float, temperature_c: float | None) -> bool:
+        if self._row is None or self.t == -math.inf:
+            self.stats.baro_early += 1
+            return False
+        fc = self.config.filter
+        self.temperature.offer(temperature_c, 1, "onboard barometer at start (may read warm)")
+        self._p0 = pressure_pa
+        self._baro_h = 0.0
+        self._ref_update_state(t)
+        self.filter = HeightFilter(
+            self._noise(),
+            x0=(0.0, 0.0, 0.0, 0.0),
+            p0_diag=(
+                fc.init_height_std_m**2,
+                fc.init_vz_std_mps**2,
+                fc.accel_bias_init_std_mps2**2,
+                (0.1) ** 2,
+            ),
+        )
+        self._datum = self._datum  # a datum set before start-up stays
+        self._t_init = t
+        self.baro_ctl.last_fused_t = t
+        return True
+
+    # ---------------------------------------------------------------- reference
+    def reference(self, t: float, pressure_pa: float, temperature_c: float | None = None) -> bool:
+        if not self.config.reference.enabled:
+            return False
+        ctl = self.ref_ctl
+        before = ctl.state(t - self.config.reference.latency_s)
+        held = None
+        if before in (ReferenceState.LOST, ReferenceState.DROPPED) and self.filter is not None:
+            held = ctl.correction(t, hypsometric_scale(self.temperature.value_c))[0]
+        ok = ctl.add(t, pressure_pa, temperature_c)
+        self.stats.reference_used = ctl.n_used
+        self.stats.reference_invalid = ctl.n_invalid
+        self.stats.reference_out_of_order = ctl.n_out_of_order
+        if not ok:
+            return False
+        if temperature_c is not None:
+            self.temperature.offer(temperature_c, 3, "reference barometer (air)")
+        if held is not None and self.filter is not None:
+            new = ctl.correction(t, hypsometric_scale(self.temperature.value_c))[0]
+            self._propagate_noise()
+            self.filter.bb -= new - held  # the weather of the outage moves into b_p
+            self.stats.reference_regained += 1
+        return True
+
+    def _ref_update_state(self, t: float) -> None:
+        self._ref_state = self.ref_ctl.state(t)
+
+    # ================================================================ outputs
+    @property
+    def height(self) -> float:
+        return self.filter.h + self._datum if self.filter is not None else math.nan
+
+    @property
+    def vz(self) -> float:
+        return self.filter.v if self.filter is not None else math.nan
+
+    @property
+    def height_std(self) -> float:
+        return (
+            math.sqrt(max(self.filter.height_var(), 0.0)) if self.filter is not None else math.inf
+        )
+
+    @property
+    def vz_std(self) -> float:
+        return (
+            math.sqrt(max(self.filter.velocity_var(), 0.0)) if self.filter is not None else math.inf
+        )
+
+    @property
+    def accel_bias(self) -> float:
+        return self.filter.ba if self.filter is not None else 0.0
+
+    @property
+    def baro_bias(self) -> float:
+        return self.filter.bb if self.filter is not None else 0.0
+
+    @property
+    def baro_height(self) -> float:
+        return self._baro_h + self._datum
+
+    @property
+    def reference_correction(self) -> float:
+        """What the reference removed from the barometric height (m, added to it)."""
+        return -self._ref_corr
+
+    @property
+    def accel_up(self) -> float:
+        return self._accel_up
+
+    @property
+    def vibration_std(self) -> float:
+        return math.sqrt(self._vib_var)
+
+    @property
+    def health(self) -> Health:
+        return self.health_at(self.t)
+
+    def health_at(self, t: float) -> Health:
+        """Health flags as of vehicle time t (t later than the newest sample shows
+        time-outs)."""
+        h = Health.NONE
+        flt = self.filter
+        if flt is None:
+            return h
+        h |= Health.INITIALISED
+        fc = self.config.filter
+        if t - self._last_imu_t > fc.imu_timeout_s:
+            h |= Health.IMU_TIMEOUT
+        ctl = self.baro_ctl
+        if ctl.timed_out(t) or ctl.stuck:
+            h |= Health.BARO_TIMEOUT
+        if ctl.rejecting_since is not None:
+            h |= Health.BARO_REJECTING
+        if ctl.rejected_too_long(t):
+            h |= Health.BARO_REJECTED_TOO_LONG
+        state = self.ref_ctl.state(t)
+        if state == ReferenceState.ACTIVE:
+            h |= Health.REFERENCE_ACTIVE
+        elif state in (ReferenceState.LOST, ReferenceState.DROPPED):
+            h |= Health.REFERENCE_LOST
+        if self.rest.at_rest(t):
+            h |= Health.AT_REST
+        if self._armed and (flt.h - self._ground_h) < self.config.baro.ground_effect_height_m:
+            h |= Health.GROUND_EFFECT
+        if t < self._reset_flag_until:
+            h |= Health.BARO_RESET
+        if (
+            t - self._t_init >= fc.converged_min_time_s
+            and self.height_std < fc.converged_height_std_m
+        ):
+            h |= Health.CONVERGED
+        return h
+
+    def estimate(self) -> Estimate:
+        return Estimate(
+            t=self.t,
+            height_m=self.height,
+            vz_mps=self.vz,
+            height_std_m=self.height_std,
+            vz_std_mps=self.vz_std,
+            accel_bias_mps2=self.accel_bias,
+            baro_bias_m=self.baro_bias,
+            health=self.health,
+            baro_height_m=self.baro_height,
+            reference_correction_m=self.reference_correction,
+            innovation_m=self._innovation,
+        )
+
+    def info(self) -> dict[str, str]:
+        """Which calibration, gravity and temperature the estimator uses (for summaries)."""
+        return {
+            "calibration": self.calibration_source,
+            "gravity": f"{self.gravity:.5f} m/s² ({self.gravity_source})",
+            "temperature": f"{self.temperature.value_c:.1f} °C ({self.temperature.source})",
+            "baro_formula": self.config.baro.formula,
+            "reference": self.ref_ctl.state(self.t),
+        }
+
+    def smooth(self) -> dict[str, np.ndarray]:
+        """RTS-smoothed track at every IMU sample fed (needs ``record=True``)."""
+        if self._recorder is None:
+            raise RuntimeError("Estimator(record=True) is needed for smoothing")
+        if self.filter is None:
+            return {k: np.empty(0) for k in ("t", "height", "vz", "height_std")}
+        self._propagate_noise()  # close the last interval
+        sm = smooth_track(self._recorder, self.filter)
+        return {
+            "t": np.array(self._rec_t),
+            "height": np.array(self._rec_h) + sm["corr_h"] + self._datum,
+            "vz": np.array(self._rec_v) + sm["corr_v"],
+            "height_std": sm["height_std"],
+        }

@@ -1,0 +1,1 @@
+"""The vehicle's barometer as a height measurement."""

@@ -1,0 +1,1 @@
+"""The stationary reference barometer: removes weather from the vehicle's barometer."""
