@@ -60,7 +60,7 @@ IMU_TYPES = ("HIGHRES_IMU", "SCALED_IMU", "SCALED_IMU2", "RAW_IMU")  # in order 
 MSG_ID = {"HIGHRES_IMU": 105, "RAW_IMU": 27, "SCALED_IMU": 26, "SCALED_IMU2": 116}
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MILLI_G = G0 / 1000.0
-DATAFLASH_SUFFIXES = (".bin", ".px4log")
+DATAFLASH_SUFFIXES = (".bin", ".px4log", ".log")  # .log: DataFlash text
 
 
 def _usage_error(msg: str) -> Exception:
@@ -228,6 +228,8 @@ def gravity_from_args(args: argparse.Namespace) -> tuple[float, str]:
 def still_config_from_args(args: argparse.Namespace) -> StillConfig:
     if not (args.min_still > 0.0 and math.isfinite(args.min_still)):
         raise _usage_error(f"--min-still {args.min_still}: expected a positive duration")
+    if not (args.still_accel_std > 0.0 and args.still_gyro_std > 0.0):
+        raise _usage_error("--still-accel-std and --still-gyro-std must be positive")
     if args.repeat_run < 3:
         raise _usage_error(f"--repeat-run {args.repeat_run}: expected at least 3")
     if not (args.clip_g > 0.5 and math.isfinite(args.clip_g)):
@@ -329,8 +331,13 @@ def calibration_toml(rep: CalibrationReport, source: str) -> str:
     return "\n".join(line for line in out if line is not None) + "\n"
 
 
+AUTOPILOT_NOTE = ("ArduPilot and PX4 apply their own accelerometer calibration to these "
+                  "streams: this fit is what remains in the data the estimator reads")
+
+
 def _finish(rep: CalibrationReport, args: argparse.Namespace, source: str, imu: str,
             stats: CleanStats | None, min_still: float) -> int:
+    rep.notes.append(AUTOPILOT_NOTE)
     print(format_report(rep, source, imu, stats, min_still))
     if rep.refused:
         raise _usage_error(f"refused: {rep.reason}")
@@ -397,7 +404,7 @@ class LiveSession:
     def next_prompt(self) -> str:
         if len(self.faces) < self.min_orientations and self.missing:
             o = self.missing[0]
-            return f"place the vehicle {PROMPTS[o]} ({o}) and hold it still"
+            return f"place the vehicle {PROMPTS[o]} [{o}] and hold it still"
         return "tilt the vehicle to another pose (e.g. resting on two edges) and hold it still"
 
     def segments(self) -> list[StillSegment]:
@@ -430,6 +437,8 @@ def run_live(args: argparse.Namespace) -> int:
     still = still_config_from_args(args)
     if not 1 <= args.min_orientations <= 6:
         raise _usage_error(f"--min-orientations {args.min_orientations}: expected 1–6")
+    if args.tilted < 0:
+        raise _usage_error(f"--tilted {args.tilted}: expected 0 or more")
     if not (args.timeout > 0 and math.isfinite(args.timeout)):
         raise _usage_error(f"--timeout {args.timeout}: expected a positive duration")
     try:
@@ -445,6 +454,7 @@ def run_live(args: argparse.Namespace) -> int:
     target: tuple[int, int] | None = None
     stream: str | None = None
     asked_at = -math.inf
+    asks = 0
     last_prompt = ""
     last_line = 0.0
     err = sys.stderr
@@ -466,16 +476,23 @@ def run_live(args: argparse.Namespace) -> int:
                 if stream is None:
                     raise _usage_error(f"timed out after {args.timeout:g} s: no IMU messages "
                                        f"from system {target[0]}")
-                raise _usage_error(f"timed out after {args.timeout:g} s: missing orientations "
-                                   f"{miss}")
+                if len(session.faces) < session.min_orientations:
+                    raise _usage_error(f"timed out after {args.timeout:g} s: missing "
+                                       f"orientations {miss}")
+                raise _usage_error(f"timed out after {args.timeout:g} s: missing "
+                                   f"{session.tilted_wanted - len(session.tilted)} tilted "
+                                   f"pose(s)")
             msg = conn.recv_match(type=["HEARTBEAT", *IMU_TYPES], blocking=True,
                                   timeout=min(0.2, max(deadline - now, 0.01)))
-            if target is not None and stream is None and now - asked_at > 2.0:
-                # ask for HIGHRES_IMU; unanswered for 2 s: ask again, and for the older streams
-                names = (("HIGHRES_IMU",) if asked_at == -math.inf
+            if (target is not None and stream != "HIGHRES_IMU" and now - asked_at > 2.0
+                    and (stream is None or asks < 2)):
+                # ask for HIGHRES_IMU (even when an older stream already flows); unanswered
+                # for 2 s: ask again, and for RAW_IMU / SCALED_IMU; nothing at all: keep asking
+                names = (("HIGHRES_IMU",) if asks == 0
                          else ("HIGHRES_IMU", "RAW_IMU", "SCALED_IMU"))
                 _request_streams(conn, target, names, 200.0)
                 asked_at = now
+                asks += 1
             if msg is None:
                 continue
             src = (msg.get_srcSystem(), msg.get_srcComponent())
@@ -580,7 +597,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--clip-g", type=float, default=16.0, metavar="G",
                    help="accelerometer clip level in g (default 16)")
     p.add_argument("--repeat-run", type=int, default=25, metavar="N",
-                   help="identical samples at the extreme that mean clipping (default 25)")
+                   help="identical samples at the extreme that mean clipping (default 25;"
+                   " raise it for noise-free simulated data)")
     p.add_argument("--still-accel-std", type=float, default=0.1, metavar="MPS2",
                    help="still: accel std per axis below this (default 0.1 m/s²)")
     p.add_argument("--still-gyro-std", type=float, default=0.02, metavar="RPS",

@@ -49,6 +49,8 @@ import can
 import dronecan
 from dronecan import transport
 
+from companion.backends.base import Backend, Received
+
 log = logging.getLogger(__name__)
 
 STATIC_PRESSURE = dronecan.uavcan.equipment.air_data.StaticPressure
@@ -419,10 +421,93 @@ class CanReference:
 
 
 def open_reference(url: str, **kwargs: Any) -> CanReference:
-    """Parse ``url`` and open the bus (the CLI's ``--reference can:…`` entry point)."""
+    """Parse ``url`` and open the bus."""
     ref = CanReference.from_url(url, **kwargs)
     ref.open()
     return ref
+
+
+class CanPressureMessage:
+    """A CAN reading dressed as the SCALED_PRESSURE of a reference system, so it takes the
+    very path a MAVLink reference barometer takes (:meth:`companion.pipeline.Pipeline.feed`
+    → :func:`companion.decode.baro_scaled_pressure` → arrival mapped onto the vehicle clock
+    → :class:`fusion.samples.ReferenceSample`).
+
+    Units as MAVLink's: press_abs hPa, temperature c°C — but kept as floats (no int16
+    rounding of the temperature) and NaN when the node sends no StaticTemperature (the
+    estimator ignores a non-finite reference temperature). time_boot_ms is the arrival on
+    the companion clock: a DroneCAN StaticPressure carries no time of its own, and the
+    pipeline never uses a reference's own time anyway. Component id = the node id.
+    """
+
+    __slots__ = ("_sysid", "node_id", "press_abs", "press_diff", "temperature",
+                 "temperature_press_diff", "time_boot_ms")
+
+    def __init__(self, reading: ReferenceReading, sysid: int = 0) -> None:
+        self.time_boot_ms = int(reading.t * 1000.0)
+        self.press_abs = reading.pressure_pa / 100.0
+        self.press_diff = 0.0
+        self.temperature = (reading.temperature_c * 100.0 if reading.temperature_c is not None
+                            else math.nan)
+        self.temperature_press_diff = 0
+        self.node_id = reading.node_id
+        self._sysid = sysid
+
+    def get_type(self) -> str:
+        return "SCALED_PRESSURE"
+
+    def get_srcSystem(self) -> int:  # noqa: N802 - pymavlink's name
+        return self._sysid
+
+    def get_srcComponent(self) -> int:  # noqa: N802 - pymavlink's name
+        return self.node_id
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"mavpackettype": "SCALED_PRESSURE", "time_boot_ms": self.time_boot_ms,
+                "press_abs": self.press_abs, "press_diff": self.press_diff,
+                "temperature": self.temperature,
+                "temperature_press_diff": self.temperature_press_diff}
+
+
+class CanReferenceBackend(Backend):
+    """The CAN reference as a receive-only :class:`~companion.backends.base.Backend`: the
+    live companion's ``--reference`` link reads it like a second MAVLink link carrying a
+    reference barometer's SCALED_PRESSURE (:class:`CanPressureMessage`).
+
+    ``CanReferenceBackend(url, sysid, compid)`` has the signature of the MAVLink backends
+    (the ids are those the messages appear to come from; the companion renames them)."""
+
+    name = "can"
+
+    def __init__(self, url: str, source_system: int = 0, source_component: int = 0,
+                 **kwargs: Any) -> None:
+        self.reference = CanReference.from_url(url, **kwargs)
+        self._sysid = int(source_system)
+        self.received = 0
+
+    def open(self) -> None:
+        self.reference.open()
+
+    def close(self) -> None:
+        self.reference.close()
+
+    def recv(self, timeout_s: float) -> list[Received]:
+        if self.reference._bus is None:
+            raise OSError("CAN reference not open")
+        out = [Received(r.t, CanPressureMessage(r, self._sysid))
+               for r in self.reference.poll(timeout_s)]
+        self.received += len(out)
+        return out
+
+    def send(self, name: str, **fields: Any) -> None:
+        raise OSError(f"the CAN reference link carries no MAVLink ({name} not sent)")
+
+    def set_source(self, sysid: int, compid: int) -> None:
+        self._sysid = int(sysid)
+
+    @property
+    def counters(self) -> CanCounters:
+        return self.reference.counters
 
 
 class SimulatedStaticPressureNode:

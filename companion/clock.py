@@ -78,7 +78,9 @@ class Timeline:
             consistent = abs((t_raw - last) - dr) <= self.jump_tol_s + 0.1 * abs(dr)
         if consistent:
             if drive:
-                self._cand.clear()
+                if self._cand:  # the held candidates were outliers after all
+                    self.stats.dropped += len(self._cand)
+                    self._cand.clear()
                 if t_raw > last:
                     self._last_raw, self._last_recv = t_raw, (recv if recv is not None else 0.0)
                     self._last_cont = t_raw + self.shift

@@ -30,9 +30,10 @@ companion time through its TIMESYNC offset once that has converged (~11 s) and s
 arrival before; a time_usec on another clock puts samples in the future and EKF2 then rejects
 every later sample. ArduPilot jitter-corrects ``usec`` against its own clock, which any
 monotonic companion clock satisfies. The time an estimate is valid for is the vehicle time
-of the newest IMU sample; :class:`ClockMap` carries it onto the companion clock (lower
-envelope of IMU arrival − vehicle time, a line fit so clock skew is followed), and the
-companion never stamps later than that IMU message's arrival.
+of the newest IMU sample; a clock map carries it onto the companion clock (lower
+envelope of IMU arrival − vehicle time, a line fit so clock skew is followed —
+:class:`companion.clock.ClockMap`, kept by the pipeline), and the companion never stamps
+later than that IMU message's arrival (so never in the future).
 """
 
 from __future__ import annotations
@@ -138,73 +139,6 @@ class RateMeter:
         self._times.clear()
 
 
-class ClockMap:
-    """Vehicle time → companion time from message arrivals.
-
-    An arrival is never earlier than its vehicle timestamp plus the transport latency, so
-    ``d = arrival − t_vehicle`` has a hard lower envelope. Minima of d over buckets of
-    ``bucket_s`` vehicle seconds are fitted with a line (offset and skew: PX4 SIH runs at
-    ≈0.95× real time); ``to_companion(t) = t + fit(t)``.
-    """
-
-    def __init__(self, bucket_s: float = 0.5, buckets: int = 16) -> None:
-        self.bucket_s = bucket_s
-        self._closed: collections.deque[tuple[float, float]] = collections.deque(maxlen=buckets)
-        self._cur_key: int | None = None
-        self._cur: tuple[float, float] | None = None  # (t_vehicle, d) of the current minimum
-        self._a = math.nan  # fit: d = a + b (t − t_ref)
-        self._b = 0.0
-        self._t_ref = 0.0
-
-    @property
-    def ready(self) -> bool:
-        return self._cur is not None
-
-    def reset(self) -> None:
-        self._closed.clear()
-        self._cur_key, self._cur = None, None
-        self._a, self._b = math.nan, 0.0
-
-    def observe(self, t_vehicle: float, arrival: float) -> None:
-        d = arrival - t_vehicle
-        key = math.floor(t_vehicle / self.bucket_s)
-        if key != self._cur_key:
-            if self._cur is not None:
-                self._closed.append(self._cur)
-                self._fit()
-            self._cur_key, self._cur = key, (t_vehicle, d)
-        elif self._cur is None or d < self._cur[1]:
-            self._cur = (t_vehicle, d)
-        if math.isnan(self._a):
-            self._t_ref, self._a, self._b = t_vehicle, d, 0.0
-
-    def _fit(self) -> None:
-        pts = list(self._closed)
-        n = len(pts)
-        if n == 1:
-            self._t_ref, self._a, self._b = pts[0][0], pts[0][1], 0.0
-            return
-        tm = sum(p[0] for p in pts) / n
-        dm = sum(p[1] for p in pts) / n
-        stt = sum((p[0] - tm) ** 2 for p in pts)
-        b = sum((p[0] - tm) * (p[1] - dm) for p in pts) / stt if stt > 0 else 0.0
-        # shift the line down onto the envelope: no closed minimum lies below it
-        a = dm - max(dm + b * (p[0] - tm) - p[1] for p in pts) if n >= 3 else dm
-        self._t_ref, self._a, self._b = tm, a, b
-
-    def offset(self, t_vehicle: float) -> float:
-        """arrival − vehicle time predicted at ``t_vehicle`` (s)."""
-        d = self._a + self._b * (t_vehicle - self._t_ref)
-        if self._cur is not None and self._cur[1] < d:
-            d = self._cur[1]  # the current bucket already shows a lower latency
-        return d
-
-    def to_companion(self, t_vehicle: float) -> float:
-        if not self.ready:
-            raise ValueError("no arrivals observed yet")
-        return t_vehicle + self.offset(t_vehicle)
-
-
 @dataclass(slots=True)
 class TimesyncState:
     """Our own TIMESYNC exchange with the autopilot (offset = autopilot − companion, ns)."""
@@ -272,13 +206,13 @@ class Link:
             (self.cfg.reference_sysid, -1) if self.cfg.reference_sysid is not None else None
         )
         self.rates = RateMeter()
-        self.clockmap = ClockMap()
         self.timesync = TimesyncState()
         self.requests: list[StreamRequest] = []
         self._inflight: StreamRequest | None = None
         self.events: list[tuple[str, str]] = []
         self.connected = False
         self.ignored = 0  # messages from unexpected systems
+        self.other_autopilots: set[int] = set()  # other vehicles heard (never a reference)
         self.reboots = 0
         self._last_hb_sent = -math.inf
         self._last_ts_sent = -math.inf
@@ -318,8 +252,7 @@ class Link:
             self.ignored += 1
             return None
         if kind == "HEARTBEAT":
-            self._heartbeat(rx.t, msg, sysid, compid)
-            return None
+            return self._heartbeat(rx.t, msg, sysid, compid)
         v = self.vehicle
         if v is not None and sysid == v.sysid and compid == v.compid:
             return self._vehicle_message(rx, kind, msg)
@@ -334,6 +267,8 @@ class Link:
             return False
         if self.vehicle is not None and sysid == self.vehicle.sysid:
             return False  # the autopilot's own second barometer is not a ground reference
+        if sysid in self.other_autopilots:
+            return False  # another vehicle's barometer is not a ground reference
         ref = self.reference_id
         if ref is None:
             self.reference_id = (sysid, compid)
@@ -341,7 +276,8 @@ class Link:
             return True
         return ref[0] == sysid and ref[1] in (-1, compid)
 
-    def _heartbeat(self, t: float, msg: Any, sysid: int, compid: int) -> None:
+    def _heartbeat(self, t: float, msg: Any, sysid: int, compid: int) -> str | None:
+        """The vehicle's HEARTBEAT goes on to the pipeline (armed state): "vehicle"."""
         name = autopilot_name(getattr(msg, "autopilot", -1))
         v = self.vehicle
         if v is not None and sysid == v.sysid and compid == v.compid:
@@ -351,24 +287,26 @@ class Link:
                 self.connected = True
                 self._event("regained", "autopilot link regained")
                 self._ask_streams(t)
-            return
+            return "vehicle"
+        if name is not None:
+            self.other_autopilots.add(sysid)
         if v is not None or name is None:
-            if name is None:
-                return
             self.ignored += 1
-            return
+            return None
         want = self.cfg.vehicle_sysid
         if want is not None and sysid != want:
             self.ignored += 1
-            return
+            return None
         self.vehicle = Vehicle(sysid, compid, name, getattr(msg, "type", 0), t, t)
         self.connected = True
         if self.cfg.source_system is None:
             self._src = (sysid, self.cfg.source_component)
             self.backend.set_source(*self._src)
+        self.other_autopilots.discard(sysid)
         self._event("vehicle", f"autopilot {name} system {sysid} component {compid}")
         self._ask_streams(t)
         self.send_heartbeat(t)
+        return "vehicle"
 
     def _vehicle_message(self, rx: Received, kind: str, msg: Any) -> str | None:
         v = self.vehicle
@@ -390,15 +328,12 @@ class Link:
             if tv < v.last_time_s - REBOOT_BACKSTEP_S:
                 self._reboot(rx.t, v.last_time_s, tv)
             v.last_time_s = max(v.last_time_s, tv)
-            if kind in IMU_TYPES:
-                self.clockmap.observe(tv, rx.t)
         return "vehicle"
 
     def _reboot(self, t: float, before: float, after: float) -> None:
         self.reboots += 1
         assert self.vehicle is not None
         self.vehicle.last_time_s = -math.inf
-        self.clockmap.reset()
         self.timesync.reset()
         self.rates.reset()
         self._imu_fallback = 0
@@ -494,7 +429,14 @@ class Link:
         result = getattr(msg, "result", -1)
         cur.acked = result == MAV_RESULT_ACCEPTED
         if not cur.acked:
-            self._event("ack", f"autopilot refused {cur.name} at {cur.rate_hz:g} Hz (result {result})")
+            self._event("ack", f"autopilot refused {cur.name} at {cur.rate_hz:g} Hz "
+                               f"(result {result})")
+            if (cur.name in IMU_TYPES and self.autopilot == "ardupilot"
+                    and self._imu_fallback < len(IMU_TYPES) - 1):
+                self._imu_fallback += 1
+                cur.name = IMU_TYPES[self._imu_fallback]
+                cur.tries, cur.acked = 0, None
+                self._event("rates", f"asking for {cur.name} instead")
         self._inflight = None
         self._pump_requests(self.clock())
 
@@ -556,7 +498,7 @@ class Link:
         )
 
     def send_statustext(self, text: str, severity: int = MAV_SEVERITY_INFO) -> None:
-        data = ("heightfuse: " + text).encode("ascii", "replace")[:50]
+        data = ("hf: " + text).encode("ascii", "replace")[:50]
         self.backend.send("STATUSTEXT", severity=severity, text=data)
 
     def poll(self, t: float | None = None) -> None:

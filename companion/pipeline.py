@@ -112,6 +112,35 @@ class Selection:
     imu_history: list[tuple[float, str]] = field(default_factory=list)  # (t, type) switches
 
 
+class Failover:
+    """Stay on the selected stream; move to another one only when the selected stream has
+    been silent for ``silent_s`` while the other kept arriving (``min_count`` messages
+    since the selected stream's last one) — a joint outage (link loss, reboot) is no
+    reason to switch."""
+
+    __slots__ = ("_since", "last_current", "min_count", "silent_s")
+
+    def __init__(self, silent_s: float, min_count: int = 5) -> None:
+        self.silent_s = silent_s
+        self.min_count = min_count
+        self.last_current = -math.inf
+        self._since: dict[Key, int] = {}
+
+    def heard_current(self, recv_t: float | None) -> None:
+        if recv_t is not None:
+            self.last_current = recv_t
+        if self._since:
+            self._since.clear()
+
+    def candidate(self, key: Key, recv_t: float | None) -> bool:
+        """Another stream's message arrived: True when it is time to switch to it."""
+        if recv_t is None:
+            return False
+        n = self._since.get(key, 0) + 1
+        self._since[key] = n
+        return n >= self.min_count and recv_t - self.last_current > self.silent_s
+
+
 def _make_estimator(config: Any, record: bool) -> Any:
     from fusion.estimator import Estimator
 
@@ -163,9 +192,9 @@ class Pipeline:
         self._selecting = True
         self._select_deadline: float | None = None
         self._held: list[tuple[float | None, Any]] = []
-        self._imu_last_recv: dict[Key, float] = {}
-        self._baro_last_recv: dict[Key, float] = {}
-        self._att_last_recv: dict[Key, float] = {}
+        self._imu_fo = Failover(failover_s)
+        self._baro_fo = Failover(baro_failover_s)
+        self._att_fo = Failover(failover_s)
         # state of the streams in use
         self._last_baro: tuple[float, float] | None = None
         self._last_ref: tuple[float, float] | None = None
@@ -229,6 +258,7 @@ class Pipeline:
     # ------------------------------------------------------------------ selection
 
     def _stream(self, key: Key, recv_t: float | None) -> StreamInfo:
+        """Count one arrival (``recv_t``: receive time, or vehicle time without one)."""
         s = self.streams.get(key)
         if s is None:
             s = self.streams[key] = StreamInfo()
@@ -288,6 +318,14 @@ class Pipeline:
         if att:
             self.sel.attitude = min(att, key=lambda k: (ATT_PRIORITY[k[0]], -att[k]))
         held, self._held = self._held, []
+        # the chosen streams count as heard at the window's start (no instant failover)
+        t_first = (self._select_deadline - self.select_window_s
+                   if self._select_deadline is not None else None)
+        if held and held[-1][0] is not None:
+            t_first = held[-1][0] if t_first is None else t_first
+        if t_first is not None:
+            for fo in (self._imu_fo, self._baro_fo, self._att_fo):
+                fo.heard_current(t_first)
         used = False
         for recv_t, msg in held:
             handler = self._handlers[msg.get_type()]
@@ -325,17 +363,14 @@ class Pipeline:
             if sel.vehicle is None or key[1] != sel.vehicle[0] or key[2] != sel.vehicle[1]:
                 self.counters.other_system_imu += 1
                 return False
-            if recv_t is not None:
-                self._imu_last_recv[key] = recv_t
-            cur = sel.imu
-            last = self._imu_last_recv.get(cur, -math.inf) if cur is not None else -math.inf
-            if cur is None or (recv_t is not None and recv_t - last > self.failover_s):
+            if sel.imu is None or self._imu_fo.candidate(key, recv_t):
                 self._select_imu(key, self.last_t)
+                self._imu_fo.heard_current(recv_t)
             else:
                 self.counters.other_imu_stream += 1
                 return False
-        elif recv_t is not None:
-            self._imu_last_recv[key] = recv_t
+        else:
+            self._imu_fo.heard_current(recv_t)
         s = self._imu_decoder(msg)  # type: ignore[misc]
         if s is None:
             self.counters.imu_not_updated += 1
@@ -379,13 +414,9 @@ class Pipeline:
         if self._is_vehicle(sysid):
             sel = self.sel
             if key != sel.baro:
-                if recv_t is not None:
-                    self._baro_last_recv[key] = recv_t
                 cur = sel.baro
-                last = self._baro_last_recv.get(cur, -math.inf) if cur is not None \
-                    else -math.inf
-                if cur is None or (recv_t is not None
-                                   and recv_t - last > self.baro_failover_s):
+                if cur is None or self._baro_fo.candidate(key, recv_t):
+                    self._baro_fo.heard_current(recv_t)
                     if cur is not None:
                         self.counters.baro_switches += 1
                     sel.baro = key
@@ -394,8 +425,8 @@ class Pipeline:
                 else:
                     self.counters.other_baro_stream += 1
                     return False
-            elif recv_t is not None:
-                self._baro_last_recv[key] = recv_t
+            else:
+                self._baro_fo.heard_current(recv_t)
             t_raw, p, temp = decode.baro_scaled_pressure(msg)
             if self._last_baro == (p, temp):
                 self.counters.baro_repeats += 1
@@ -452,19 +483,17 @@ class Pipeline:
             return False
         sel = self.sel
         if key != sel.attitude:
-            if recv_t is not None:
-                self._att_last_recv[key] = recv_t
             cur = sel.attitude
-            last = self._att_last_recv.get(cur, -math.inf) if cur is not None else -math.inf
-            if cur is None or (recv_t is not None and recv_t - last > self.failover_s):
+            if cur is None or self._att_fo.candidate(key, recv_t):
+                self._att_fo.heard_current(recv_t)
                 if cur is not None:
                     self.counters.attitude_switches += 1
                 sel.attitude = key
             else:
                 self.counters.other_attitude_stream += 1
                 return False
-        elif recv_t is not None:
-            self._att_last_recv[key] = recv_t
+        else:
+            self._att_fo.heard_current(recv_t)
         if name == "ATTITUDE":
             t_raw, roll, pitch, yaw = decode.attitude_euler(msg)
             t = self.timeline.map(t_raw, recv_t, drive=False)
@@ -529,7 +558,7 @@ class Pipeline:
             self.sel.imu = (source, 0, 0)
             self.sel.imu_history.append((t_raw, source))
         key = self.sel.imu
-        stream = self._stream(key, None)
+        stream = self._stream(key, t_raw)
         t = self.timeline.map(t_raw, None, drive=True)
         if t is None:
             self.counters.time_dropped += 1
@@ -554,7 +583,7 @@ class Pipeline:
         key = (source, 0, 0)
         if self.sel.baro is None:
             self.sel.baro = key
-        stream = self._stream(key, None)
+        stream = self._stream(key, t_raw)
         if self._last_baro == (pressure_pa, temperature_c):
             self.counters.baro_repeats += 1
             return False
@@ -574,7 +603,7 @@ class Pipeline:
         key = (source, 0, 0)
         if self.sel.attitude is None:
             self.sel.attitude = key
-        stream = self._stream(key, None)
+        stream = self._stream(key, t_raw)
         t = self.timeline.map(t_raw, None, drive=False)
         if t is None:
             self.counters.time_dropped += 1
@@ -583,6 +612,12 @@ class Pipeline:
             stream.used += 1
             return True
         return False
+
+    def armed_sample(self, armed: bool) -> None:
+        """Arming state from a source without HEARTBEATs (DataFlash EV messages)."""
+        if armed != self.armed:
+            self.armed = armed
+            self.est.set_armed(self.last_t if self.last_t is not None else 0.0, armed)
 
     def reference_sample(self, t: float, pressure_pa: float, temperature_c: float | None,
                          stream: StreamInfo | None = None) -> bool:

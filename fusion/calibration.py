@@ -153,9 +153,10 @@ def _residuals_jacobian(p: np.ndarray, Y: np.ndarray, g: float,
     return r, J
 
 
-def _scaled_condition(J: np.ndarray, g: float) -> float:
+def _scaled_condition(J: np.ndarray, scale_mps2: float) -> float:
+    """Condition number with the T columns scaled by 1/|y − b| (both kinds in m/s²)."""
     scale = np.ones(J.shape[1])
-    scale[3:] = 1.0 / g
+    scale[3:] = 1.0 / scale_mps2
     s = np.linalg.svd(J * scale, compute_uv=False)
     if len(s) < J.shape[1] or s[-1] <= 0.0:
         return math.inf
@@ -207,7 +208,7 @@ def fit_ellipsoid(means: np.ndarray, gravity: float = G0, cross_axis: bool = Fal
     except np.linalg.LinAlgError:
         M = np.full((3, 3), np.nan)
     dof = len(Y) - npar
-    cond = _scaled_condition(J, gravity)
+    cond = _scaled_condition(J, float(np.mean(np.linalg.norm(Y - b, axis=1))))
     s2 = cost / dof if dof > 0 else 0.0
     if noise_mps2 is not None and len(noise_mps2):
         s2 = max(s2, float(np.mean(np.square(noise_mps2))))
@@ -236,9 +237,11 @@ class CalibrationOptions:
     direction_merge_deg: float = 15.0  # closer than this: the same direction
     cond_good: float = 10.0
     cond_max: float = 100.0
-    good_rms_mg: float = 2.0
-    marginal_max_mg: float = 10.0
-    refuse_max_mg: float = 50.0
+    # a pose inconsistent by E mg shows as residuals of about E/4 (the fit spreads it) and
+    # moves the bias by about E/10: "good" keeps the bias error below ~1 mg
+    good_rms_mg: float = 1.0  # good: RMS residual below this ...
+    good_max_mg: float = 2.5  # ... and no residual above this
+    refuse_max_mg: float = 20.0  # any residual above this: not static poses, refused
     max_bias_mps2: float = 3.0
     max_gain_error: float = 0.1  # |k − 1| above this: implausible
     repeat_run: int = 25  # StillConfig.repeat_run: exact repeats that mean clipping
@@ -301,10 +304,14 @@ def assess(segments: list[StillSegment], options: CalibrationOptions | None = No
     sat = [i for i, s in enumerate(segments) if s.saturated(opt.repeat_run)]
     if sat:
         s = segments[sat[0]]
-        why = (f"{s.clipped} samples at the clip level" if s.clipped
-               else f"{s.max_repeat} identical samples at the extreme")
+        if s.clipped:
+            why, hint = f"{s.clipped} samples at the clip level", "check the sensor range"
+        else:
+            why = f"{s.max_repeat} identical samples at the extreme"
+            hint = ("check the sensor range (a noise-free simulator repeats too: raise the "
+                    "repeat limit)")
         rep.reason = (f"saturation: {len(sat)} of {len(segments)} still segments are clipped "
-                      f"({why} in the segment at t={s.t0:.1f} s); check the sensor range")
+                      f"({why} in the segment at t={s.t0:.1f} s); {hint}")
         return rep
     Y = np.asarray([s.accel_mean for s in segments])
     ndir = distinct_directions(Y, opt.direction_merge_deg)
@@ -322,20 +329,24 @@ def assess(segments: list[StillSegment], options: CalibrationOptions | None = No
         rep.reason = str(exc)
         return rep
     rep.fit = fit
-    if not math.isfinite(fit.condition) or fit.condition > opt.cond_max:
-        rep.reason = (f"poorly conditioned geometry (condition number {fit.condition:.3g} > "
-                      f"{opt.cond_max:g}); missing: {_fmt_list(missing)}"
-                      + ("; cross-axis terms need tilted poses" if opt.cross_axis else ""))
+    geometry = (f"poorly conditioned geometry (condition number {fit.condition:.3g} > "
+                f"{opt.cond_max:g}); missing: {_fmt_list(missing)}"
+                + ("; cross-axis terms need tilted poses" if opt.cross_axis else ""))
+    if not math.isfinite(fit.condition):
+        rep.reason = geometry
         return rep
-    if not fit.converged or not np.all(np.isfinite(fit.matrix)):
-        rep.reason = f"the fit did not converge in {fit.iterations} iterations"
-        return rep
-    if np.abs(fit.gain - 1.0).max() > opt.max_gain_error:
+    if not np.all(np.isfinite(fit.matrix)) or np.abs(fit.gain - 1.0).max() > opt.max_gain_error:
         rep.reason = (f"implausible gains {np.round(fit.gain, 4).tolist()} (wrong units or "
                       f"not static poses?)")
         return rep
     if np.abs(fit.bias).max() > opt.max_bias_mps2:
         rep.reason = f"implausible bias {np.round(fit.bias, 4).tolist()} m/s²"
+        return rep
+    if fit.condition > opt.cond_max:
+        rep.reason = geometry
+        return rep
+    if not fit.converged:
+        rep.reason = f"the fit did not converge in {fit.iterations} iterations"
         return rep
     res_mg = np.abs(fit.residuals_mg)
     worst = float(res_mg.max())
@@ -351,7 +362,7 @@ def assess(segments: list[StillSegment], options: CalibrationOptions | None = No
                         "nothing (add a tilted pose)")
     if fit.condition > opt.cond_good:
         problems.append(f"weak geometry (condition number {fit.condition:.3g})")
-    if rms > opt.good_rms_mg or worst > opt.marginal_max_mg:
+    if rms > opt.good_rms_mg or worst > opt.good_max_mg:
         problems.append(f"residuals {rms:.2f} mg RMS, {worst:.2f} mg max")
     if missing:
         notes.append(f"missing orientations: {_fmt_list(missing)}")

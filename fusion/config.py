@@ -6,6 +6,7 @@ companion/config.py fills these from TOML (``[filter]``, ``[baro]``, ``[referenc
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from fusion.imu_model import AccelCalibration
@@ -18,13 +19,17 @@ class FilterConfig:
     accel_noise_mps2: float = 0.05  # floor of the per-sample vertical accel noise (1σ)
     adapt_vibration: bool = True  # raise the accel noise to the measured vibration
     vibration_tau_s: float = 1.0  # time constant of the vibration estimate
-    vibration_scale: float = 0.5  # share of vibration variance treated as white accel noise
-    accel_bias_init_std_mps2: float = 0.5  # prior 1σ of the vertical accel bias
+    vibration_scale: float = 1.0  # share of vibration variance treated as white accel noise
+    tilt_error_std_rad: float = 0.0175  # AHRS inclination error (1σ), 1°
+    accel_bias_init_std_mps2: float = 0.5  # prior 1σ of the accel bias (uncalibrated)
+    accel_bias_calibrated_std_mps2: float = 0.01  # the same after a static calibration
     accel_bias_instability_mps2: float = 0.002  # bias random walk: σ growth per √s
-    baro_bias_std_m: float = 2.0  # steady-state 1σ of the baro drift state (Gauss-Markov)
-    baro_bias_tau_s: float = 300.0  # correlation time of the baro drift
-    baro_bias_std_with_reference_m: float = 0.3  # the same when the reference removes weather
-    init_height_std_m: float = 0.5
+    # baro drift state b_p: random walk (σ growth per √s), Gauss-Markov if tau is finite
+    baro_drift_m_per_sqrt_s: float = 0.1  # no reference: weather is in b_p
+    baro_drift_with_reference_m_per_sqrt_s: float = 0.03  # thermal drift, prop wash
+    baro_bias_tau_s: float = math.inf
+    init_height_std_m: float = 0.01  # the datum is the start height: known by definition
+    init_baro_bias_std_m: float = 0.1  # baro offset at start beyond its noise
     init_vz_std_mps: float = 0.3
     converged_height_std_m: float = 0.6  # healthy only below this σ ...
     converged_min_time_s: float = 3.0  # ... and after this long since start
@@ -53,7 +58,7 @@ class BaroConfig:
 class ReferenceConfig:
     enabled: bool = True
     latency_s: float = 0.1  # radio latency removed from the mapped arrival time
-    lowpass_tau_s: float = 120.0  # weather time scale
+    lowpass_tau_s: float = 10.0  # weather time scale (a front moves ~1 Pa/s)
     timeout_s: float = 5.0  # no sample this long: reference lost (held)
     hold_growth_m_per_sqrt_s: float = 0.02  # σ growth of the held correction
     max_hold_s: float = 600.0  # past this, drop the reference for the baro-drift state

@@ -6,7 +6,9 @@ hot path, plain floats):
 
 1. calibrate the specific force, ``f = (y − b) / k`` (:mod:`fusion.imu_model`);
 2. vertical acceleration, the paper's eq. 1 (:func:`fusion.frames.vertical_accel_up`);
-3. vibration: ``σ²_vib ≈ E[(a_k − a_{k−1})²] / 2`` (first differences remove the motion),
+3. vibration: ``σ²_vib ≈ E[(a_k − 2a_{k−1} + a_{k−2})²] / 6`` (second differences remove
+   the motion), and the inclination error's share ``σ_θ²·E[|f_h|²]`` (the paper: attitude
+   error enters linearly only under horizontal acceleration),
    which sets the accelerometer noise of the next covariance propagation;
 4. rest detection → zero-velocity updates; propagate the mean.
 
@@ -106,6 +108,10 @@ class Estimator:
             if cal is not None
             else ("WGS-84 at site" if self.gravity != G0 else "standard 9.80665")
         )
+        fc0 = cfg.filter
+        self._bias_std0 = (
+            fc0.accel_bias_calibrated_std_mps2 if cal is not None else fc0.accel_bias_init_std_mps2
+        )
         self.stats = EstimatorStats()
         self.baro_ctl = BaroControl(cfg.baro)
         self.ref_ctl = ReferenceControl(cfg.reference)
@@ -126,6 +132,8 @@ class Estimator:
         self._last_imu_t = -math.inf
         # vibration
         self._a_prev = math.nan
+        self._a_prev2 = math.nan
+        self._fh2 = 0.0
         self._vib_var = 0.0
         self._vib_alpha = 0.0
         self._imu_dt = 0.005
@@ -233,17 +241,22 @@ class Estimator:
         b, k = self._bias, self._gain_inv
         fx, fy, fz = (ax - b[0]) * k[0], (ay - b[1]) * k[1], (az - b[2]) * k[2]
         g = self.gravity
-        a_up = -(row[0] * fx + row[1] * fy + row[2] * fz + g)
+        f_down = row[0] * fx + row[1] * fy + row[2] * fz
+        a_up = -(f_down + g)
         self._accel_up = a_up
         self.t = t
         self._last_imu_t = t
         self.stats.imu_used += 1
-        # vibration (first differences)
-        a_prev = self._a_prev
+        # vibration: second differences cancel the (smooth) motion, keep the noise
+        a1, a2 = self._a_prev, self._a_prev2
+        self._a_prev2 = a1
         self._a_prev = a_up
-        if a_prev == a_prev:  # not NaN
-            d = a_up - a_prev
-            self._vib_var += self._vib_alpha * (0.5 * d * d - self._vib_var)
+        alpha = self._vib_alpha
+        if a2 == a2:  # not NaN
+            d = a_up - 2.0 * a1 + a2
+            self._vib_var += alpha * (d * d / 6.0 - self._vib_var)
+        # horizontal specific force: an inclination error θ leaks θ·|f_h| into a_up
+        self._fh2 += alpha * (fx * fx + fy * fy + fz * fz - f_down * f_down - self._fh2)
         flt = self.filter
         if flt is None:
             self._imu_dt = min(max(dt, 1e-4), 0.05)
@@ -297,14 +310,17 @@ class Estimator:
     # ---------------------------------------------------------------- noise
     def _noise(self) -> HeightNoise:
         fc = self.config.filter
-        sa2 = fc.accel_noise_mps2**2
+        sa2 = fc.accel_noise_mps2**2 + fc.tilt_error_std_rad**2 * self._fh2
         if fc.adapt_vibration:
             sa2 += fc.vibration_scale * self._vib_var
         ref_on = self._ref_state in (ReferenceState.ACTIVE, ReferenceState.LOST)
         return HeightNoise(
             q_accel=sa2 * self._imu_dt,
             q_bias=fc.accel_bias_instability_mps2**2,
-            baro_bias_std=fc.baro_bias_std_with_reference_m if ref_on else fc.baro_bias_std_m,
+            q_baro=(
+                fc.baro_drift_with_reference_m_per_sqrt_s if ref_on else fc.baro_drift_m_per_sqrt_s
+            )
+            ** 2,
             baro_bias_tau=fc.baro_bias_tau_s,
         )
 
@@ -317,7 +333,7 @@ class Estimator:
         flt.flush()
         if self._tilt_acc > 0.0:
             # the vertical share of the body-frame bias changes as the vehicle tilts
-            sb = self.config.filter.accel_bias_init_std_mps2
+            sb = self._bias_std0
             flt.add_variance(2, min(self._tilt_acc, 0.5) * sb * sb)
             self._tilt_acc = 0.0
         if self._recorder is not None and tau > 0.0:
@@ -388,11 +404,13 @@ class Estimator:
         self.filter = HeightFilter(
             self._noise(),
             x0=(0.0, 0.0, 0.0, 0.0),
+            # the datum is the vehicle's height now: h₀ = 0 (σ init_height_std_m); the first
+            # reading's noise is an offset of the barometer, so it goes into b_p
             p0_diag=(
                 fc.init_height_std_m**2,
                 fc.init_vz_std_mps**2,
-                fc.accel_bias_init_std_mps2**2,
-                (0.1) ** 2,
+                self._bias_std0**2,
+                self.config.baro.noise_m**2 + fc.init_baro_bias_std_m**2,
             ),
         )
         self._datum = self._datum  # a datum set before start-up stays

@@ -41,6 +41,8 @@ class EpochRecorder:
         self.open = True  # the posterior of the current epoch is still to be taken
         self.sample_epoch: list[int] = []
         self.sample_tau: list[float] = []
+        # samples taken at an epoch after its update(s): (sample index, h, v) as recorded
+        self.sample_post: list[tuple[int, float, float]] = []
 
     def posterior(self, flt: HeightFilter) -> None:
         """Called before the first prediction after an epoch: its posterior is final."""
@@ -58,7 +60,21 @@ class EpochRecorder:
         self.tau.append(tau)
         self.open = True
 
+    def injected(self, index: int, var: float) -> None:
+        """Called after ``flt.add_variance(index, var)`` between :meth:`prior` and the
+        epoch's update: the injection is part of that epoch's prior."""
+        if self.open and self.prior_p:
+            self.prior_p[-1][5 * index] += var
+
     def sample(self, flt: HeightFilter) -> None:
+        """Called once per IMU sample, after its prediction (and after any update fused at
+        that sample: then the sample sits at the epoch that just closed, and its smoothed
+        value is that epoch's, whatever the filter's mean was moved to by the update)."""
+        if self.open:  # the interval was closed at this sample (prior taken since predict)
+            self.sample_post.append((len(self.sample_epoch), flt.h, flt.v))
+            self.sample_epoch.append(len(self.post_x) - 1)
+            self.sample_tau.append(self.tau[-1])
+            return
         self.sample_epoch.append(len(self.post_x) - 1)
         self.sample_tau.append(flt._tau)
 
@@ -75,7 +91,7 @@ def _phi_batch(tau: np.ndarray, baro_tau: np.ndarray) -> np.ndarray:
 
 
 def _q_batch(
-    tau: np.ndarray, qa: np.ndarray, qb: np.ndarray, sp: np.ndarray, baro_tau: np.ndarray
+    tau: np.ndarray, qa: np.ndarray, qb: np.ndarray, qp: np.ndarray, baro_tau: np.ndarray
 ) -> np.ndarray:
     t2 = tau * tau
     t3 = t2 * tau
@@ -87,7 +103,9 @@ def _q_batch(
     q[:, 1, 2] = q[:, 2, 1] = -qb * t2 / 2
     q[:, 2, 2] = qb * tau
     phi = np.exp(-tau / baro_tau)
-    q[:, 3, 3] = sp * sp * (1 - phi * phi)
+    with np.errstate(invalid="ignore"):
+        gm = qp * 0.5 * baro_tau * (1 - phi * phi)
+    q[:, 3, 3] = np.where(np.isinf(baro_tau), qp * tau, gm)
     return q
 
 
@@ -102,15 +120,21 @@ def smooth_track(rec: EpochRecorder, flt: HeightFilter) -> dict[str, np.ndarray]
     noise = rec.noise[:m]
     qa = np.array([n.q_accel for n in noise])
     qb = np.array([n.q_bias for n in noise])
-    sp = np.array([n.baro_bias_std for n in noise])
+    sp = np.array([n.q_baro for n in noise])
     btau = np.array([n.baro_bias_tau for n in noise])
     phis = _phi_batch(tau, btau)
     prior_inv = np.linalg.inv(prior_p)
-    # backward pass over epochs; the end of the last interval is filtered = smoothed
+    # backward pass over epochs; at the last epoch filtered = smoothed. When the filter has
+    # just been flushed (Estimator.smooth() does) its state *is* that epoch's posterior,
+    # including any update fused after the last prior was taken.
     xs = np.empty((m + 1, 4))
     ps = np.empty((m + 1, 4, 4))
-    xs[m] = prior_x[m - 1] if m else np.zeros(4)
-    ps[m] = prior_p[m - 1] if m else np.eye(4)
+    if m and flt._tau <= 0.0:
+        xs[m] = [flt.h, flt.v, flt.ba, flt.bb]
+        ps[m] = np.array(flt.p, dtype=float).reshape(4, 4)
+    else:
+        xs[m] = prior_x[m - 1] if m else np.zeros(4)
+        ps[m] = prior_p[m - 1] if m else np.eye(4)
     for j in range(m - 1, -1, -1):
         c = post_p[j] @ phis[j].T @ prior_inv[j]
         xs[j] = post_x[j] + c @ (xs[j + 1] - prior_x[j])
@@ -137,6 +161,11 @@ def smooth_track(rec: EpochRecorder, flt: HeightFilter) -> dict[str, np.ndarray]
         dp = ps[j + 1] - prior_p[j]
         corr = np.einsum("nij,nj->ni", c_s, dx)
         p_sm = p_s + np.einsum("nij,njk,nlk->nil", c_s, dp, c_s)
+        # a sample at the very end of its interval is at the epoch: its smoothed state is
+        # the epoch's (exactly, also when variance was injected into the epoch's prior)
+        end = tau_s >= tau[j]
+        corr[end] = dx[end]
+        p_sm[end] = ps[j[end] + 1]
         out_h[idx] = corr[:, 0]
         out_v[idx] = corr[:, 1]
         out_s[idx] = np.sqrt(np.maximum(p_sm[:, 0, 0], 0.0))
@@ -144,6 +173,14 @@ def smooth_track(rec: EpochRecorder, flt: HeightFilter) -> dict[str, np.ndarray]
     out_h[rest] = 0.0
     out_v[rest] = 0.0
     out_s[rest] = math.sqrt(max(flt.height_var(), 0.0))
+    # samples recorded after an update at their epoch: smoothed = the epoch's smoothed state
+    if rec.sample_post:
+        post = np.array(rec.sample_post, dtype=float).reshape(-1, 3)
+        i = post[:, 0].astype(np.int64)
+        e = ep[i] + 1  # always <= m: the epoch's prior was taken
+        out_h[i] = xs[e, 0] - post[:, 1]
+        out_v[i] = xs[e, 1] - post[:, 2]
+        out_s[i] = np.sqrt(np.maximum(ps[e, 0, 0], 0.0))
     return {"corr_h": out_h, "corr_v": out_v, "height_std": out_s}
 
 

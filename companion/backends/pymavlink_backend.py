@@ -12,6 +12,7 @@ here, never passed on.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import select
@@ -90,10 +91,8 @@ class PymavlinkBackend(Backend):
     def close(self) -> None:
         conn, self._conn = self._conn, None
         if conn is not None:
-            try:
+            with contextlib.suppress(OSError):
                 conn.close()
-            except OSError:
-                pass
 
     def fileno(self) -> int | None:
         """The descriptor to wait on, when the connection has one."""
@@ -107,6 +106,14 @@ class PymavlinkBackend(Backend):
             except (OSError, AttributeError, ValueError):
                 fd = None
         return fd
+
+    def local_port(self) -> int | None:
+        """The local UDP/TCP port (``udpin:127.0.0.1:0`` binds a free one)."""
+        port = getattr(self._conn, "port", None)
+        try:
+            return int(port.getsockname()[1]) if port is not None else None
+        except (OSError, AttributeError, TypeError, IndexError):
+            return None
 
     def _wait(self, timeout_s: float) -> None:
         fd = self.fileno()

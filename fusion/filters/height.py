@@ -7,7 +7,8 @@ vertical (kinematic) acceleration::
     ḣ   = v
     v̇   = a − b_a + w_a          w_a: white, PSD q_a  (accelerometer noise, vibration)
     ḃ_a = w_b                    w_b: white, PSD q_b  (bias instability: random walk)
-    ḃ_p = −b_p/τ + w_p           w_p: white, PSD 2σ_p²/τ  (Gauss-Markov baro drift)
+    ḃ_p = −b_p/T + w_p           w_p: white, PSD q_p  (baro drift: Gauss-Markov with
+                                 time constant T, or a random walk when T = ∞, the default)
 
 Exact discretisation over τ (Van Loan, done in closed form)::
 
@@ -15,7 +16,7 @@ Exact discretisation over τ (Van Loan, done in closed form)::
     B(τ) = [τ²/2, τ, 0, 0]ᵀ
     Q(τ) = q_a·[[τ³/3, τ²/2], [τ²/2, τ]] ⊕ (on h, v)
            q_b·[[τ⁵/20, τ⁴/8, −τ³/6], [τ⁴/8, τ³/3, −τ²/2], [−τ³/6, −τ²/2, τ]] (on h, v, b_a)
-           ⊕ σ_p²(1 − φ²) (on b_p)
+           ⊕ q_p·T/2·(1 − φ²)  (on b_p; q_p·τ when T = ∞)
 
 Because the discretisation is exact, Φ(τ₁+τ₂) = Φ(τ₂)Φ(τ₁) and
 Q(τ₁+τ₂) = Φ(τ₂)Q(τ₁)Φ(τ₂)ᵀ + Q(τ₂): propagating the covariance once over many IMU
@@ -42,8 +43,14 @@ class HeightNoise:
 
     q_accel: float  # m²/s³: (per-sample accel σ)² × IMU interval
     q_bias: float  # m²/s⁵: (bias instability)² per second
-    baro_bias_std: float  # m, steady-state σ of the baro drift
-    baro_bias_tau: float  # s, its correlation time
+    q_baro: float  # m²/s: PSD of the baro drift
+    baro_bias_tau: float = math.inf  # s, its correlation time (∞: random walk)
+
+    def baro_var(self, tau: float, phi: float) -> float:
+        """Q₃₃(τ), with φ = e^{−τ/T}."""
+        if math.isinf(self.baro_bias_tau):
+            return self.q_baro * tau
+        return self.q_baro * 0.5 * self.baro_bias_tau * (1.0 - phi * phi)
 
 
 def transition(tau: float, baro_tau: float) -> np.ndarray:
@@ -77,7 +84,7 @@ def process_noise(tau: float, noise: HeightNoise) -> np.ndarray:
     q[0, 2] = q[2, 0] = -qb * t3 / 6.0
     q[1, 2] = q[2, 1] = -qb * t2 / 2.0
     q[2, 2] = qb * tau
-    q[3, 3] = noise.baro_bias_std**2 * (1.0 - phi * phi)
+    q[3, 3] = noise.baro_var(tau, phi)
     return q
 
 
@@ -157,7 +164,7 @@ class HeightFilter:
         p13 = phi * a1[3]
         p22 = a2[2] + qb * tau
         p23 = phi * a2[3]
-        p33 = phi * a3[3] + n.baro_bias_std**2 * (1.0 - phi * phi)
+        p33 = phi * a3[3] + n.baro_var(tau, phi)
         self.p = [p00, p01, p02, p03,
                   p01, p11, p12, p13,
                   p02, p12, p22, p23,

@@ -36,7 +36,12 @@ class Dataset:
         the true bias(t), gain, g and attitude: truth + projected white noise/vibration.
     oracle_baro_height : (K,) true height at the baro times + only the random noise and
         quantisation of the reading.
-    extras : further per-sample arrays (true accel bias, each baro error in metres, ...).
+    extras : further per-sample arrays. At the IMU times: ``truth_accel_up`` (m/s²),
+        ``accel_bias`` (N, 3) the true b(t), ``thrust_ratio``. At the baro times: the true
+        height ``truth_height_baro`` and each baro height error in metres
+        (``baro_noise_m``, ``baro_quant_m``, ``baro_thermal_m``, ``baro_prop_wash_m``,
+        ``baro_ground_effect_m``, ``baro_weather_m``). For the reference:
+        ``reference_measure_t`` (measurement time before the radio latency).
     meta : grade, seed, true parameters, noise σs, rates, site, weather, rest intervals.
     """
 

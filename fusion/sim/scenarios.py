@@ -254,7 +254,10 @@ def multicopter_flight(seed: int = 0, errors: ErrorSources | None = None,
     traj = b.build(duration=duration_s, thrust_tilt=True, gravity=g_site, ground_height=0.0)
     weather = Weather(drift_pa_per_h=60.0, front_pa=front_pa, front_t_s=0.55 * duration_s,
                       front_tau_s=120.0)
-    meta = {"arm_time_s": t_arm, "disarm_time_s": t_disarm}
+    # rest intervals: disarmed on the ground, and armed idling on the ground (stationary,
+    # but with vibration) just after arming and just before disarming
+    meta = {"arm_time_s": t_arm, "disarm_time_s": t_disarm,
+            "disarmed_rest_intervals": [[0.0, t_arm], [t_disarm, float(duration_s)]]}
     return simulate("multicopter", traj, grade, errors, seed, site, weather,
                     [(0.0, 0), (t_arm, 1), (t_disarm, 0)], reference_height_m, meta)
 

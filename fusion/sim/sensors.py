@@ -102,7 +102,9 @@ PAPER = SensorGrade(
     accel_noise_std_mps2=0.01,
     accel_bias_range_mps2=(0.02, 0.05),
     accel_gain_error_range=(0.001, 0.003),
-    accel_bias_instability_mps2_sqrt_s=2e-4,
+    # in-run bias stability of an industrial MEMS IMU (the paper's Xsens MTi class): the
+    # bias calibrated before a run holds to ~0.2 mg over its 100 s, as the paper assumes
+    accel_bias_instability_mps2_sqrt_s=2e-5,
     gyro_noise_std_rps=0.01,
     gyro_bias_std_rps=0.002,
     attitude_rate_hz=200.0,

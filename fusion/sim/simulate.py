@@ -136,8 +136,11 @@ def _gravity(site: Site, height: np.ndarray,
     return g_site + grad * height, g_site, grad
 
 
-def _thrust(traj: Trajectory, kin, gravity: np.ndarray, armed: np.ndarray,
+def _thrust(traj: Trajectory, kin, site: Site, armed: np.ndarray,
             grade: SensorGrade) -> np.ndarray:
+    """Thrust ratio (drives vibration, prop wash, ground effect). Always from the site's real
+    g, so that the ``wrong_g`` switch changes the accelerometer only."""
+    gravity, _, _ = _gravity(site, kin.height, ErrorSources())
     f_ned = kin.acc_ned.copy()
     f_ned[:, 2] -= gravity
     on_ground = (kin.height - traj.ground_height) <= 1e-3
@@ -166,6 +169,11 @@ def simulate(
     site = site or Site()
     weather = weather or Weather()
     dur = traj.duration
+    if not dur > 0.0 or not math.isfinite(dur):
+        raise ValueError(f"trajectory duration must be positive and finite, got {dur}")
+    if min(grade.imu_rate_hz, grade.baro_rate_hz, grade.attitude_rate_hz,
+           grade.reference_rate_hz) <= 0.0:
+        raise ValueError("sensor rates must be positive")
     arm = np.array(arm_transitions or [(0.0, 0)], dtype=float).reshape(-1, 2)
     if arm[0, 0] != 0.0:
         arm = np.vstack([[0.0, 0.0], arm])
@@ -199,7 +207,7 @@ def simulate(
         gyro_noise[:] = 0.0
 
     armed_imu = sn.armed_at(t, arm)
-    thrust = _thrust(traj, kin, g, armed_imu, grade)
+    thrust = _thrust(traj, kin, site, armed_imu, grade)
     vib_acc, vib_gyro = sn.vibration(_rng(seed, "vibration"), t, thrust, grade.vibration)
     if not errors.vibration:
         vib_acc[:] = 0.0
@@ -227,9 +235,8 @@ def simulate(
                          t0=0.5 / grade.baro_rate_hz)
     kin_b = traj.kinematics(t_b)
     h_b = kin_b.height
-    g_b, _, _ = _gravity(site, h_b, errors)
     armed_b = sn.armed_at(t_b, arm)
-    thrust_b = _thrust(traj, kin_b, g_b, armed_b, grade)
+    thrust_b = _thrust(traj, kin_b, site, armed_b, grade)
     p0_b = _p0(t_b, p_start, weather, errors)
 
     rb = _rng(seed, "baro_noise")
@@ -267,8 +274,10 @@ def simulate(
                                           float(reference_height_m), scale_h)
 
     extras = {
+        "truth_accel_up": kin.az_up,
         "accel_bias": bias,
         "thrust_ratio": thrust,
+        "truth_height_baro": h_b,
         "baro_noise_m": e_noise,
         "baro_quant_m": e_quant,
         "baro_thermal_m": e_thermal,

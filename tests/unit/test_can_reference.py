@@ -4,6 +4,7 @@ virtual bus, with a simulated node (good, silent, garbage) and the URL form."""
 from __future__ import annotations
 
 import itertools
+import math
 import random
 import time
 import uuid
@@ -17,7 +18,9 @@ from companion.can_reference import (
     DTID_STATIC_PRESSURE,
     DTID_STATIC_TEMPERATURE,
     STATIC_PRESSURE,
+    CanPressureMessage,
     CanReference,
+    CanReferenceBackend,
     CanUrl,
     CanUrlError,
     ReferenceReading,
@@ -255,3 +258,80 @@ def test_random_garbage_never_raises(channel: str) -> None:
 def test_poll_before_open_is_an_error() -> None:
     with pytest.raises(RuntimeError):
         CanReference("virtual", "never-opened").poll(0.0)
+
+
+# --- into the companion's reference path ------------------------------------------------------
+def test_backend_adapter_yields_scaled_pressure(channel: str) -> None:
+    from companion import decode
+
+    with CanReferenceBackend(f"can:virtual:{channel}:42", 250) as backend, \
+            SimulatedStaticPressureNode(channel, 42, temperature_c=12.0) as node:
+        node.publish(100_123.5)
+        got = []
+        for _ in range(20):
+            got += backend.recv(0.05)
+            if got:
+                break
+        with pytest.raises(OSError):
+            backend.send("HEARTBEAT")
+    assert len(got) == 1 and backend.received == 1
+    msg = got[0].msg
+    assert (msg.get_type(), msg.get_srcSystem(), msg.get_srcComponent()) == (
+        "SCALED_PRESSURE", 250, 42)
+    _, p, temp = decode.baro_scaled_pressure(msg)
+    assert p == pytest.approx(100_123.5, abs=1e-9)
+    assert temp == pytest.approx(12.0, abs=0.13)
+    assert backend.counters.pressure == 1
+    no_temp = CanPressureMessage(ReferenceReading(1.0, 99_000.0, None, 7), 250)
+    assert math.isnan(decode.baro_scaled_pressure(no_temp)[2])
+
+
+def test_can_reference_feeds_the_pipeline(channel: str) -> None:
+    """DroneCAN frames → CanReference (arrival times given) → the pipeline's reference path
+    (arrival mapped onto the vehicle clock) → the estimator uses them."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    from companion.pipeline import Pipeline
+    from fusion.config import EstimatorConfig
+
+    frames: list[can.Message] = []
+    with can.Bus(interface="virtual", channel=channel) as tap, \
+            SimulatedStaticPressureNode(channel, 42, temperature_c=10.0,
+                                        node_status=False) as node:
+        for i in range(60):
+            node.publish(101_300.0 - 0.1 * i)
+            while (m := tap.recv(0.5 if len(frames) < i + 1 else 0.0)) is not None:
+                frames.append(m)
+    ref = CanReference("virtual", channel, 42)
+    pipe = Pipeline(EstimatorConfig())
+    offset = 1000.002  # companion clock = vehicle clock + 1000 s + 2 ms latency
+    heartbeat = mav.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3)
+    heartbeat._header = mav.MAVLink_header(0, srcSystem=1, srcComponent=1)
+    readings = 0
+    it = iter(frames)
+    for k in range(200 * 12):  # 12 s at 200 Hz
+        t = k / 200.0
+        imu = mav.MAVLink_highres_imu_message(int(t * 1e6), 0.0, 0.0, -9.80665, 0.0, 0.0,
+                                              0.0, 0.2, 0.0, 0.4, 1013.0, 0.0, 0.0, 20.0,
+                                              0x1FFF, 0)
+        imu._header = mav.MAVLink_header(105, srcSystem=1, srcComponent=1)
+        pipe.feed(t + offset, imu)
+        if k % 200 == 0:
+            pipe.feed(t + offset, heartbeat)
+        if k % 4 == 0:
+            baro = mav.MAVLink_scaled_pressure_message(int(t * 1e3), 1013.0 + 1e-4 * (k % 7),
+                                                       0.0, 2000, 0)
+            baro._header = mav.MAVLink_header(29, srcSystem=1, srcComponent=1)
+            pipe.feed(t + offset, baro)
+        if k % 40 == 20 and t > 1.0:  # 5 Hz reference, from the second second on
+            frame = next(it, None)
+            if frame is not None:
+                r = ref.feed(frame, t + offset + 0.01)
+                if r is not None:
+                    readings += 1
+                    pipe.feed(r.t, CanPressureMessage(r, sysid=250))
+    assert readings >= 40  # 55 frames taken, every sixth a StaticTemperature
+    assert pipe.sel.reference == ("SCALED_PRESSURE", 250, 42)
+    used = pipe.est.stats.reference_used
+    assert used >= readings - 2  # all but what came before the clock map existed
+    assert pipe.counters.reference_rejected == 0

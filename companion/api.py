@@ -1,0 +1,320 @@
+"""A small library API: the height estimator inside an application that already talks to
+the autopilot (a MAVSDK or pymavlink program — "plugin" use).
+
+You keep your connection, your threads and your own messages; hand every message you
+receive to :meth:`HeightFuse.feed` with its arrival time, and read the height back::
+
+    from companion.api import HeightFuse
+
+    hf = HeightFuse()                        # or HeightFuse(load_config("my.toml"))
+    ...
+    msg = conn.recv_msg()                    # pymavlink
+    est = hf.feed(msg, time.monotonic())     # an Estimate when a new IMU sample was used
+    if est is not None and hf.healthy:
+        print(est.height_m, est.height_std_m)
+        out = hf.output()                    # fields for the autopilot (or None: silent)
+        if out is not None:
+            conn.mav.send(getattr(conn.mav, out.name.lower() + "_encode")(**out.fields))
+
+With MAVSDK's MavlinkDirect plugin, feed what its subscription delivers — the
+``MavlinkMessage`` itself (:meth:`HeightFuse.feed_mavsdk`) or its JSON
+(:meth:`HeightFuse.feed_json`); from inside the callback, push it on a queue and feed from
+your own thread (the estimator is not thread-safe; see ``examples/embed_mavsdk.py``).
+Plain dicts work too (``{"message_name": "HIGHRES_IMU", ...}`` or pymavlink's
+``to_dict()``, with the system/component id given).
+
+What it runs is the companion's own pipeline (:class:`companion.pipeline.Pipeline`: source
+selection, clocks, the estimator), so the height is the one ``heightfuse run`` and
+``heightfuse replay`` would compute from the same messages, and :meth:`HeightFuse.output`
+applies the same rules before anything may go to an autopilot (converged, no time-outs,
+finite, x/y finite, the datum taken from the autopilot's LOCAL_POSITION_NED, covariance
+encoded per autopilot — :mod:`companion.encode`).
+
+Clocks. ``t`` is the arrival on a monotonic clock of yours (``time.monotonic()`` when
+omitted). :meth:`output` stamps the message with the estimate's time on that clock, in µs:
+that is only right for PX4 if your program's TIMESYNC replies use the same clock (MAVSDK's
+C++ core uses ``steady_clock``, which on Linux is CLOCK_MONOTONIC, the clock of
+``time.monotonic()``; ``heightfuse run`` answers with ``time.monotonic_ns()``). Otherwise
+pass ``time_usec`` yourself.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from typing import Any
+
+from companion.config import AppConfig
+from companion.encode import AUTOPILOTS, OUTPUTS, Encoded, EncodeError, VehicleContext, encode
+from companion.encode import default_output as _default_output
+from fusion.config import EstimatorConfig
+from fusion.samples import Estimate, Health
+
+log = logging.getLogger(__name__)
+
+_AUTOPILOT_NAMES = {3: "ardupilot", 12: "px4"}
+DATUM_MAX_AGE_S = 1.0
+
+
+class HeightFuse:
+    """The estimator behind a message-in, estimate-out interface (see the module docstring).
+
+    ``config``: an :class:`companion.config.AppConfig` (its ``estimator``, ``link`` ids and
+    ``output`` settings are used), an :class:`fusion.config.EstimatorConfig`, or None.
+    ``autopilot`` ("px4" / "ardupilot") and ``output`` ("odometry" / "vision" /
+    "distance") override what the HEARTBEAT and the config say. ``record=True`` keeps the
+    history for :meth:`smooth`.
+    """
+
+    def __init__(
+        self,
+        config: AppConfig | EstimatorConfig | None = None,
+        *,
+        autopilot: str | None = None,
+        output: str | None = None,
+        vehicle_sysid: int | None = None,
+        reference_sysid: int | None = None,
+        use_reference: bool | None = None,
+        record: bool = False,
+    ) -> None:
+        from companion.pipeline import Pipeline
+
+        if isinstance(config, AppConfig):
+            app = config
+        else:
+            app = AppConfig()
+            if isinstance(config, EstimatorConfig):
+                app.estimator = config
+            elif config is not None:
+                raise TypeError("config must be an AppConfig, an EstimatorConfig or None")
+        if autopilot is not None and autopilot not in AUTOPILOTS:
+            raise ValueError(f"autopilot must be one of {AUTOPILOTS}, not {autopilot!r}")
+        if output is not None and output not in OUTPUTS:
+            raise ValueError(f"output must be one of {OUTPUTS}, not {output!r}")
+        self.config = app
+        self._autopilot = autopilot or (app.output.autopilot
+                                        if app.output.autopilot in AUTOPILOTS else None)
+        self._output = output or (app.output.message if app.output.message in OUTPUTS
+                                  else None)
+        self.pipeline = Pipeline(
+            app.estimator,
+            vehicle_sysid=vehicle_sysid if vehicle_sysid is not None else app.link.vehicle_sysid,
+            reference_sysid=(reference_sysid if reference_sysid is not None
+                             else app.link.reference_sysid),
+            use_reference=(app.estimator.reference.enabled if use_reference is None
+                           else use_reference),
+            record=record,
+        )
+        self.messages = 0  # fed
+        self.undecodable = 0  # dicts / JSON that could not be turned into a message
+        self._last_imu_t: float | None = None  # arrival of the newest IMU sample used
+        self._xy: tuple[float, float] | None = None
+        self._attitude: tuple[float, float, float] | None = None
+        self._datum_set = False
+        self._epochs = 0
+
+    # -- input ---------------------------------------------------------------------------------
+    @property
+    def estimator(self) -> Any:
+        """The :class:`fusion.estimator.Estimator` (read-only use, please)."""
+        return self.pipeline.est
+
+    def feed(self, msg: Any, t: float | None = None, *, sysid: int | None = None,
+             compid: int | None = None) -> Estimate | None:
+        """One received message; returns the new estimate when it carried a new IMU sample
+        that the estimator used, else None.
+
+        ``msg``: a pymavlink message (or anything with ``get_type()``,
+        ``get_srcSystem()``, ``get_srcComponent()`` and the fields as attributes), a
+        MAVSDK ``MavlinkMessage``, or a dict of fields (``message_name`` or
+        ``mavpackettype`` naming the message; ``sysid``/``compid`` as given, else
+        ``system_id``/``component_id`` keys, else 1/1). ``t``: arrival time on your
+        monotonic clock (default ``time.monotonic()``).
+        """
+        t = time.monotonic() if t is None else float(t)
+        if isinstance(msg, dict):
+            msg = self._from_dict(msg, sysid, compid)
+        elif hasattr(msg, "fields_json") and hasattr(msg, "message_name"):
+            return self.feed_mavsdk(msg, t)
+        if msg is None:
+            return None
+        self.messages += 1
+        kind = msg.get_type() if hasattr(msg, "get_type") else None
+        if kind == "LOCAL_POSITION_NED" and self._is_vehicle(msg):
+            x, y = getattr(msg, "x", math.nan), getattr(msg, "y", math.nan)
+            if math.isfinite(x) and math.isfinite(y):
+                self._xy = (x, y)
+        elif kind == "ATTITUDE" and self._is_vehicle(msg):
+            self._attitude = (msg.roll, msg.pitch, msg.yaw)
+        if not self.pipeline.feed(t, msg):
+            return None
+        self._last_imu_t = t
+        if self.pipeline.counters.epochs != self._epochs:  # autopilot rebooted
+            self._epochs = self.pipeline.counters.epochs
+            self._datum_set = False
+        return self.pipeline.est.estimate()
+
+    def feed_json(self, name: str, fields_json: str, sysid: int, compid: int,
+                  t: float | None = None) -> Estimate | None:
+        """A message as MAVSDK's MavlinkDirect delivers it: name, JSON fields, ids."""
+        try:
+            data = json.loads(fields_json) if fields_json else {}
+        except json.JSONDecodeError:
+            self.undecodable += 1
+            return None
+        if not isinstance(data, dict):
+            self.undecodable += 1
+            return None
+        data["message_name"] = name
+        return self.feed(data, t, sysid=sysid, compid=compid)
+
+    def feed_mavsdk(self, message: Any, t: float | None = None) -> Estimate | None:
+        """A ``mavsdk.plugins.mavlink_direct.MavlinkMessage`` (as its subscription gives)."""
+        return self.feed_json(message.message_name, message.fields_json, message.system_id,
+                              message.component_id, t)
+
+    def reference(self, t: float, pressure_pa: float,
+                  temperature_c: float | None = None) -> bool:
+        """A reference (ground) barometer reading from elsewhere (your own link, a CAN bus —
+        see :class:`companion.can_reference.CanReference`): ``t`` its arrival on your
+        clock, mapped onto the vehicle clock like the pipeline's MAVLink reference. False
+        when it could not be used yet (no vehicle clock yet, invalid value)."""
+        v = self.pipeline.clock.to_vehicle(float(t))
+        if v is None:
+            self.pipeline.counters.reference_before_clock += 1
+            return False
+        return self.pipeline.reference_sample(v, float(pressure_pa), temperature_c)
+
+    def _from_dict(self, data: dict[str, Any], sysid: int | None,
+                   compid: int | None) -> Any:
+        from companion.backends.mavsdk_backend import message_from_fields
+
+        name = data.get("message_name") or data.get("mavpackettype")
+        if not isinstance(name, str):
+            self.undecodable += 1
+            return None
+        s = sysid if sysid is not None else int(data.get("system_id", 1))
+        c = compid if compid is not None else int(data.get("component_id", 1))
+        fields = {k: v for k, v in data.items() if k not in ("system_id", "component_id")}
+        try:
+            return message_from_fields(name.upper(), s, c, fields)
+        except (ValueError, TypeError) as exc:
+            self.undecodable += 1
+            log.debug("undecodable %s: %s", name, exc)
+            return None
+
+    def _is_vehicle(self, msg: Any) -> bool:
+        v = self.pipeline.sel.vehicle
+        return v is not None and msg.get_srcSystem() == v[0]
+
+    # -- output --------------------------------------------------------------------------------
+    @property
+    def estimate(self) -> Estimate | None:
+        """The newest estimate (None before the filter started)."""
+        est = self.pipeline.est
+        return est.estimate() if math.isfinite(est.t) else None
+
+    def health(self, now: float | None = None) -> Health:
+        """Health flags as of ``now`` on your clock (time-outs included)."""
+        est = self.pipeline.est
+        if not math.isfinite(est.t):
+            return Health.NONE
+        v = self.pipeline.clock.to_vehicle(time.monotonic() if now is None else now)
+        return est.health_at(est.t if v is None else max(est.t, v))
+
+    @property
+    def healthy(self) -> bool:
+        """Safe to send to an autopilot now (converged, no time-outs)."""
+        return self.health().healthy
+
+    @property
+    def autopilot(self) -> str | None:
+        """"px4" / "ardupilot": as configured, else from the vehicle's HEARTBEAT."""
+        if self._autopilot is not None:
+            return self._autopilot
+        return _AUTOPILOT_NAMES.get(self.pipeline.sel.autopilot)  # type: ignore[arg-type]
+
+    @property
+    def output_type(self) -> str | None:
+        if self._output is not None:
+            return self._output
+        ap = self.autopilot
+        return _default_output(ap) if ap else None
+
+    def why_silent(self, now: float | None = None) -> str | None:
+        """None when an estimate may be sent now, else the reason (like ``heightfuse run``)."""
+        now = time.monotonic() if now is None else now
+        if self.output_type is None:
+            return "autopilot type unknown (no HEARTBEAT yet)"
+        if self._last_imu_t is None or \
+                now - self._last_imu_t > self.config.estimator.filter.imu_timeout_s:
+            return "no IMU data"
+        h = self.health(now)
+        if not h & Health.INITIALISED:
+            return "not initialised"
+        for flag, text in ((Health.IMU_TIMEOUT, "IMU timeout"),
+                           (Health.BARO_TIMEOUT, "barometer timeout"),
+                           (Health.BARO_REJECTED_TOO_LONG, "barometer rejected too long")):
+            if h & flag:
+                return text
+        est = self.pipeline.est
+        if not h & Health.CONVERGED:
+            return f"not converged (sigma {est.height_std:.2f} m)"
+        if not h.healthy:
+            return "unhealthy"
+        if not (math.isfinite(est.height) and math.isfinite(est.height_std)):
+            return "estimate not finite"
+        if self.pipeline.clock.to_receive(est.t) is None:
+            return "no clock map yet"
+        return None
+
+    def output(self, time_usec: int | None = None, now: float | None = None) -> Encoded | None:
+        """The message for the autopilot (``Encoded.name`` and ``.fields`` in pymavlink's
+        names and units), or None while it must stay silent (:meth:`why_silent`).
+
+        ``time_usec``: the time the estimate is valid for on the clock of your TIMESYNC
+        replies; default: the newest IMU sample's time on the clock of ``t`` in
+        :meth:`feed`, in µs, never later than that sample's arrival."""
+        if self.why_silent(now) is not None:
+            return None
+        if not self._datum_set:
+            self._take_datum()
+        est = self.pipeline.est
+        e = est.estimate()
+        if time_usec is None:
+            t_rx = self.pipeline.clock.to_receive(e.t)
+            assert t_rx is not None and self._last_imu_t is not None
+            time_usec = int(min(t_rx, self._last_imu_t) * 1e6)
+        ap, out = self.autopilot, self.output_type
+        assert ap is not None and out is not None
+        xy = self._xy if (self._xy and self.config.output.echo_local_xy) else (0.0, 0.0)
+        ctx = VehicleContext(x=xy[0], y=xy[1], attitude=self._attitude)
+        oc = self.config.output
+        try:
+            return encode(e, ap, out, int(time_usec), ctx, quality=oc.quality,
+                          distance_min_cm=oc.distance_min_cm, distance_max_cm=oc.distance_max_cm)
+        except EncodeError as exc:
+            log.debug("not encodable: %s", exc)
+            return None
+
+    def _take_datum(self) -> None:
+        """Before the first output: our zero = the autopilot's own height (no step)."""
+        est = self.pipeline.est
+        peer = self.pipeline.peer
+        if self.config.output.datum_from_autopilot and peer is not None \
+                and abs(est.t - peer[0]) <= DATUM_MAX_AGE_S and math.isfinite(peer[1]):
+            est.set_datum(peer[1])
+            log.info("datum from autopilot: %.2f m", peer[1])
+        self._datum_set = True
+
+    def summary(self) -> dict[str, Any]:
+        """Selection, counters and the estimator's statistics (plain data)."""
+        s = self.pipeline.summary()
+        s["api"] = {"messages": self.messages, "undecodable": self.undecodable}
+        return s
+
+    def smooth(self) -> dict[str, Any]:
+        """The RTS-smoothed history (needs ``record=True``)."""
+        return self.pipeline.est.smooth()

@@ -1,0 +1,686 @@
+"""The MAVSDK transport: PyPI ``mavsdk`` 4.x, a ctypes binding over its bundled C library
+(``libcmavsdk``; no ``mavsdk_server`` process).
+
+Connection URLs are MAVSDK's: ``udpin://0.0.0.0:14540`` (listen), ``udpout://host:port``,
+``tcpin://0.0.0.0:5760``, ``tcpout://host:port``, ``serial:///dev/ttyACM0:921600``.
+pymavlink-style strings (``udpin:0.0.0.0:14540``, ``tcp:host:port``, ``/dev/ttyS0,921600``)
+are translated (:func:`mavsdk_url`), so the companion's default ``--connect`` works too.
+
+How the messages travel (all verified against a pymavlink peer, see the unit tests):
+
+* **In**: MAVSDK makes one ``System`` per system id it hears (with or without a HEARTBEAT);
+  each gets a ``MavlinkDirect`` plugin subscribed to every message. libmav hands each
+  message over as JSON with the MAVLink field names; :func:`message_from_json` turns it
+  into a real pymavlink message object of the ``ardupilotmega`` dialect (``get_type()``,
+  ``get_srcSystem()``, raw MAVLink units: exactly what the pymavlink backend delivers), so
+  the shared pipeline consumes it unchanged. libmav writes NaN as JSON ``null``.
+* **Threads**: the binding calls our subscription on MAVSDK's callback thread. The callback
+  does nothing but stamp ``time.monotonic()`` and put the raw (name, ids, JSON) on a
+  :class:`queue.SimpleQueue` (bounded by :data:`MAX_QUEUE`; overflow is counted, never
+  blocks MAVSDK); :meth:`MavsdkBackend.recv` parses on the caller's thread. Plugins are
+  created, and MAVSDK called, only from the caller's thread, never from a callback.
+* **Out**: ODOMETRY and VISION_POSITION_ESTIMATE through the ``Mocap`` plugin. Its
+  ``Odometry`` can carry only frame MOCAP_NED (14) or LOCAL_FRD (20), child frame is always
+  BODY_FRD (12), and ``time_usec = 0`` makes MAVSDK stamp the message with *wall-clock*
+  µs since 1970 (which would break PX4's TIMESYNC clock rule). So Mocap is used when it
+  reproduces the fields exactly (frame LOCAL_FRD/MOCAP_NED, child BODY_FRD, a non-zero
+  time, an estimator type it knows, 21-element covariances); any other ODOMETRY (PX4's
+  LOCAL_NED frame) goes out through MavlinkDirect with the same fields, so the autopilot
+  receives what the pymavlink backend would send. Everything else (HEARTBEAT,
+  TIMESYNC, COMMAND_LONG, DISTANCE_SENSOR, STATUSTEXT, …) goes through MavlinkDirect: the
+  fields are checked and typed against pymavlink's definition first, because libmav
+  silently zeroes a field it cannot set (an unknown name, a float for an integer) and
+  sends the message anyway.
+* **Identity**: MavlinkDirect and Mocap ignore a message's own system/component id; MAVSDK
+  sends everything from its configuration (component type COMPANION_COMPUTER: its own
+  HEARTBEAT is MAV_TYPE_ONBOARD_CONTROLLER at 1 Hz). ``set_source`` changes it at run time
+  through ``mavsdk_set_configuration``, which the C library exports but the Python binding
+  does not wrap (declared here with ctypes). MAVSDK also emits a few messages of its own
+  (HEARTBEAT with system_status UNINIT, PING, REQUEST_MESSAGE for AUTOPILOT_VERSION) that
+  the pymavlink backend does not.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import inspect
+import json
+import logging
+import math
+import os
+import queue
+import socket
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import cache
+from typing import Any
+
+from companion.backends.base import Backend, Received
+
+log = logging.getLogger(__name__)
+mavsdk_log = logging.getLogger("mavsdk")
+
+MAX_QUEUE = 20_000  # messages waiting for recv() at most (≈ 40 s of our streams)
+MAX_BATCH = 2000  # messages returned per recv() call at most
+ATTACH_PERIOD_S = 0.1  # how often recv() looks for newly heard systems
+FLOAT32_MAX = 3.4028234663852886e38
+
+MAV_FRAME_MOCAP_NED = 14
+MAV_FRAME_BODY_FRD = 12
+MAV_FRAME_LOCAL_FRD = 20
+MAV_AUTOPILOT_INVALID = 8
+AUTOPILOTS = (3, 12)  # MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4
+
+
+class MavsdkUnavailableError(ImportError):
+    """The ``mavsdk`` package (4.x, the ctypes binding) is not installed."""
+
+
+def _mavsdk() -> Any:
+    try:
+        import mavsdk
+        from mavsdk.plugins.mavlink_direct import MavlinkDirect  # noqa: F401
+        from mavsdk.plugins.mocap import Mocap  # noqa: F401
+    except ImportError as exc:  # pragma: no cover - optional dependency
+        raise MavsdkUnavailableError(
+            "the MAVSDK backend needs the mavsdk package: pip install 'heightfuse[mavsdk]'"
+        ) from exc
+    return mavsdk
+
+
+@cache
+def _dialect() -> Any:
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink.dialects.v20 import ardupilotmega
+
+    return ardupilotmega
+
+
+# --- URLs -------------------------------------------------------------------------------------
+def mavsdk_url(url: str) -> str:
+    """A MAVSDK connection URL; pymavlink-style strings are translated.
+
+    ``udpin:H:P`` / ``udp:H:P`` → ``udpin://H:P``; ``udpout:H:P`` → ``udpout://H:P``;
+    ``tcp:H:P`` → ``tcpout://H:P``; ``tcpin:H:P`` → ``tcpin://H:P``;
+    ``/dev/ttyX,BAUD`` (or ``serial:/dev/ttyX,BAUD``) → ``serial:///dev/ttyX:BAUD``.
+    """
+    if not url or not url.strip():
+        raise ValueError("empty connection string")
+    url = url.strip()
+    if "://" in url:
+        scheme = url.split("://", 1)[0]
+        if scheme not in ("udpin", "udpout", "tcpin", "tcpout", "serial", "serial_flowcontrol",
+                          "raw"):
+            raise ValueError(f"unsupported MAVSDK connection scheme {scheme!r} in {url!r}")
+        return url
+    for prefix, scheme in (("udpin:", "udpin"), ("udp:", "udpin"), ("udpout:", "udpout"),
+                           ("tcpin:", "tcpin"), ("tcp:", "tcpout")):
+        if url.startswith(prefix):
+            rest = url[len(prefix):]
+            host, sep, port = rest.rpartition(":")
+            if not sep or not host or not port.isdigit():
+                raise ValueError(f"want {prefix}HOST:PORT, got {url!r}")
+            return f"{scheme}://{host}:{port}"
+    if url.startswith("udpbcast:"):
+        raise ValueError("udpbcast is not supported by MAVSDK; use udpout://")
+    dev = url[len("serial:"):] if url.startswith("serial:") else url
+    baud = "57600"
+    if "," in dev:
+        dev, _, baud = dev.rpartition(",")
+        if not baud.isdigit():
+            raise ValueError(f"bad baud rate in {url!r}")
+    if not dev.startswith("/") and not dev.upper().startswith("COM"):
+        raise ValueError(f"not a connection string MAVSDK understands: {url!r}")
+    return f"serial://{dev}:{baud}"
+
+
+# --- messages in ------------------------------------------------------------------------------
+@dataclass(slots=True, frozen=True)
+class FieldSpec:
+    name: str
+    kind: str  # "float", "int", "char"
+    length: int  # 0: scalar
+    required: bool  # not a MAVLink 2 extension field
+
+
+@cache
+def message_spec(name: str) -> tuple[type, tuple[FieldSpec, ...]] | None:
+    """pymavlink's class and field layout for message ``name`` (None: unknown)."""
+    cls = getattr(_dialect(), f"MAVLink_{name.lower()}_message", None)
+    if cls is None:
+        return None
+    types = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
+    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))
+    params = inspect.signature(cls.__init__).parameters
+    specs = []
+    for f in cls.fieldnames:
+        t = types[f]
+        kind = "float" if t in ("float", "double") else ("char" if t == "char" else "int")
+        p = params.get(f)
+        required = p is None or p.default is inspect.Parameter.empty
+        specs.append(FieldSpec(f, kind, lengths.get(f, 0), required))
+    return cls, tuple(specs)
+
+
+class DirectMessage:
+    """A message pymavlink's dialect does not know: same accessors, fields as attributes."""
+
+    def __init__(self, name: str, msg_id: int, sysid: int, compid: int,
+                 fields: dict[str, Any]) -> None:
+        self.__dict__.update(fields)
+        self._type = name
+        self._id = msg_id
+        self._src = (sysid, compid)
+
+    def get_type(self) -> str:
+        return self._type
+
+    def get_msgId(self) -> int:  # noqa: N802 - pymavlink's name
+        return self._id
+
+    def get_srcSystem(self) -> int:  # noqa: N802 - pymavlink's name
+        return self._src[0]
+
+    def get_srcComponent(self) -> int:  # noqa: N802 - pymavlink's name
+        return self._src[1]
+
+    def to_dict(self) -> dict[str, Any]:
+        d = {k: v for k, v in self.__dict__.items() if not k.startswith("_")}
+        d["mavpackettype"] = self._type
+        return d
+
+
+def _in_float(v: Any) -> float:
+    return math.nan if v is None else float(v)
+
+
+def _in_int(v: Any) -> int:
+    return 0 if v is None else int(v)
+
+
+def _in_char(v: Any) -> str:
+    return "" if v is None else (v if isinstance(v, str) else str(v))
+
+
+_IN_SCALAR: dict[str, Callable[[Any], Any]] = {"float": _in_float, "int": _in_int,
+                                               "char": _in_char}
+
+
+def _in_converter(spec: FieldSpec) -> Callable[[Any], Any]:
+    """JSON value → pymavlink's Python value for one field (null → NaN / 0; arrays are
+    lists of exactly the field's length, char arrays strings)."""
+    elem = _IN_SCALAR[spec.kind]
+    if not spec.length or spec.kind == "char":
+        return elem
+    n = spec.length
+    pad = math.nan if spec.kind == "float" else 0
+
+    def conv(v: Any) -> list[Any]:
+        seq = v if isinstance(v, list) else [v]
+        out = [elem(x) for x in seq[:n]]
+        if len(out) < n:
+            out += [pad] * (n - len(out))
+        return out
+
+    return conv
+
+
+@cache
+def _in_converters(name: str) -> tuple[type, tuple[tuple[str, Callable[[Any], Any]], ...]] | None:
+    spec = message_spec(name)
+    if spec is None:
+        return None
+    cls, specs = spec
+    return cls, tuple((s.name, _in_converter(s)) for s in specs)
+
+
+def message_from_fields(name: str, sysid: int, compid: int, data: dict[str, Any],
+                        wall_time: float | None = None) -> Any:
+    """MAVLink fields (MavlinkDirect's names and units; None = NaN) → a pymavlink message
+    object of the ardupilotmega dialect, or a :class:`DirectMessage` for a message that
+    dialect does not know. Extra keys (``message_id``, ``message_name``, fields newer than
+    pymavlink's definition) are ignored; missing ones take pymavlink's defaults (0 / NaN).
+    Raises ValueError for a field of the wrong type."""
+    msg_id = int(data.get("message_id", -1) or -1)
+    conv = _in_converters(name)
+    if conv is None:
+        return DirectMessage(name, msg_id, sysid, compid,
+                             {k: (math.nan if v is None else v) for k, v in data.items()})
+    cls, fields = conv
+    get = data.get
+    try:
+        kwargs = {f: c(get(f)) for f, c in fields}
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name}: bad field value: {exc}") from exc
+    msg = cls(**kwargs)
+    msg._header = _dialect().MAVLink_header(cls.id, srcSystem=sysid, srcComponent=compid)
+    msg._timestamp = time.time() if wall_time is None else wall_time
+    return msg
+
+
+def message_from_json(name: str, sysid: int, compid: int, fields_json: str,
+                      wall_time: float | None = None) -> Any:
+    """One MavlinkDirect message (its JSON fields) → a pymavlink message object (see
+    :func:`message_from_fields`). Raises ValueError for JSON that does not parse."""
+    try:
+        data = json.loads(fields_json) if fields_json else {}
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{name}: bad JSON from MAVSDK: {exc}") from exc
+    if not isinstance(data, dict):
+        raise ValueError(f"{name}: JSON fields are not an object")
+    return message_from_fields(name, sysid, compid, data, wall_time)
+
+
+# --- messages out -----------------------------------------------------------------------------
+def _out_scalar(value: Any, kind: str, where: str) -> Any:
+    if kind == "float":
+        try:
+            x = float(value)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{where}: expected a number, got {value!r}") from exc
+        if math.isnan(x):
+            return None  # libmav reads null as NaN (it cannot parse a NaN token)
+        if math.isinf(x):
+            return math.copysign(FLOAT32_MAX, x)
+        return x
+    if kind == "char":
+        if isinstance(value, bytes | bytearray):
+            return bytes(value).split(b"\0", 1)[0].decode("latin-1")
+        return str(value)
+    if isinstance(value, bool):
+        return int(value)
+    if isinstance(value, float):
+        if not value.is_integer():
+            raise ValueError(f"{where}: expected an integer, got {value!r}")
+        return int(value)
+    try:
+        return int(value)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{where}: expected an integer, got {value!r}") from exc
+
+
+def fields_to_json(name: str, fields: dict[str, Any]) -> str:
+    """Check ``fields`` against pymavlink's definition of ``name`` and write the JSON
+    MavlinkDirect wants. Raises ValueError like pymavlink's encoder would (unknown message,
+    unknown or missing field, wrong type or array length)."""
+    spec = message_spec(name)
+    if spec is None:
+        raise ValueError(f"unknown MAVLink message {name!r}")
+    _, specs = spec
+    known = {s.name for s in specs}
+    unknown = set(fields) - known
+    if unknown:
+        raise ValueError(f"{name}: unknown field(s) {sorted(unknown)}")
+    out: dict[str, Any] = {}
+    for s in specs:
+        if s.name not in fields:
+            if s.required:
+                raise ValueError(f"{name}: missing field {s.name!r}")
+            continue
+        value = fields[s.name]
+        where = f"{name}.{s.name}"
+        if s.length and s.kind != "char":
+            seq = list(value) if isinstance(value, list | tuple | bytes | bytearray) else None
+            if seq is None:
+                raise ValueError(f"{where}: expected {s.length} values, got {value!r}")
+            if len(seq) > s.length:
+                raise ValueError(f"{where}: {len(seq)} values, at most {s.length}")
+            out[s.name] = [_out_scalar(v, s.kind, where) for v in seq]
+        else:
+            out[s.name] = _out_scalar(value, s.kind, where)
+    return json.dumps(out, allow_nan=False)
+
+
+# --- Mocap ----------------------------------------------------------------------------------
+def mocap_odometry(f: dict[str, Any]) -> Any:
+    """ODOMETRY fields (pymavlink names) → ``mavsdk.plugins.mocap.Odometry``, or None when
+    Mocap cannot reproduce them exactly: frame other than LOCAL_FRD (20) / MOCAP_NED (14),
+    child frame other than BODY_FRD (12, the only one Mocap sends), time_usec 0 (Mocap would
+    stamp wall-clock time), an estimator type Mocap does not know, covariances not of 21."""
+    from mavsdk.plugins import mocap as mc
+
+    frames = {MAV_FRAME_LOCAL_FRD: mc.Odometry.MavFrame.LOCAL_FRD,
+              MAV_FRAME_MOCAP_NED: mc.Odometry.MavFrame.MOCAP_NED}
+    t = int(f.get("time_usec", 0))
+    frame = frames.get(int(f.get("frame_id", -1)))
+    estimators = {int(e) for e in mc.Odometry.MavEstimatorType}
+    est = int(f.get("estimator_type", 0))
+    pose = list(f.get("pose_covariance", ()))
+    vel = list(f.get("velocity_covariance", ()))
+    if (frame is None or t <= 0 or int(f.get("child_frame_id", -1)) != MAV_FRAME_BODY_FRD
+            or est not in estimators or len(pose) != 21 or len(vel) != 21):
+        return None
+    q = [*list(f.get("q", (math.nan,) * 4)), 0.0, 0.0, 0.0, 0.0]
+    nan = math.nan
+    return mc.Odometry(
+        time_usec=t,
+        frame_id=frame,
+        position_body=mc.PositionBody(float(f["x"]), float(f["y"]), float(f["z"])),
+        q=mc.Quaternion(*(float(v) for v in q[:4])),
+        speed_body=mc.SpeedBody(float(f.get("vx", nan)), float(f.get("vy", nan)),
+                                float(f.get("vz", nan))),
+        angular_velocity_body=mc.AngularVelocityBody(
+            float(f.get("rollspeed", nan)), float(f.get("pitchspeed", nan)),
+            float(f.get("yawspeed", nan))),
+        pose_covariance=mc.Covariance([float(v) for v in pose]),
+        velocity_covariance=mc.Covariance([float(v) for v in vel]),
+        reset_counter=int(f.get("reset_counter", 0)),
+        estimator_type=mc.Odometry.MavEstimatorType(est),
+        quality_percent=int(f.get("quality", 0)),
+    )
+
+
+def mocap_vision_position_estimate(f: dict[str, Any]) -> Any:
+    """VISION_POSITION_ESTIMATE fields → ``mavsdk.plugins.mocap.VisionPositionEstimate``,
+    or None when usec is 0 (Mocap would stamp wall-clock time) or the covariance is not 21
+    values."""
+    from mavsdk.plugins import mocap as mc
+
+    t = int(f.get("usec", 0))
+    cov = list(f.get("covariance", ()))
+    if t <= 0 or len(cov) != 21:
+        return None
+    return mc.VisionPositionEstimate(
+        time_usec=t,
+        position_body=mc.PositionBody(float(f["x"]), float(f["y"]), float(f["z"])),
+        angle_body=mc.AngleBody(float(f["roll"]), float(f["pitch"]), float(f["yaw"])),
+        pose_covariance=mc.Covariance([float(v) for v in cov]),
+        reset_counter=int(f.get("reset_counter", 0)),
+    )
+
+
+# --- log routing ------------------------------------------------------------------------------
+_LOG_ROUTED = False
+_LOG_LOCK = threading.Lock()
+
+
+def route_mavsdk_logs() -> None:
+    """Send libmavsdk's own log lines (printed to stdout by default) to the "mavsdk"
+    Python logger: info and debug at DEBUG, warnings at WARNING, errors at ERROR."""
+    global _LOG_ROUTED
+    with _LOG_LOCK:
+        if _LOG_ROUTED:
+            return
+        from mavsdk.logging import LogLevel, log_subscribe
+
+        levels = {LogLevel.DEBUG: logging.DEBUG, LogLevel.INFO: logging.DEBUG,
+                  LogLevel.WARN: logging.WARNING, LogLevel.ERROR: logging.ERROR}
+
+        def handler(level: Any, message: str, file: str | None, line: int) -> bool:
+            mavsdk_log.log(levels.get(level, logging.INFO), "%s (%s:%s)", message, file, line)
+            return True  # suppress MAVSDK's own printing
+
+        log_subscribe(handler)
+        _LOG_ROUTED = True
+
+
+# --- the backend ------------------------------------------------------------------------------
+@dataclass(slots=True)
+class _Attached:
+    system: Any
+    direct: Any
+    handle: Any
+    mocap: Any = None
+
+
+class MavsdkBackend(Backend):
+    """A :class:`~companion.backends.base.Backend` over MAVSDK's MavlinkDirect and Mocap."""
+
+    name = "mavsdk"
+
+    def __init__(self, url: str, source_system: int = 1, source_component: int = 197) -> None:
+        self.url = mavsdk_url(url)
+        self._src = (int(source_system), int(source_component))
+        self._mavsdk: Any = None
+        self._config: Any = None
+        self._queue: queue.SimpleQueue[tuple[float, str, int, int, str]] = queue.SimpleQueue()
+        self._systems: dict[int, _Attached] = {}
+        self._system_count = 0
+        self._last_attach = -math.inf
+        self._autopilot_sysid: int | None = None
+        self._lock = threading.Lock()  # guards open/close against each other
+        # counters
+        self.received = 0
+        self.sent = 0
+        self.sent_mocap = 0  # of sent: through the Mocap plugin
+        self.bad_frames = 0  # messages MAVSDK delivered that we could not turn into objects
+        self.overflow = 0  # messages dropped because recv() was not called for too long
+        self.unsent = 0  # sends before any system was heard (nowhere to send to)
+        self.send_errors = 0
+
+    # -- lifecycle -----------------------------------------------------------------------------
+    def local_port(self) -> int | None:
+        """The port we listen on for ``udpin://`` / ``tcpin://`` (after :meth:`open`, port 0
+        is a free port picked at open), else None."""
+        scheme, _, rest = self.url.partition("://")
+        if scheme not in ("udpin", "tcpin"):
+            return None
+        port = rest.rpartition(":")[2]
+        return int(port) if port.isdigit() else None
+
+    def _pick_port(self) -> None:
+        """MAVSDK cannot bind port 0 and tell us the port: pick a free one first (it is
+        released just before MAVSDK binds it; on loopback nothing else takes it)."""
+        scheme, _, rest = self.url.partition("://")
+        host, _, port = rest.rpartition(":")
+        if scheme not in ("udpin", "tcpin") or port != "0":
+            return
+        kind = socket.SOCK_DGRAM if scheme == "udpin" else socket.SOCK_STREAM
+        with socket.socket(socket.AF_INET, kind) as sock:
+            sock.bind((host or "0.0.0.0", 0))
+            free = sock.getsockname()[1]
+        self.url = f"{scheme}://{host}:{free}"
+
+    def open(self) -> None:
+        with self._lock:
+            if self._mavsdk is not None:
+                return
+            mavsdk = _mavsdk()
+            self._pick_port()
+            route_mavsdk_logs()
+            cfg = mavsdk.Configuration.create_with_component_type(
+                mavsdk.ComponentType.COMPANION_COMPUTER)
+            cfg.system_id, cfg.component_id = self._src
+            m = mavsdk.Mavsdk(cfg)
+            result = m.add_any_connection(self.url)
+            if result != mavsdk.ConnectionResult.SUCCESS:
+                m.destroy()
+                raise OSError(f"cannot open {self.url}: {result.name}")
+            self._config, self._mavsdk = cfg, m
+            log.debug("MAVSDK %s on %s as %d/%d", m.version(), self.url, *self._src)
+
+    def close(self) -> None:
+        with self._lock:
+            m, self._mavsdk = self._mavsdk, None
+            systems, self._systems = self._systems, {}
+            self._system_count = 0
+        for att in systems.values():
+            try:
+                att.direct.unsubscribe_message(att.handle)
+            except (RuntimeError, OSError) as exc:  # pragma: no cover - already torn down
+                log.debug("unsubscribe: %s", exc)
+        if m is not None:
+            m.destroy()  # also destroys systems and plugins; waits for running callbacks
+
+    # -- receiving -----------------------------------------------------------------------------
+    def _on_message(self, msg: Any, _user: Any) -> None:
+        """MAVSDK's callback thread: stamp and queue, nothing else."""
+        t = time.monotonic()
+        if self._queue.qsize() >= MAX_QUEUE:
+            self.overflow += 1
+            return
+        self._queue.put((t, msg.message_name, msg.system_id, msg.component_id,
+                         msg.fields_json))
+
+    def _attach_new_systems(self, now: float) -> None:
+        """Subscribe to every system MAVSDK has heard (cheap unless the count changed)."""
+        m = self._mavsdk
+        if m is None or now - self._last_attach < ATTACH_PERIOD_S:
+            return
+        self._last_attach = now
+        count = m.system_count()
+        if count == self._system_count:
+            return
+        from mavsdk.plugins.mavlink_direct import MavlinkDirect
+
+        for system in m.get_systems():
+            sysid = system.get_system_id()
+            if sysid in self._systems or sysid == 0:
+                system.destroy()  # get_systems() hands out a new handle each time
+                continue
+            direct = MavlinkDirect(system)
+            handle = direct.subscribe_message("", self._on_message)
+            self._systems[sysid] = _Attached(system, direct, handle)
+            log.debug("MAVSDK: listening to system %d", sysid)
+        self._system_count = count
+
+    def recv(self, timeout_s: float) -> list[Received]:
+        if self._mavsdk is None:
+            raise OSError("connection not open")
+        deadline = time.monotonic() + max(0.0, timeout_s)
+        self._attach_new_systems(time.monotonic())
+        out: list[Received] = []
+        item = None
+        while item is None:
+            try:
+                item = self._queue.get_nowait()
+            except queue.Empty:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return out
+                # wait in slices while no system is attached yet (nothing can arrive)
+                wait = remaining if self._systems else min(remaining, ATTACH_PERIOD_S)
+                try:
+                    item = self._queue.get(timeout=wait)
+                except queue.Empty:
+                    self._attach_new_systems(time.monotonic())
+        wall = time.time()
+        while True:
+            t, name, sysid, compid, fields_json = item
+            try:
+                msg = message_from_json(name, sysid, compid, fields_json, wall)
+            except (ValueError, TypeError) as exc:
+                self.bad_frames += 1
+                log.debug("MAVSDK: dropped %s from %d/%d: %s", name, sysid, compid, exc)
+            else:
+                self.received += 1
+                if name == "HEARTBEAT" and self._autopilot_sysid is None \
+                        and getattr(msg, "autopilot", MAV_AUTOPILOT_INVALID) in AUTOPILOTS:
+                    self._autopilot_sysid = sysid
+                out.append(Received(t, msg))
+            if len(out) >= MAX_BATCH:
+                break  # the rest stays queued, in order, for the next call
+            try:
+                item = self._queue.get_nowait()
+            except queue.Empty:
+                break
+        return out
+
+    # -- sending -------------------------------------------------------------------------------
+    def _target(self, fields: dict[str, Any]) -> _Attached | None:
+        """The plugin set to send through: the addressed system, else the autopilot, else
+        any system heard."""
+        self._attach_new_systems(time.monotonic())
+        for sysid in (fields.get("target_system"), self._autopilot_sysid):
+            if sysid and sysid in self._systems:
+                return self._systems[sysid]
+        return next(iter(self._systems.values()), None)
+
+    def send(self, name: str, **fields: Any) -> None:
+        if self._mavsdk is None:
+            raise OSError("connection not open")
+        name = name.upper()
+        body = fields_to_json(name, fields)  # validates (ValueError) even if unsendable
+        att = self._target(fields)
+        if att is None:
+            self.unsent += 1
+            log.debug("MAVSDK: no system heard yet, %s not sent", name)
+            return
+        from mavsdk import MavsdkError
+
+        try:
+            via_mocap = (
+                (name == "ODOMETRY" and self._mocap_odometry(att, fields))
+                or (name == "VISION_POSITION_ESTIMATE" and self._mocap_vision(att, fields)))
+            if not via_mocap:
+                from mavsdk.plugins.mavlink_direct import MavlinkMessage
+
+                target_sys = int(fields.get("target_system", 0) or 0)
+                target_comp = int(fields.get("target_component", 0) or 0)
+                att.direct.send_message(MavlinkMessage(name, self._src[0], self._src[1],
+                                                       target_sys, target_comp, body))
+            self.sent += 1
+        except (MavsdkError, RuntimeError, OSError) as exc:
+            self.send_errors += 1
+            log.debug("MAVSDK: send %s failed: %s", name, exc)
+
+    def _mocap(self, att: _Attached) -> Any:
+        if att.mocap is None:
+            from mavsdk.plugins.mocap import Mocap
+
+            att.mocap = Mocap(att.system)
+        return att.mocap
+
+    def _mocap_odometry(self, att: _Attached, f: dict[str, Any]) -> bool:
+        """ODOMETRY through Mocap.set_odometry when Mocap reproduces it exactly."""
+        odo = mocap_odometry(f)
+        if odo is None:
+            return False
+        self._mocap(att).set_odometry(odo)
+        self.sent_mocap += 1
+        return True
+
+    def _mocap_vision(self, att: _Attached, f: dict[str, Any]) -> bool:
+        """VISION_POSITION_ESTIMATE through Mocap.set_vision_position_estimate."""
+        vpe = mocap_vision_position_estimate(f)
+        if vpe is None:
+            return False
+        self._mocap(att).set_vision_position_estimate(vpe)
+        self.sent_mocap += 1
+        return True
+
+    # -- identity ------------------------------------------------------------------------------
+    def set_source(self, sysid: int, compid: int) -> None:
+        new = (int(sysid), int(compid))
+        if new == self._src:
+            return
+        self._src = new
+        m, cfg = self._mavsdk, self._config
+        if m is None or cfg is None:
+            return  # applied at open()
+        cfg.system_id, cfg.component_id = new
+        fn = _set_configuration()
+        if fn is None:
+            log.warning("MAVSDK: cannot change our system id at run time (library lacks "
+                        "mavsdk_set_configuration)")
+            return
+        fn(m._handle, cfg._handle)
+        log.debug("MAVSDK: now sending as %d/%d", *new)
+
+
+@cache
+def _set_configuration() -> Any:
+    """``void mavsdk_set_configuration(mavsdk_t, mavsdk_configuration_t)`` from libcmavsdk
+    (exported by the C library, not wrapped by the Python binding)."""
+    from mavsdk.cmavsdk_loader import _cmavsdk_lib
+
+    fn = getattr(_cmavsdk_lib, "mavsdk_set_configuration", None)
+    if fn is None:  # pragma: no cover - other library builds
+        return None
+    fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
+    fn.restype = None
+    return fn
+
+
+def make_backend(url: str, config: Any = None) -> MavsdkBackend:
+    """The factory ``companion.run`` uses for ``--backend mavsdk``.
+
+    ``config``: an AppConfig, a LinkConfig, or None (defaults). The source system id is the
+    configured one, else 1 until :class:`companion.link.Link` follows the autopilot's.
+    """
+    link = getattr(config, "link", config)
+    sysid = getattr(link, "source_system", None) or 1
+    compid = getattr(link, "source_component", None) or 197
+    return MavsdkBackend(url, source_system=sysid, source_component=compid)

@@ -1,0 +1,276 @@
+"""``heightfuse bench``: figures that are measured, not asserted.
+
+* ``bench accuracy`` — per scenario (the paper's two experiments with paper-grade sensors,
+  the 20-minute multicopter flight): RMS, max and p95 height error of the default filter,
+  of PaperFilter and of the oracle (the noise limit), over several noise seeds, the ratio
+  to the oracle, NEES (is σ honest?), the staircase's upper floor, and with ``--budget``
+  the error budget (each error source removed in turn). ``--write`` puts the tables into
+  BENCHMARKS.md between markers.
+* ``bench speed`` — the default filter's cost per IMU sample (µs, median over a long run).
+* ``bench replay`` / ``bench live`` — see :mod:`companion.bench_replay`,
+  :mod:`companion.bench_live`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import math
+import re
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fusion import evaluation as ev
+from fusion.sim import SCENARIOS, ErrorSources
+
+BUDGET_SOURCES = (
+    "inclination", "accel_bias", "gain", "wrong_g", "baro_noise", "weather", "prop_wash",
+    "thermal_drift", "vibration", "bias_instability",
+)
+# the goals of the accuracy benchmark (issue 2)
+GOAL_RATIO = 1.3
+GOAL_STAIR_M = 0.05
+GOAL_FLIGHT_RMS_M = 0.15
+
+
+@dataclass
+class Run:
+    default: ev.Metrics
+    paper: ev.Metrics
+    oracle: ev.Metrics
+    plateau: float = math.nan
+
+
+def _dataset(name: str, seed: int, duration: float, errors: ErrorSources | None = None):
+    kw = {"duration_s": duration} if name == "multicopter" else {}
+    return SCENARIOS[name](seed=seed, errors=errors, **kw)
+
+
+def _calibration(name: str, ds, seed: int):
+    # the paper calibrated before each experiment; the flight uses the autopilot's data as is
+    return ev.static_calibration(ds, seed) if name.startswith("paper") else None
+
+
+def run_scenario(name: str, seed: int, duration: float) -> Run:
+    ds = _dataset(name, seed, duration)
+    cal = _calibration(name, ds, seed)
+    track, _ = ev.run_default(ds, ev.default_config(ds, cal))
+    run = Run(
+        default=ev.metrics(ds, track),
+        paper=ev.metrics(ds, ev.run_paper(ds, cal)),
+        oracle=ev.metrics(ds, ev.run_oracle(ds)),
+    )
+    if name == "paper_exp2":
+        tops = ev.plateau_heights(ds, track)[:2]  # the two rests on the upper floor
+        run.plateau = float(np.mean(tops))
+    return run
+
+
+def _ms(values: list[float]) -> str:
+    a = np.array(values)
+    return f"{a.mean():.3f} ± {a.std():.3f}"
+
+
+def accuracy_table(names: list[str], seeds: int, duration: float, progress: bool) -> tuple[str, bool]:
+    """The accuracy table (Markdown) and whether every goal was met."""
+    lines = [
+        f"Seeds 0–{seeds - 1} per scenario (mean ± std over seeds); heights relative to the "
+        "mean over the last 5 s of the first rest. Oracle: perfect bias, gain, g, attitude, "
+        "weather and barometer drift; same noise. NEES: mean (error/σ)² of the default "
+        "filter (1 = honest σ).",
+        "",
+        "| scenario | filter | RMS (m) | p95 (m) | max (m) | RMS / oracle | NEES |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    ok = True
+    notes = []
+    for name in names:
+        runs = []
+        for seed in range(seeds):
+            if progress:
+                print(f"  {name} seed {seed}", file=sys.stderr)
+            runs.append(run_scenario(name, seed, duration))
+        o_rms = np.mean([r.oracle.rms for r in runs])
+        for label, key in (("default", "default"), ("PaperFilter", "paper"), ("oracle", "oracle")):
+            ms = [getattr(r, key) for r in runs]
+            ratio = np.mean([m.rms for m in ms]) / o_rms
+            nees = _ms([m.nees for m in ms]) if key == "default" else ""
+            lines.append(
+                f"| {name} | {label} | {_ms([m.rms for m in ms])} | {_ms([m.p95 for m in ms])} "
+                f"| {_ms([m.max for m in ms])} | {ratio:.2f} | {nees} |"
+            )
+        d_rms = np.mean([r.default.rms for r in runs])
+        p_rms = np.mean([r.paper.rms for r in runs])
+        nees = np.mean([r.default.nees for r in runs])
+        goals = [("better than PaperFilter", d_rms < p_rms), ("NEES in [0.5, 2]", 0.5 <= nees <= 2)]
+        if name.startswith("paper"):
+            goals.append((f"RMS ≤ {GOAL_RATIO}× oracle", d_rms <= GOAL_RATIO * o_rms))
+        if name == "paper_exp2":
+            top = np.mean([r.plateau for r in runs])
+            goals.append((f"upper floor {top:.3f} m vs 3.42 m (±{GOAL_STAIR_M})",
+                          abs(top - 3.42) <= GOAL_STAIR_M))
+        if name == "multicopter":
+            goals.append((f"RMS ≤ {GOAL_FLIGHT_RMS_M} m", d_rms <= GOAL_FLIGHT_RMS_M))
+        for text, met in goals:
+            notes.append(f"- {name}: {text}: **{'met' if met else 'not met'}**")
+            ok &= met
+    return "\n".join([*lines, "", "Goals:", *notes]), ok
+
+
+def budget_table(names: list[str], seeds: int, duration: float, progress: bool) -> str:
+    """Each error source's share: RMS with all sources minus RMS without that one."""
+    lines = [
+        "Default filter RMS (m) with every error source, and with one removed at a time "
+        f"(seeds 0–{seeds - 1}); share = the drop in mean-square error when it is removed.",
+        "",
+        "| scenario | all sources | " + " | ".join(f"−{s}" for s in BUDGET_SOURCES) + " |",
+        "|---|---|" + "---|" * len(BUDGET_SOURCES),
+    ]
+    for name in names:
+        def rms(errors: ErrorSources) -> float:
+            vals = []
+            for seed in range(seeds):
+                ds = _dataset(name, seed, duration, errors)
+                cal = _calibration(name, ds, seed)
+                track, _ = ev.run_default(ds, ev.default_config(ds, cal))
+                vals.append(ev.metrics(ds, track).rms)
+            return float(np.mean(vals))
+
+        if progress:
+            print(f"  budget {name}", file=sys.stderr)
+        full = rms(ErrorSources())
+        cells = []
+        for src in BUDGET_SOURCES:
+            r = rms(ErrorSources().without(src))
+            share = max(0.0, 1.0 - r * r / (full * full)) if full > 0 else 0.0
+            cells.append(f"{r:.3f} ({share:.0%})")
+        lines.append(f"| {name} | {full:.3f} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def per_sample_cost(duration: float = 1200.0) -> dict[str, float]:
+    """µs per IMU sample of the default estimator: the IMU call alone (median, p99) and the
+    whole feed (every stream) divided by the IMU samples."""
+    ds = _dataset("multicopter", 0, duration)
+    est_cfg = ev.default_config(ds)
+    from fusion.estimator import Estimator
+
+    est = Estimator(est_cfg)
+    _, kind, idx = ev._events(ds, True)
+    imu, att, baro, ref = (ds.imu.tolist(), ds.attitude.tolist(), ds.baro.tolist(),
+                           ds.reference.tolist())
+    times = np.empty(len(imu))
+    clock = time.perf_counter_ns
+    t_all = time.perf_counter()
+    for k, i in zip(kind.tolist(), idx.tolist(), strict=True):
+        if k == 1:
+            r = imu[i]
+            t0 = clock()
+            est.imu(r[0], r[1], r[2], r[3], r[4], r[5], r[6])
+            times[i] = clock() - t0
+        elif k == 0:
+            r = att[i]
+            est.attitude(r[0], r[1], r[2], r[3])
+        elif k == 2:
+            r = baro[i]
+            est.baro(r[0], r[1], r[2])
+        elif k == 3:
+            r = ref[i]
+            est.reference(r[0], r[1], r[2])
+        else:
+            est.set_armed(float(ds.armed[i, 0]), bool(ds.armed[i, 1]))
+    total = time.perf_counter() - t_all
+    return {
+        "imu_median_us": float(np.median(times) / 1e3),
+        "imu_p99_us": float(np.percentile(times, 99) / 1e3),
+        "all_streams_us_per_imu_sample": total / len(imu) * 1e6,
+        "imu_samples": float(len(imu)),
+    }
+
+
+def write_section(path: Path, key: str, body: str) -> None:
+    """Replace (or append) the section between ``<!-- key:begin -->`` and ``<!-- key:end -->``."""
+    begin, end = f"<!-- {key}:begin -->", f"<!-- {key}:end -->"
+    text = path.read_text(encoding="utf-8") if path.exists() else "# Benchmarks\n"
+    block = f"{begin}\n{body}\n{end}"
+    pattern = re.compile(re.escape(begin) + r".*?" + re.escape(end), re.S)
+    text = pattern.sub(lambda _m: block, text) if pattern.search(text) else text + "\n" + block + "\n"
+    path.write_text(text, encoding="utf-8")
+
+
+# ---------------------------------------------------------------------------------- CLI
+def _accuracy(args: argparse.Namespace) -> int:
+    names = args.scenario or list(SCENARIOS)
+    print("Accuracy benchmark (simulated; `heightfuse bench accuracy`)", file=sys.stderr)
+    table, ok = accuracy_table(names, args.seeds, args.duration, not args.quiet_progress)
+    print(table)
+    sections = [("accuracy", table)]
+    if args.budget:
+        budget = budget_table(names, args.budget_seeds, args.duration, not args.quiet_progress)
+        print()
+        print(budget)
+        sections.append(("budget", budget))
+    cost = per_sample_cost(args.duration)
+    cost_text = (
+        f"Default filter, {int(cost['imu_samples'])} IMU samples of the multicopter flight: "
+        f"IMU call median {cost['imu_median_us']:.2f} µs (p99 {cost['imu_p99_us']:.2f} µs); "
+        f"all streams (attitude, barometer, reference, updates) "
+        f"{cost['all_streams_us_per_imu_sample']:.2f} µs per IMU sample. Goal ≤ 5 µs."
+    )
+    print()
+    print(cost_text)
+    sections.append(("cost", cost_text))
+    if args.write:
+        for key, body in sections:
+            write_section(Path(args.write), key, body)
+        print(f"written to {args.write}", file=sys.stderr)
+    return 0 if ok or not args.strict else 1
+
+
+def _speed(args: argparse.Namespace) -> int:
+    cost = per_sample_cost(args.duration)
+    for k, v in cost.items():
+        print(f"{k}: {v:.3f}")
+    return 0
+
+
+def _delegate(module: str):
+    def run(args: argparse.Namespace) -> int:
+        try:
+            mod = importlib.import_module(module)
+        except ImportError as exc:
+            print(f"{module} is not available: {exc}", file=sys.stderr)
+            return 2
+        return int(mod.main(args.rest) or 0)
+
+    return run
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bench", help="benchmarks that print measured figures")
+    bsub = p.add_subparsers(dest="bench", metavar="BENCH", required=True)
+    a = bsub.add_parser("accuracy", help="accuracy on simulated scenarios vs the noise limit")
+    a.add_argument("--scenario", action="append", choices=list(SCENARIOS),
+                   help="scenario to run (repeatable; default all)")
+    a.add_argument("--seeds", type=int, default=5, help="noise seeds per scenario")
+    a.add_argument("--duration", type=float, default=1200.0, help="multicopter flight length (s)")
+    a.add_argument("--budget", action="store_true", help="also the error budget")
+    a.add_argument("--budget-seeds", type=int, default=3)
+    a.add_argument("--write", metavar="FILE", help="write the tables into FILE (BENCHMARKS.md)")
+    a.add_argument("--strict", action="store_true", help="exit 1 when a goal is not met")
+    a.add_argument("--quiet-progress", action="store_true")
+    a.set_defaults(func=_accuracy)
+    s = bsub.add_parser("speed", help="the default filter's cost per IMU sample")
+    s.add_argument("--duration", type=float, default=1200.0)
+    s.set_defaults(func=_speed)
+    for name, module, text in (
+        ("replay", "companion.bench_replay", "replay speed against pymavlink"),
+        ("live", "companion.bench_live", "live companion CPU share and latency"),
+    ):
+        d = bsub.add_parser(name, help=text, add_help=False)
+        d.add_argument("rest", nargs=argparse.REMAINDER)
+        d.set_defaults(func=_delegate(module))

@@ -1,0 +1,209 @@
+"""Accuracy against the truth: our height next to the autopilot's own EKF height.
+
+``python -m companion.compare [--shared DIR] [--smooth] [--markdown]`` replays every shared
+SITL log (``<checkout>/../shared/sitl_logs``, ``.../px4``) and the real DataFlash log, and
+prints one table row per log (the table BENCHMARKS.md carries).
+
+Method (the sitl_logs README's): the truth is SIM_STATE.alt − ground altitude (ArduPilot)
+or HIL_STATE_QUATERNION.alt (PX4), both on the tlog receive clock; the peer is the
+autopilot's EKF, −LOCAL_POSITION_NED.z; the raw barometer is each new SCALED_PRESSURE
+turned into a height (hypsometric, at the barometer's own temperature). The EKF origin is
+set when LOCAL_POSITION_NED starts. Every series is referred to its own mean over the
+5 s after that (the vehicle still on the ground), and the RMS error against the truth
+(linearly interpolated at the series' receive times) is taken from 5 s after the origin to
+the end. Our height is placed on the receive clock by the receive time of the IMU message
+that produced each row.
+
+For the real log (no truth): RMS differences of our height, the EKF (−EKF1.PD or
+−XKF1.PD) and GPS altitude from one another, referred the same way (origin: the first EKF
+sample), on the DataFlash boot clock.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+GROUND_S = 5.0
+
+
+@dataclass(slots=True)
+class Series:
+    t: np.ndarray
+    h: np.ndarray
+
+    def referred(self, t0: float, t1: float) -> Series:
+        m = (self.t >= t0) & (self.t < t1) & np.isfinite(self.h)
+        if not m.any():
+            return Series(self.t, self.h - np.nan)
+        return Series(self.t, self.h - float(np.mean(self.h[m])))
+
+
+def rms_against(x: Series, truth: Series, t_from: float, t_to: float = math.inf) -> float:
+    """RMS of x − truth (interpolated at x's times) over [t_from, t_to]."""
+    m = (x.t >= t_from) & (x.t <= t_to) & np.isfinite(x.h)
+    m &= (x.t >= truth.t[0]) & (x.t <= truth.t[-1])
+    if not m.any():
+        return math.nan
+    ref = np.interp(x.t[m], truth.t, truth.h)
+    return float(np.sqrt(np.mean((x.h[m] - ref) ** 2)))
+
+
+def _sitl_series(path: Path) -> dict[str, Any]:
+    """Truth, peer and raw barometer series of a SITL tlog (receive clock)."""
+    from companion import decode
+    from companion.tlog import TlogReader
+    from fusion.atmosphere import hypsometric_height
+
+    ground = 0.0
+    js = path.with_suffix(".json")
+    if js.exists():
+        try:
+            ground = float(json.loads(js.read_text()).get("ground_sim_alt_amsl_m", 0.0))
+        except (ValueError, TypeError, AttributeError):
+            ground = 0.0
+    truth_t: list[float] = []
+    truth_h: list[float] = []
+    peer_t: list[float] = []
+    peer_h: list[float] = []
+    baro: list[tuple[float, float, float]] = []
+    last = None
+    types = {"SIM_STATE", "HIL_STATE_QUATERNION", "LOCAL_POSITION_NED", "SCALED_PRESSURE"}
+    for m in TlogReader(path, types):
+        if m.get_srcSystem() != 1:
+            continue
+        name = m.get_type()
+        r = m._timestamp
+        if name == "SIM_STATE":
+            truth_t.append(r)
+            truth_h.append(m.alt - ground)
+        elif name == "HIL_STATE_QUATERNION":
+            truth_t.append(r)
+            truth_h.append(m.alt * 1e-3)
+        elif name == "LOCAL_POSITION_NED":
+            peer_t.append(r)
+            peer_h.append(decode.local_position_up(m)[1])
+        else:
+            _, p, temp = decode.baro_scaled_pressure(m)
+            if (p, temp) != last:
+                baro.append((r, p, temp))
+            last = (p, temp)
+    out: dict[str, Any] = {
+        "truth": Series(np.array(truth_t), np.array(truth_h)),
+        "peer": Series(np.array(peer_t), np.array(peer_h)),
+        "origin": peer_t[0] if peer_t else (truth_t[0] if truth_t else math.nan),
+    }
+    if baro:
+        b = np.array(baro)
+        p0 = b[0, 1]
+        temp = float(np.median(b[:, 2]))
+        hb = np.array([hypsometric_height(p, p0, temp) for p in b[:, 1]])
+        out["baro"] = Series(b[:, 0], hb)
+    return out
+
+
+def compare_sitl(path: Path, smooth: bool = False, use_reference: bool = True
+                 ) -> dict[str, Any]:
+    from companion.replay import replay_file
+
+    res = replay_file(path, None, smooth=smooth, use_reference=use_reference, keep_track=True)
+    cols = res.info.pop("_cols")
+    ref = _sitl_series(path)
+    t0 = ref["origin"]
+    truth = ref["truth"].referred(t0, t0 + GROUND_S)
+    ours = Series(cols["recv_s"], cols["height_m"]).referred(t0, t0 + GROUND_S)
+    row = {
+        "log": path.name,
+        "ours": rms_against(ours, truth, t0 + GROUND_S),
+        "peer": rms_against(ref["peer"].referred(t0, t0 + GROUND_S), truth, t0 + GROUND_S),
+        "baro": (rms_against(ref["baro"].referred(t0, t0 + GROUND_S), truth, t0 + GROUND_S)
+                 if "baro" in ref else math.nan),
+        "duration_s": res.summary.get("duration_s", 0.0),
+        "imu": res.summary.get("imu"),
+        "wall_s": res.wall_s,
+    }
+    return row
+
+
+def compare_dataflash(path: Path, smooth: bool = False) -> dict[str, Any]:
+    from companion.dataflash import read_reference_heights
+    from companion.replay import replay_file
+
+    res = replay_file(path, None, smooth=smooth, keep_track=True)
+    cols = res.info.pop("_cols")
+    refs = read_reference_heights(path)
+    ekf, gps = refs["ekf"], refs["gps"]
+    t0 = float(ekf.t[0]) if len(ekf.t) else float(cols["time_s"][0])
+    ours = Series(cols["time_s"], cols["height_m"]).referred(t0, t0 + GROUND_S)
+    ekf_r = ekf.referred(t0, t0 + GROUND_S)
+    gps_r = gps
+    if len(gps.t):
+        # GPS gets its fix later: refer it over its own first 5 s to the EKF there
+        g0 = max(t0, float(gps.t[0]))
+        gps_r = gps.referred(g0, g0 + GROUND_S)
+        m = (ekf_r.t >= g0) & (ekf_r.t < g0 + GROUND_S)
+        if m.any():
+            gps_r = Series(gps_r.t, gps_r.h + float(np.mean(ekf_r.h[m])))
+    end = refs.get("stress_from", math.inf)
+    return {
+        "log": path.name,
+        "ours_vs_ekf": rms_against(ours, ekf_r, t0 + GROUND_S, end),
+        "ours_vs_gps": rms_against(ours, gps_r, t0 + GROUND_S, end) if len(gps.t) else math.nan,
+        "ekf_vs_gps": rms_against(ekf_r, gps_r, t0 + GROUND_S, end) if len(gps.t) else math.nan,
+        "ours_vs_ekf_all": rms_against(ours, ekf_r, t0 + GROUND_S),
+        "until_s": end - t0 if math.isfinite(end) else math.nan,
+        "duration_s": res.summary.get("duration_s", 0.0),
+        "imu": res.summary.get("imu"),
+        "wall_s": res.wall_s,
+    }
+
+
+def default_shared() -> Path:
+    return Path(__file__).resolve().parents[1] / ".." / "shared"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m companion.compare", description=__doc__)
+    ap.add_argument("--shared", type=Path, default=default_shared(),
+                    help="the shared recordings (default: <checkout>/../shared)")
+    ap.add_argument("--smooth", action="store_true", help="compare the smoothed track too")
+    ap.add_argument("logs", nargs="*", type=Path, help="only these SITL tlogs")
+    args = ap.parse_args(argv)
+    import logging
+
+    logging.basicConfig(level=logging.WARNING)
+    sitl = args.logs or (sorted((args.shared / "sitl_logs").glob("*.tlog"))
+                         + sorted((args.shared / "sitl_logs" / "px4").glob("*.tlog")))
+    if not sitl:
+        print(f"no SITL logs under {args.shared}", file=sys.stderr)
+    print("| log | ours causal (m) |" + (" ours smoothed (m) |" if args.smooth else "")
+          + " autopilot EKF (m) | raw baro (m) | IMU used | flight s | replay s |")
+    print("|---|---|" + ("---|" if args.smooth else "") + "---|---|---|---|---|")
+    for p in sitl:
+        row = compare_sitl(p)
+        sm = f" {compare_sitl(p, smooth=True)['ours']:.3f} |" if args.smooth else ""
+        print(f"| {p.parent.name + '/' if p.parent.name == 'px4' else ''}{row['log']} | "
+              f"{row['ours']:.3f} |{sm} {row['peer']:.3f} | {row['baro']:.3f} | {row['imu']} | "
+              f"{row['duration_s']:.0f} | {row['wall_s']:.2f} |")
+    real = args.shared / "real_logs" / "arducopter-log171.bin"
+    if real.exists() and not args.logs:
+        r = compare_dataflash(real)
+        print()
+        print("| real log | ours vs EKF (m) | ours vs GPS (m) | EKF vs GPS (m) | "
+              "ours vs EKF incl. ACRO (m) | compared s | replay s |")
+        print("|---|---|---|---|---|---|---|")
+        print(f"| {r['log']} | {r['ours_vs_ekf']:.3f} | {r['ours_vs_gps']:.3f} | "
+              f"{r['ekf_vs_gps']:.3f} | {r['ours_vs_ekf_all']:.3f} | {r['until_s']:.0f} | "
+              f"{r['wall_s']:.2f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

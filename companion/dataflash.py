@@ -1,0 +1,159 @@
+"""ArduPilot DataFlash (.bin) logs through the same pipeline, via pymavlink's DFReader.
+
+Messages used (ArduPilot's log definitions; old firmware in brackets):
+
+* ``IMU`` — AccX/Y/Z m/s², GyrX/Y/Z rad/s, body FRD; ``TimeUS`` µs [``TimeMS`` ms]. In new
+  logs one message type carries every IMU with instance ``I``: instance 0 is used (the
+  primary); old logs have IMU, IMU2, IMU3 as separate types: ``IMU`` is used.
+* ``BARO`` — ``Press`` Pa, ``Temp`` °C (instance ``I`` 0 in new logs; ``BAR2`` ignored).
+* ``ATT`` — ``Roll``, ``Pitch``, ``Yaw`` in **degrees** (converted to rad here).
+* ``EV`` — Id 10 armed, 11 disarmed.
+* For comparison only (:func:`read_reference_heights`): ``EKF1.PD`` / ``XKF1.PD`` (core
+  ``C`` 0) down position, and ``GPS.Alt`` timed by ``T`` (boot ms) in old firmware —
+  there ``TimeMS`` is the GPS time of week — or by ``TimeUS``. ``MODE`` marks ACRO.
+
+A DataFlash log has only the vehicle clock, so the samples go in through the pipeline's
+sample-level entry points (no receive clock, no reference barometer).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from pathlib import Path
+from typing import Any
+
+from companion.cli import UsageError
+
+log = logging.getLogger(__name__)
+
+DEG = math.pi / 180.0
+EV_ARMED = 10
+EV_DISARMED = 11
+COPTER_ACRO = 1
+
+_TYPES = ("IMU", "BARO", "ATT", "EV")
+
+
+def _time_s(m: Any) -> float:
+    """Boot time of a DataFlash message: TimeUS (µs) or TimeMS (ms)."""
+    t = getattr(m, "TimeUS", None)
+    if t is not None:
+        return t * 1.0e-6
+    t = getattr(m, "TimeMS", None)
+    if t is not None:
+        return t * 1.0e-3
+    return math.nan
+
+
+def _instance(m: Any) -> int:
+    i = getattr(m, "I", 0)
+    try:
+        return int(i)
+    except (TypeError, ValueError):
+        return 0
+
+
+def open_dataflash(path: str | Path) -> Any:
+    """pymavlink's DFReader on ``path``; UsageError when it cannot read it."""
+    try:
+        from pymavlink import DFReader
+
+        return DFReader.DFReader_binary(str(path), zero_time_base=False)
+    except Exception as exc:  # noqa: BLE001 - DFReader raises anything on a bad file
+        raise UsageError(f"{path}: not a readable DataFlash log ({type(exc).__name__})") from exc
+
+
+def iter_messages(reader: Any, types: tuple[str, ...]) -> Any:
+    """The log's messages of ``types`` in file order; stops quietly at a corrupt tail."""
+    wanted = set(types)
+    while True:
+        try:  # recv_match with a type set skips the other types by DFReader's index
+            m = reader.recv_match(type=wanted, strict=True)
+        except Exception as exc:  # noqa: BLE001 - a damaged tail ends the log
+            log.warning("DataFlash read stopped: %s", exc)
+            return
+        if m is None:
+            return
+        if m.get_type() in wanted:
+            yield m
+
+
+def run_pipeline_dataflash(path: str | Path, pipe: Any, progress: bool = False
+                           ) -> dict[str, Any]:
+    """Feed a DataFlash log's IMU, BARO, ATT and arming events through the pipeline."""
+    reader = open_dataflash(path)
+    counts = {"IMU": 0, "BARO": 0, "ATT": 0, "EV": 0, "other_instance": 0, "bad_time": 0}
+    peer = pipe.peer_log  # a list when the caller wants the autopilot's EKF height
+    types = _TYPES + (("EKF1", "XKF1") if peer is not None else ())
+    for m in iter_messages(reader, types):
+        name = m.get_type()
+        t = _time_s(m)
+        if not math.isfinite(t):
+            counts["bad_time"] += 1
+            continue
+        if name == "IMU":
+            if _instance(m) != 0:
+                counts["other_instance"] += 1
+                continue
+            counts["IMU"] += 1
+            pipe.imu_sample(t, m.AccX, m.AccY, m.AccZ, m.GyrX, m.GyrY, m.GyrZ, source="IMU")
+        elif name == "BARO":
+            if _instance(m) != 0:
+                counts["other_instance"] += 1
+                continue
+            counts["BARO"] += 1
+            pipe.baro_sample(t, m.Press, getattr(m, "Temp", None), source="BARO")
+        elif name == "ATT":
+            counts["ATT"] += 1
+            pipe.attitude_sample(t, m.Roll * DEG, m.Pitch * DEG, m.Yaw * DEG, source="ATT")
+        elif name in ("EKF1", "XKF1"):
+            if peer is not None and getattr(m, "C", 0) in (0, None):
+                peer.append((t, -m.PD, -getattr(m, "VD", 0.0)))
+        elif name == "EV":
+            ev = getattr(m, "Id", None)
+            if ev in (EV_ARMED, EV_DISARMED):
+                counts["EV"] += 1
+                pipe.armed_sample(ev == EV_ARMED)
+    if counts["IMU"] == 0:
+        raise UsageError(f"{path}: DataFlash log without IMU messages")
+    return {"frames": sum(counts[k] for k in ("IMU", "BARO", "ATT", "EV")),
+            "crc_errors": 0, "bad_bytes": 0, "resyncs": 0, "truncated_tail": 0, **counts}
+
+
+def read_reference_heights(path: str | Path) -> dict[str, Any]:
+    """The log's own heights for comparison: EKF (−PD), GPS altitude, raw baro (BARO.Alt
+    of instance 0, or CTUN.BarAlt), and the boot time of the first ACRO switch."""
+    import numpy as np
+
+    from companion.compare import Series
+
+    reader = open_dataflash(path)
+    ekf_t: list[float] = []
+    ekf_h: list[float] = []
+    gps_t: list[float] = []
+    gps_h: list[float] = []
+    stress_from = math.inf
+    for m in iter_messages(reader, ("EKF1", "XKF1", "GPS", "MODE")):
+        name = m.get_type()
+        if name in ("EKF1", "XKF1"):
+            if getattr(m, "C", 0) not in (0, None):
+                continue
+            ekf_t.append(_time_s(m))
+            ekf_h.append(-m.PD)
+        elif name == "GPS":
+            if getattr(m, "I", 0) not in (0, None) or getattr(m, "Status", 3) < 3:
+                continue
+            t = getattr(m, "T", None)
+            ts = t * 1.0e-3 if t is not None else _time_s(m)
+            gps_t.append(ts)
+            gps_h.append(m.Alt)
+        elif name == "MODE":
+            mode = getattr(m, "ModeNum", getattr(m, "Mode", None))
+            if mode == COPTER_ACRO and not math.isfinite(stress_from):
+                stress_from = _time_s(m)
+    return {
+        "ekf": Series(np.array(ekf_t), np.array(ekf_h)),
+        "gps": Series(np.array(gps_t), np.array(gps_h)),
+        "stress_from": stress_from,
+    }

@@ -1,0 +1,107 @@
+"""The paper's figures for one replayed flight (matplotlib, Agg backend, imported lazily).
+
+Four panels sharing the time axis (vehicle clock, s):
+
+1. fused height with the raw barometric heights as dots (Tanigawa et al., fig. 6/7 style),
+   with the ±1σ band, and the autopilot's own height when the log has it;
+2. height with and without the reference correction (``baro_height`` and
+   ``baro_height + reference_correction`` against the fused height);
+3. vertical speed;
+4. health / innovation strip: the barometer innovation, and the health flags as a
+   raster (one row per flag that ever occurred).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+
+def plot_replay(cols: dict[str, Any], out: str | Path, title: str = "",
+                peer: list[tuple[float, float, float]] | None = None,
+                max_points: int = 20000) -> Path:
+    """Write the PNG; returns its path. ``cols`` as :func:`companion.replay.track_arrays`."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from fusion.samples import Health
+
+    t = np.asarray(cols["time_s"])
+    n = len(t)
+    step = max(1, n // max_points)
+    sl = slice(None, None, step)
+    h = np.asarray(cols["height_m"])
+    std = np.asarray(cols["height_std_m"])
+    std = np.where(np.isfinite(std), std, 0.0)
+    baro = np.asarray(cols["baro_height_m"])
+    corr = np.asarray(cols["reference_correction_m"])
+    # raw barometer dots: only where the raw value changed (one dot per measurement)
+    change = np.ones(n, dtype=bool)
+    if n > 1:
+        change[1:] = baro[1:] != baro[:-1]
+    change &= np.isfinite(baro)
+
+    fig, axes = plt.subplots(4, 1, figsize=(11, 10), sharex=True,
+                             gridspec_kw={"height_ratios": [3, 2, 1.5, 1.5]})
+    ax = axes[0]
+    ax.plot(t[change], baro[change] + corr[change], ".", ms=2, color="0.6",
+            label="barometer (raw)")
+    ax.fill_between(t[sl], (h - std)[sl], (h + std)[sl], color="C0", alpha=0.2, lw=0,
+                    label="±1σ")
+    ax.plot(t[sl], h[sl], color="C0", lw=1.2, label="fused height")
+    if peer:
+        pa = np.asarray(peer)
+        if len(pa):
+            # the peer's own zero differs: refer it to our height at its first sample
+            h0 = np.interp(pa[0, 0], t, h) if n else 0.0
+            ax.plot(pa[:, 0], pa[:, 1] - pa[0, 1] + h0, color="C3", lw=0.8, alpha=0.8,
+                    label="autopilot EKF (shifted to our start)")
+    ax.set_ylabel("height (m)")
+    ax.legend(loc="upper right", fontsize=8)
+    ax.set_title(title or "replay")
+    ax.grid(alpha=0.3)
+
+    ax = axes[1]
+    ax.plot(t[change], baro[change], ".", ms=1.5, color="C1", alpha=0.6,
+            label="barometer without reference")
+    ax.plot(t[change], baro[change] + corr[change], ".", ms=1.5, color="C2", alpha=0.6,
+            label="barometer with reference correction")
+    ax.plot(t[sl], h[sl], color="C0", lw=1.0, label="fused height")
+    ax.plot(t[sl], corr[sl], color="k", lw=0.8, label="reference correction")
+    ax.set_ylabel("height (m)")
+    ax.legend(loc="upper right", fontsize=8)
+    ax.grid(alpha=0.3)
+
+    ax = axes[2]
+    ax.plot(t[sl], np.asarray(cols["vz_mps"])[sl], color="C4", lw=0.8)
+    ax.set_ylabel("vz up (m/s)")
+    ax.grid(alpha=0.3)
+
+    ax = axes[3]
+    innov = cols.get("innovation_m")
+    if innov is not None:
+        inn = np.asarray(innov)
+        ax.plot(t[change], inn[change], ".", ms=1.5, color="C5", label="baro innovation")
+        ax.set_ylabel("innovation (m)")
+    health = np.asarray(cols["health"], dtype=np.int64)
+    ax2 = ax.twinx()
+    flags = [f for f in Health if f.value and (health & f.value).any()]
+    for i, f in enumerate(flags):
+        on = (health & f.value) != 0
+        ax2.plot(t[sl][on[sl]], np.full(int(on[sl].sum()), i), "|", ms=4,
+                 color=f"C{i % 10}")
+    ax2.set_yticks(range(len(flags)))
+    ax2.set_yticklabels([f.name or "" for f in flags], fontsize=6)
+    ax2.set_ylim(-1, max(len(flags), 1))
+    ax.set_xlabel("vehicle time (s)")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    p = Path(out)
+    if p.parent and not p.parent.exists():
+        p.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return p

@@ -1,0 +1,540 @@
+"""``heightfuse run``: the live companion.
+
+``heightfuse run --connect URL [--reference URL] [--output odometry|vision|distance]
+[--rate HZ] [--config FILE] [--backend pymavlink|mavsdk] [--duration S]``
+
+One loop, one thread: receive → :class:`companion.link.Link` (identity, streams, TIMESYNC,
+reboots, unexpected systems) → :class:`companion.pipeline.Pipeline` (the same code replay
+runs: decoding, source selection, the estimator) → at ``--rate``, right after an IMU sample
+has been used (the estimate is then propagated to the newest IMU sample), the estimate is
+encoded (:mod:`companion.encode`) and sent.
+
+Never mislead the autopilot:
+
+* nothing is sent until the filter has converged (:attr:`fusion.samples.Health.healthy`),
+  while the link is down, when no IMU sample arrived within ``filter.imu_timeout_s``, or
+  when the barometer is rejected or silent too long; each change between sending and silence
+  is said in STATUSTEXT (so are initialisation, reference lost/regained, low rates,
+  reboots);
+* no NaN: the encoder refuses non-finite values; x, y are always finite;
+* never stale: every message carries a new IMU sample's estimate, stamped (time_usec) with
+  that sample's time on the companion's monotonic clock — the clock of our TIMESYNC replies
+  (see :mod:`companion.link`) — and never later than its arrival;
+* never step: before the first message the datum is taken from the autopilot's own
+  LOCAL_POSITION_NED height when it has one (``output.datum_from_autopilot``), and again
+  after an autopilot reboot; never while sending.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import signal
+import sys
+import time
+from collections.abc import Callable
+from typing import Any, TextIO
+
+from companion.backends.base import Backend, Received
+from companion.config import AppConfig, ConfigError, load_config
+from companion.encode import (
+    AUTOPILOTS,
+    OUTPUTS,
+    EncodeError,
+    VehicleContext,
+    default_output,
+    encode,
+)
+from companion.link import (
+    MAV_SEVERITY_CRITICAL,
+    MAV_SEVERITY_INFO,
+    MAV_SEVERITY_NOTICE,
+    MAV_SEVERITY_WARNING,
+    Link,
+    RateMeter,
+)
+from fusion.samples import Health
+
+log = logging.getLogger(__name__)
+
+BACKENDS = ("pymavlink", "mavsdk")
+REFERENCE_PROXY_SYSID = 250  # a reference on its own link, renamed so it never looks like us
+DATUM_MAX_AGE_S = 1.0  # LOCAL_POSITION_NED older than this is not used as the datum
+STATUSTEXT_MIN_GAP_S = 0.2
+RESUME_HOLDOFF_S = 1.0  # healthy this long (wall clock) before sending starts or resumes
+HEALTH_CHECK_PERIOD_S = 0.05  # while sending, health is re-checked this often without IMU
+
+
+def make_backend(name: str, url: str, sysid: int = 1, compid: int = 197) -> Backend:
+    """The transport by name ("pymavlink" or "mavsdk")."""
+    if name == "pymavlink":
+        from companion.backends.pymavlink_backend import PymavlinkBackend
+
+        return PymavlinkBackend(url, sysid, compid)
+    if name == "mavsdk":
+        try:
+            from companion.backends import mavsdk_backend
+        except ImportError as exc:
+            raise ConfigError(f"the mavsdk backend is not available: {exc}") from exc
+        for attr in ("MavsdkBackend", "MAVSDKBackend", "MavSdkBackend"):
+            cls = getattr(mavsdk_backend, attr, None)
+            if cls is not None:
+                return cls(url, sysid, compid)
+        raise ConfigError("companion.backends.mavsdk_backend has no backend class")
+    raise ConfigError(f"unknown backend {name!r} (one of {', '.join(BACKENDS)})")
+
+
+class _Renamed:
+    """A message from the separate reference link, with a system id of its own."""
+
+    __slots__ = ("_msg", "_sysid")
+
+    def __init__(self, msg: Any, sysid: int) -> None:
+        self._msg = msg
+        self._sysid = sysid
+
+    def get_srcSystem(self) -> int:  # noqa: N802 (pymavlink's name)
+        return self._sysid
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._msg, name)
+
+
+class Companion:
+    """The live companion. ``open()``, then ``run()`` (or ``step()`` in your own loop),
+    then ``close()``."""
+
+    def __init__(
+        self,
+        cfg: AppConfig,
+        backend_name: str = "pymavlink",
+        status_stream: TextIO | None = sys.stderr,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.cfg = cfg
+        self.backend_name = backend_name
+        self.clock = clock
+        self.status_stream = status_stream
+        lc = cfg.link
+        self.backend = make_backend(backend_name, lc.connect, lc.source_system or 1,
+                                    lc.source_component)
+        self.ref_backend: Backend | None = None
+        if lc.reference:
+            self.ref_backend = make_backend(backend_name, lc.reference, lc.source_system or 1,
+                                            lc.source_component)
+        self.link = Link(self.backend, lc, clock=clock)
+        self.pipeline = self._new_pipeline()
+        self.out_rates = RateMeter()
+        self.sent = 0
+        self.refused = 0  # estimates the encoder refused (never sent)
+        self.clamped = 0
+        self.latencies: list[float] = []  # IMU arrival → sent, s (kept when record_latency)
+        self.record_latency = False
+        self.sending = False
+        self.reason = "starting"
+        self._stop = False
+        self._last_imu_rx = -math.inf
+        self._new_imu = False
+        self._next_out = -math.inf
+        self._last_status = -math.inf
+        self._started = clock()
+        self._datum_set = False
+        self._healthy_since: float | None = None
+        self._last_check = -math.inf
+        self._initialised = False
+        self._ref_state: str | None = None
+        self._last_ref_rx = -math.inf
+        self._xy: tuple[float, float] | None = None
+        self._attitude: tuple[float, float, float] | None = None
+        self._last_text = -math.inf
+        self._texts: list[tuple[int, str]] = []
+        self.statustexts: list[str] = []  # everything said (for tests and the demo)
+        self.last_sent: dict[str, Any] | None = None
+
+    # -- setup -------------------------------------------------------------------------------
+    def _new_pipeline(self) -> Any:
+        from companion.pipeline import Pipeline
+
+        lc = self.cfg.link
+        return Pipeline(self.cfg.estimator, vehicle_sysid=lc.vehicle_sysid,
+                        reference_sysid=lc.reference_sysid,
+                        use_reference=self.cfg.estimator.reference.enabled)
+
+    def open(self) -> None:
+        self.backend.open()
+        if self.ref_backend is not None:
+            self.ref_backend.open()
+
+    def close(self) -> None:
+        self.backend.close()
+        if self.ref_backend is not None:
+            self.ref_backend.close()
+
+    def local_port(self) -> int | None:
+        """The UDP port we listen on (``udpin:...:0`` picks a free one)."""
+        fn = getattr(self.backend, "local_port", None)
+        return fn() if fn else None
+
+    def stop(self) -> None:
+        self._stop = True
+
+    @property
+    def autopilot(self) -> str | None:
+        forced = self.cfg.output.autopilot
+        return forced if forced in AUTOPILOTS else self.link.autopilot
+
+    @property
+    def output(self) -> str | None:
+        msg = self.cfg.output.message
+        if msg in OUTPUTS:
+            return msg
+        ap = self.autopilot
+        return default_output(ap) if ap else None
+
+    # -- the loop ----------------------------------------------------------------------------
+    def run(self, duration: float | None = None, stop: Callable[[], bool] | None = None) -> int:
+        """Until ``duration`` s have passed, ``stop()`` says so, or :meth:`stop` is called."""
+        t_end = self.clock() + duration if duration is not None else math.inf
+        while not self._stop and self.clock() < t_end:
+            if stop is not None and stop():
+                break
+            self.step(0.01)
+        self.say("stopping", MAV_SEVERITY_NOTICE)
+        self._flush_texts(force=True)
+        return 0
+
+    def step(self, timeout_s: float = 0.01) -> None:
+        """One turn: receive what is there (waiting up to ``timeout_s``), feed it, send."""
+        try:
+            batch = self.backend.recv(timeout_s)
+        except OSError as exc:
+            log.warning("receive failed: %s", exc)
+            time.sleep(min(timeout_s, 0.05))
+            batch = []
+        for rx in batch:
+            self._on_rx(rx)
+        if self.ref_backend is not None:
+            try:
+                for rx in self.ref_backend.recv(0.0):
+                    self._on_reference_link(rx)
+            except OSError as exc:
+                log.debug("reference receive failed: %s", exc)
+        now = self.clock()
+        self.link.poll(now)
+        for kind, text in self.link.pop_events():
+            self._on_link_event(kind, text)
+        self._maybe_send(now)
+        if self.sending and now - self._last_check >= HEALTH_CHECK_PERIOD_S:
+            # nothing arrives (link lost, IMU gone): notice it without waiting for data
+            self._last_check = now
+            reason = self.why_silent(now)
+            if reason is not None:
+                self._set_silent(reason)
+        self._flush_texts()
+        if now - self._last_status >= self.cfg.output.status_period_s:
+            self._last_status = now
+            self._status_line(now)
+
+    def _on_rx(self, rx: Received) -> None:
+        role = self.link.handle(rx)
+        if role is None:
+            return
+        msg = rx.msg
+        if role == "reference":
+            self._last_ref_rx = rx.t
+        else:
+            kind = msg.get_type()
+            if kind == "LOCAL_POSITION_NED":
+                self._xy = (msg.x, msg.y)
+            elif kind == "ATTITUDE":
+                self._attitude = (msg.roll, msg.pitch, msg.yaw)
+        if self.pipeline.feed(rx.t, msg):
+            self._last_imu_rx = rx.t
+            self._new_imu = True
+            self._maybe_send(self.clock())
+
+    def _on_reference_link(self, rx: Received) -> None:
+        msg = rx.msg
+        if msg.get_type() != "SCALED_PRESSURE":
+            return
+        self._last_ref_rx = rx.t
+        self.pipeline.feed(rx.t, _Renamed(msg, REFERENCE_PROXY_SYSID))
+
+    def _on_link_event(self, kind: str, text: str) -> None:
+        if kind == "reboot":
+            self._datum_set = False  # the autopilot's height restarted: take it again
+            self.say(text, MAV_SEVERITY_WARNING)
+        elif kind in ("lost",):
+            self._set_silent("autopilot link lost")
+        elif kind in ("regained", "rates", "ack"):
+            self.say(text, MAV_SEVERITY_WARNING if kind != "regained" else MAV_SEVERITY_NOTICE)
+        elif kind == "vehicle":
+            self.say(f"{text}; output {self.output}", MAV_SEVERITY_INFO)
+
+    # -- health and output -------------------------------------------------------------------
+    def _vehicle_now(self, now: float) -> float | None:
+        return self.pipeline.clock.to_vehicle(now)
+
+    def health(self, now: float) -> Health:
+        est = self.pipeline.est
+        v_now = self._vehicle_now(now)
+        t = est.t if v_now is None else max(est.t, v_now)
+        return est.health_at(t) if math.isfinite(t) else Health.NONE
+
+    def why_silent(self, now: float) -> str | None:
+        """None when it is safe to send, else the reason."""
+        if not self.link.connected or self.link.vehicle is None:
+            return "no autopilot link"
+        if self.output is None:
+            return "autopilot type unknown"
+        est = self.pipeline.est
+        if now - self._last_imu_rx > self.cfg.estimator.filter.imu_timeout_s:
+            return "no IMU data"
+        h = self.health(now)
+        if not h & Health.INITIALISED:
+            return "not initialised (no barometer yet)"
+        if h & Health.IMU_TIMEOUT:
+            return "IMU timeout"
+        if h & Health.BARO_TIMEOUT:
+            return "barometer timeout"
+        if h & Health.BARO_REJECTED_TOO_LONG:
+            return "barometer rejected too long"
+        if not h & Health.CONVERGED:
+            return f"not converged (sigma {est.height_std:.2f} m)"
+        if not h.healthy:
+            return "unhealthy"
+        if not math.isfinite(est.height) or not math.isfinite(est.height_std):
+            return "estimate not finite"
+        if self.pipeline.clock.to_receive(est.t) is None:
+            return "no clock map yet"
+        return None
+
+    def _set_silent(self, reason: str) -> None:
+        self._healthy_since = None
+        if self.sending:
+            self.say(f"height off: {reason}", MAV_SEVERITY_CRITICAL)
+        self.sending = False
+        self.reason = reason
+
+    def _track_health(self, now: float) -> None:
+        h = self.health(now)
+        if h & Health.INITIALISED and not self._initialised:
+            self._initialised = True
+            self.say("estimator initialised", MAV_SEVERITY_INFO)
+        ref = ("active" if h & Health.REFERENCE_ACTIVE
+               else "lost" if h & Health.REFERENCE_LOST else None)
+        if ref != self._ref_state:
+            if ref == "active":
+                self.say("reference baro " + ("regained" if self._ref_state else "in use"))
+            elif ref == "lost":
+                self.say("reference baro lost", MAV_SEVERITY_WARNING)
+            self._ref_state = ref
+
+    def _maybe_send(self, now: float) -> None:
+        if not self._new_imu or now < self._next_out:
+            return
+        self._track_health(now)
+        period = 1.0 / self.cfg.output.rate_hz if self.cfg.output.rate_hz > 0 else 0.0
+        self._next_out = max(self._next_out + period, now - period) if period else now
+        reason = self.why_silent(now)
+        if reason is not None:
+            self._healthy_since = None
+            if self.sending or reason != self.reason:
+                self._set_silent(reason)
+            return
+        if not self.sending:
+            # settle before (re)starting: after a gap the first estimates are predictions
+            if self._healthy_since is None:
+                self._healthy_since = now
+            if now - self._healthy_since < RESUME_HOLDOFF_S:
+                self.reason = "settling"
+                return
+        self._new_imu = False
+        self._send_estimate(now)
+
+    def _take_datum(self) -> None:
+        est = self.pipeline.est
+        peer = self.pipeline.peer
+        if self.cfg.output.datum_from_autopilot and peer is not None \
+                and abs(est.t - peer[0]) <= DATUM_MAX_AGE_S and math.isfinite(peer[1]):
+            est.set_datum(peer[1])
+            self.say(f"datum from autopilot: {peer[1]:.2f} m")
+        self._datum_set = True
+
+    def _send_estimate(self, now: float) -> None:
+        if not self._datum_set:
+            self._take_datum()
+        est = self.pipeline.est
+        e = est.estimate()
+        t_rx = self.pipeline.clock.to_receive(e.t)
+        t_rx = min(t_rx, self._last_imu_rx)  # never later than the sample's arrival
+        xy = self._xy if (self._xy and self.cfg.output.echo_local_xy) else (0.0, 0.0)
+        ctx = VehicleContext(x=xy[0], y=xy[1], attitude=self._attitude)
+        ap = self.autopilot
+        out = self.output
+        assert ap is not None and out is not None
+        try:
+            enc = encode(e, ap, out, int(t_rx * 1e6), ctx, quality=self.cfg.output.quality,
+                         distance_min_cm=self.cfg.output.distance_min_cm,
+                         distance_max_cm=self.cfg.output.distance_max_cm)
+        except EncodeError as exc:
+            self.refused += 1
+            self._set_silent(str(exc))
+            return
+        if enc.clamped:
+            self.clamped += 1
+            if self.clamped == 1:
+                self.say("range clamped: height outside the rangefinder limits",
+                         MAV_SEVERITY_WARNING)
+        try:
+            self.backend.send(enc.name, **enc.fields)
+        except (OSError, ValueError) as exc:
+            log.warning("send %s failed: %s", enc.name, exc)
+            return
+        sent_at = self.clock()
+        if self.record_latency:
+            self.latencies.append(sent_at - self._last_imu_rx)
+        self.sent += 1
+        self.out_rates.tick("out", sent_at)
+        self.last_sent = {"name": enc.name, "height": e.height_m, "sigma": e.height_std_m}
+        if not self.sending:
+            self.sending = True
+            self.reason = ""
+            self.say(f"height on: {e.height_m:.2f} m sigma {e.height_std_m:.2f}")
+
+    # -- reporting ---------------------------------------------------------------------------
+    def say(self, text: str, severity: int = MAV_SEVERITY_INFO) -> None:
+        """STATUSTEXT to the autopilot (queued, paced) and the log."""
+        log.info("%s", text)
+        self.statustexts.append(text)
+        self._texts.append((severity, text))
+
+    def _flush_texts(self, force: bool = False) -> None:
+        if not self._texts:
+            return
+        now = self.clock()
+        if not force and now - self._last_text < STATUSTEXT_MIN_GAP_S:
+            return
+        if not self.link.connected and not force:
+            return
+        batch = self._texts if force else self._texts[:1]
+        for sev, text in batch:
+            try:
+                self.link.send_statustext(text, sev)
+            except (OSError, ValueError) as exc:
+                log.debug("STATUSTEXT failed: %s", exc)
+        self._texts = [] if force else self._texts[1:]
+        self._last_text = now
+
+    def status(self, now: float | None = None) -> dict[str, Any]:
+        now = self.clock() if now is None else now
+        est = self.pipeline.est
+        r = self.link.rates
+        return {
+            "imu_hz": self.link.imu_rate(now),
+            "att_hz": r.rate("ATTITUDE", now),
+            "baro_hz": r.rate("SCALED_PRESSURE", now),
+            "ref_hz": r.rate("REFERENCE", now),
+            "out_hz": self.out_rates.rate("out", now),
+            "height_m": est.height if math.isfinite(est.t) else math.nan,
+            "sigma_m": est.height_std if math.isfinite(est.t) else math.nan,
+            "ref_age_s": now - self._last_ref_rx,
+            "sending": self.sending,
+            "reason": self.reason,
+            "sent": self.sent,
+            "autopilot": self.autopilot,
+            "output": self.output,
+        }
+
+    def status_text(self, now: float | None = None) -> str:
+        s = self.status(now)
+        ref = f"{s['ref_age_s']:.1f} s" if math.isfinite(s["ref_age_s"]) else "none"
+        state = "SENDING" if s["sending"] else f"silent ({s['reason']})"
+        return (f"in: imu {s['imu_hz']:.0f} Hz att {s['att_hz']:.0f} baro {s['baro_hz']:.0f} "
+                f"ref {s['ref_hz']:.0f} | out {s['out_hz']:.1f} Hz {s['output'] or '-'} | "
+                f"h {s['height_m']:+.2f} m sigma {s['sigma_m']:.2f} | ref age {ref} | {state}")
+
+    def _status_line(self, now: float) -> None:
+        if self.status_stream is not None:
+            print(self.status_text(now), file=self.status_stream, flush=True)
+
+
+# --------------------------------------------------------------------------------------------
+# CLI
+# --------------------------------------------------------------------------------------------
+def config_from_args(args: argparse.Namespace) -> AppConfig:
+    overrides: dict[str, Any] = {
+        "link.connect": args.connect,
+        "link.reference": args.reference,
+        "output.message": args.output,
+        "output.rate_hz": args.rate,
+    }
+    try:
+        cfg = load_config(args.config or [], overrides)
+    except ConfigError as exc:
+        from companion.cli import UsageError
+
+        raise UsageError(str(exc)) from exc
+    if cfg.output.message not in (*OUTPUTS, "auto"):
+        from companion.cli import UsageError
+
+        raise UsageError(f"output.message must be auto, {', '.join(OUTPUTS)}")
+    if not cfg.output.rate_hz > 0:
+        from companion.cli import UsageError
+
+        raise UsageError("the output rate must be positive")
+    return cfg
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from companion.cli import UsageError
+
+    cfg = config_from_args(args)
+    try:
+        comp = Companion(cfg, backend_name=args.backend)
+        comp.open()
+    except (ConfigError, OSError, ValueError) as exc:
+        raise UsageError(str(exc)) from exc
+
+    def _stop(signum: int, _frame: Any) -> None:
+        log.info("signal %d: shutting down", signum)
+        comp.stop()
+
+    old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    print(f"heightfuse run: listening on {cfg.link.connect} ({args.backend}); output "
+          f"{cfg.output.message} at {cfg.output.rate_hz:g} Hz", file=sys.stderr)
+    try:
+        comp.run(duration=args.duration)
+    finally:
+        comp.close()
+        for s, h in old.items():
+            signal.signal(s, h)
+    print(f"heightfuse run: sent {comp.sent} height messages", file=sys.stderr)
+    return 0
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        "run",
+        help="the live companion: height back to the autopilot",
+        description="Read IMU, attitude and barometer from a PX4/ArduPilot autopilot over "
+        "MAVLink, fuse a drift-free height and send it back.",
+    )
+    p.add_argument("--connect", default=None, metavar="URL",
+                   help="pymavlink connection string (default udpin:0.0.0.0:14540; "
+                        "/dev/ttyAMA0,921600; udpout:HOST:PORT; tcp:HOST:PORT)")
+    p.add_argument("--reference", default=None, metavar="URL",
+                   help="a separate link to the reference barometer (default: any other "
+                        "system's SCALED_PRESSURE on the main link)")
+    p.add_argument("--output", choices=OUTPUTS, default=None,
+                   help="message to send (default per autopilot: odometry)")
+    p.add_argument("--rate", type=float, default=None, metavar="HZ",
+                   help="output rate (default 30)")
+    p.add_argument("--config", action="append", default=None, metavar="FILE",
+                   help="TOML config (repeatable; later files win)")
+    p.add_argument("--backend", choices=BACKENDS, default="pymavlink")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop after S seconds (default: run until SIGINT/SIGTERM)")
+    p.set_defaults(func=cmd_run)
+    return p

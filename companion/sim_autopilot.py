@@ -1,0 +1,887 @@
+"""A simulated autopilot: a :class:`fusion.sim.dataset.Dataset` streamed as real MAVLink.
+
+The simulator plays one flight controller — PX4 or ArduPilot — and a ground reference
+barometer (a second system, :data:`REFERENCE_SYSID`) over one UDP socket, in real time or
+at a speed factor, and behaves towards the companion the way the real autopilots were seen
+to behave (``../shared/sitl_logs/README.md``):
+
+PX4 (autopilot 12): HIGHRES_IMU, ATTITUDE / ATTITUDE_QUATERNION, SCALED_PRESSURE (each new
+barometer sample once), LOCAL_POSITION_NED from boot, TIMESYNC requests (tc1 = 0) at
+:data:`TIMESYNC_REQUEST_HZ`; SET_MESSAGE_INTERVAL answered with COMMAND_ACK and honoured.
+ArduPilot (autopilot 3): RAW_IMU / SCALED_IMU in milli-g and mrad/s (HIGHRES_IMU only with
+``highres=True``, otherwise the request is refused), a 10 Hz barometer sent as
+SCALED_PRESSURE at up to 20 Hz (every second message a repeat with a new time_boot_ms),
+ATTITUDE, LOCAL_POSITION_NED once the "EKF origin" is set (:data:`ARDUPILOT_ORIGIN_S`).
+
+What the companion sends back is checked by :class:`AcceptanceChecker`, a mirror of the
+acceptance rules: finite x/y, frames and estimator type per autopilot, the covariance the
+autopilot would read, time_usec on the clock of our TIMESYNC replies (PX4: once its
+TIMESYNC has converged a sample in the future poisons EKF2 — the checker then refuses every
+later one, as PX4 does), staleness, and the height against the truth.
+
+Faults (:class:`Fault`): ``link_drop`` (silence both ways), ``reboot`` (the autopilot clock
+restarts, rates fall back to their defaults, TIMESYNC starts over), ``reference_silence``,
+``imu_drop`` (only every ``value``-th IMU sample), ``malformed`` (corrupted frames and
+garbage datagrams), ``baro_spike`` (``value`` Pa added to the barometer), ``stranger``
+(another autopilot, system :data:`STRANGER_SYSID`, streaming nonsense).
+
+Everything that crosses the link is written to a tlog (8-byte big-endian µs time, then the
+frame); the tlog clock is the *simulated* one (``epoch + vehicle time``) so a time-compressed
+recording reads like a real-time one. ``python -m companion.sim_autopilot record`` makes the
+fixtures in ``sitl_fixtures/`` (tlog + truth CSV), ``serve`` streams for a companion
+started separately.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import csv
+import inspect
+import logging
+import math
+import random
+import socket
+import struct
+import sys
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, BinaryIO
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from fusion.atmosphere import G0
+
+log = logging.getLogger(__name__)
+
+VEHICLE_SYSID = 1
+VEHICLE_COMPID = 1
+REFERENCE_SYSID = 2
+REFERENCE_COMPID = 1
+STRANGER_SYSID = 7
+BOOT_OFFSET_S = 5.0  # the autopilot has been up this long when the dataset starts
+REFERENCE_CLOCK_OFFSET_S = 1234.5  # the reference barometer's own boot clock
+TIMESYNC_REQUEST_HZ = 20.0
+TIMESYNC_CONVERGED_AFTER = 10  # replies before PX4 maps time_usec through the offset
+ARDUPILOT_ORIGIN_S = 3.0  # LOCAL_POSITION_NED starts this long after the dataset start
+ARDUPILOT_BARO_HZ = 10.0
+ARDUPILOT_MAX_PRESSURE_HZ = 20.0
+REBOOT_SILENCE_S = 1.5
+LPN_NOISE_M = 0.05
+STALE_S = 0.5
+FUTURE_TOL_S = 0.02
+MG = G0 * 1e-3
+UNIX_EPOCH0 = 1.8e9  # tlog time of dataset t = 0
+
+MAV_AUTOPILOT_PX4 = 12
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+MAV_AUTOPILOT_INVALID = 8
+MAV_TYPE_QUADROTOR = 2
+MAV_TYPE_GENERIC = 0
+MAV_TYPE_ONBOARD_CONTROLLER = 18
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_RESULT_ACCEPTED = 0
+MAV_RESULT_FAILED = 4
+MAV_FRAME_LOCAL_NED = 1
+MAV_FRAME_LOCAL_ENU = 4
+MAV_FRAME_BODY_FRD = 12
+MAV_FRAME_LOCAL_FRD = 20
+MAV_ESTIMATOR_TYPE_VISION = 2
+MAV_ESTIMATOR_TYPE_VIO = 3
+MAV_SENSOR_ROTATION_PITCH_270 = 25
+
+MSG_NAME = {26: "SCALED_IMU", 27: "RAW_IMU", 29: "SCALED_PRESSURE", 30: "ATTITUDE",
+            31: "ATTITUDE_QUATERNION", 32: "LOCAL_POSITION_NED", 105: "HIGHRES_IMU"}
+
+# stream intervals (s) before the companion asks for anything
+DEFAULT_RATES_HZ = {
+    "px4": {"HIGHRES_IMU": 50.0, "ATTITUDE": 20.0, "SCALED_PRESSURE": 5.0,
+            "LOCAL_POSITION_NED": 10.0},
+    "ardupilot": {"RAW_IMU": 10.0, "ATTITUDE": 10.0, "SCALED_PRESSURE": 5.0,
+                  "LOCAL_POSITION_NED": 3.0},
+}
+FAULT_KINDS = ("link_drop", "reboot", "reference_silence", "imu_drop", "malformed",
+               "baro_spike", "stranger")
+
+
+@dataclass(slots=True, frozen=True)
+class Fault:
+    """One fault on the dataset's time axis: ``kind`` from ``start`` for ``duration`` s."""
+
+    kind: str
+    start: float
+    duration: float = 0.0
+    value: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in FAULT_KINDS:
+            raise ValueError(f"unknown fault {self.kind!r} (one of {', '.join(FAULT_KINDS)})")
+
+    def active(self, t: float) -> bool:
+        return self.start <= t < self.start + max(self.duration, 0.0)
+
+    @classmethod
+    def parse(cls, text: str) -> Fault:
+        """``kind@start[+duration][=value]``, e.g. ``link_drop@30+5``, ``imu_drop@20+10=4``."""
+        kind, _, rest = text.partition("@")
+        value = 0.0
+        if "=" in rest:
+            rest, _, v = rest.partition("=")
+            value = float(v)
+        start, _, dur = rest.partition("+")
+        try:
+            return cls(kind.strip(), float(start), float(dur) if dur else 0.0, value)
+        except ValueError as exc:
+            raise ValueError(f"bad fault {text!r}: {exc}") from exc
+
+
+# --------------------------------------------------------------------------------------------
+# acceptance rules (what the autopilot would do with our messages)
+# --------------------------------------------------------------------------------------------
+@dataclass(slots=True)
+class HeightRecord:
+    """One height message as the autopilot would read it."""
+
+    recv_wall: float  # time.monotonic() at arrival
+    t_vehicle: float  # the sample time on the dataset axis (mapped time_usec, or arrival)
+    height_m: float
+    sigma_m: float
+    truth_m: float
+    mapped: bool  # t_vehicle came from time_usec through TIMESYNC (else: arrival)
+    name: str
+
+
+@dataclass
+class AcceptanceChecker:
+    """A mirror of the PX4 / ArduPilot acceptance rules for our height messages."""
+
+    autopilot: str
+    violations: dict[str, int] = field(default_factory=dict)
+    accepted: list[HeightRecord] = field(default_factory=list)
+    counts: dict[str, int] = field(default_factory=dict)
+    poisoned: bool = False  # PX4 EKF2 got a sample from the future: rejects all later ones
+    clamped: int = 0
+
+    def _bad(self, why: str) -> None:
+        self.violations[why] = self.violations.get(why, 0) + 1
+        log.debug("height message refused: %s", why)
+
+    def check(self, msg: Any, now_v: float, to_vehicle: Any, truth_at: Any,
+              tilt_cos: float, recv_wall: float) -> HeightRecord | None:
+        """Check one ODOMETRY / VISION_POSITION_ESTIMATE / DISTANCE_SENSOR.
+
+        ``now_v``: the vehicle time now (dataset axis); ``to_vehicle(time_usec)``: the
+        time_usec mapped through the autopilot's TIMESYNC offset, or None while it has not
+        converged (then arrival time is used, as PX4 does); ``truth_at(t)``: true height.
+        """
+        name = msg.get_type()
+        self.counts[name] = self.counts.get(name, 0) + 1
+        if name == "DISTANCE_SENSOR":
+            return self._distance(msg, now_v, truth_at, tilt_cos, recv_wall)
+        x, y, z = msg.x, msg.y, msg.z
+        if not (math.isfinite(x) and math.isfinite(y)):
+            self._bad("x/y not finite (whole message dropped)")
+            return None
+        if not math.isfinite(z):
+            self._bad("z not finite")
+            return None
+        cov = list(msg.pose_covariance if name == "ODOMETRY" else msg.covariance)
+        if name == "ODOMETRY":
+            frame, child, est = msg.frame_id, msg.child_frame_id, msg.estimator_type
+            if self.autopilot == "ardupilot":
+                if frame != MAV_FRAME_LOCAL_FRD or child != MAV_FRAME_BODY_FRD:
+                    self._bad(f"ODOMETRY frames {frame}/{child} (ArduPilot needs 20/12)")
+                    return None
+            else:
+                if frame not in (MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_FRD, MAV_FRAME_LOCAL_ENU):
+                    self._bad(f"ODOMETRY frame {frame} not used by EKF2")
+                    return None
+                if est not in (0, MAV_ESTIMATOR_TYPE_VISION, MAV_ESTIMATOR_TYPE_VIO):
+                    self._bad(f"ODOMETRY estimator_type {est} not used by EKF2")
+                    return None
+        if self.autopilot == "px4":
+            if not all(math.isfinite(cov[i]) for i in (0, 6, 11)) or cov[11] <= 0:
+                self._bad("covariance 0/6/11 not finite: EKF2_EVP_NOISE used")
+                return None
+            sigma = math.sqrt(cov[11])
+        else:
+            if not math.isfinite(cov[0]):
+                self._bad("covariance[0] NaN: VISO_POS_M_NSE used")
+                return None
+            sigma = (cov[0] ** 2 + cov[6] ** 2 + cov[11] ** 2) ** (1.0 / 3.0)
+        if not (math.isfinite(sigma) and sigma > 0):
+            self._bad("covariance gives no finite noise")
+            return None
+        usec = msg.time_usec if name == "ODOMETRY" else msg.usec
+        t_v = to_vehicle(usec) if to_vehicle is not None else None
+        mapped = t_v is not None
+        if self.poisoned:
+            self._bad("after a future sample EKF2 rejects every sample")
+            return None
+        if t_v is None:
+            t_v = now_v
+        elif t_v > now_v + FUTURE_TOL_S:
+            if self.autopilot == "px4":
+                self.poisoned = True
+            self._bad(f"time_usec in the future by {t_v - now_v:.3f} s")
+            return None
+        elif now_v - t_v > STALE_S:
+            self._bad(f"time_usec stale by {now_v - t_v:.3f} s")
+            return None
+        h = -z
+        rec = HeightRecord(recv_wall, t_v, h, sigma, float(truth_at(t_v)), mapped, name)
+        self.accepted.append(rec)
+        return rec
+
+    def _distance(self, msg: Any, now_v: float, truth_at: Any, tilt_cos: float,
+                  recv_wall: float) -> HeightRecord | None:
+        if msg.orientation != MAV_SENSOR_ROTATION_PITCH_270:
+            self._bad(f"DISTANCE_SENSOR orientation {msg.orientation} (needs 25)")
+            return None
+        lo, hi, cur = msg.min_distance, msg.max_distance, msg.current_distance
+        if not lo < hi:
+            self._bad("DISTANCE_SENSOR min >= max")
+            return None
+        if not lo <= cur <= hi:
+            self._bad("DISTANCE_SENSOR out of range")
+            return None
+        if msg.signal_quality == 1:
+            self.clamped += 1
+        h = cur / 100.0 * tilt_cos
+        rec = HeightRecord(recv_wall, now_v, h, 0.0, float(truth_at(now_v)), False,
+                           "DISTANCE_SENSOR")
+        self.accepted.append(rec)
+        return rec
+
+    def errors(self, after_v: float = -math.inf) -> np.ndarray:
+        return np.array([r.height_m - r.truth_m for r in self.accepted if r.t_vehicle >= after_v])
+
+
+# --------------------------------------------------------------------------------------------
+# the simulator
+# --------------------------------------------------------------------------------------------
+class _Out:
+    """File-like sink for pymavlink's MAVLink.send: sends datagrams, records them."""
+
+    def __init__(self, sim: SimAutopilot) -> None:
+        self.sim = sim
+
+    def write(self, buf: bytes) -> None:
+        self.sim._write(bytes(buf))
+
+
+@dataclass(slots=True)
+class SimStats:
+    sent: dict[str, int] = field(default_factory=dict)
+    received: dict[str, int] = field(default_factory=dict)
+    requests: list[tuple[str, float]] = field(default_factory=list)  # (message, rate Hz)
+    heartbeats: list[tuple[int, int, int, int]] = field(default_factory=list)  # sys, comp, type, ap
+    statustext: list[str] = field(default_factory=list)
+    timesync_replies: int = 0  # companion answers to our requests
+    timesync_answered: int = 0  # companion requests we answered
+    bad_replies: int = 0
+    lag_s: float = 0.0  # how far the sender fell behind its schedule at worst
+
+
+class SimAutopilot:
+    """Stream ``dataset`` as ``flavour`` ("px4" | "ardupilot") to ``target`` (host, port).
+
+    Call :meth:`run` (blocking; :meth:`stop` from another thread ends it) or
+    :meth:`start` for a background thread. ``speed`` > 1 compresses time.
+    """
+
+    def __init__(
+        self,
+        dataset: Any,
+        flavour: str = "px4",
+        target: tuple[str, int] = ("127.0.0.1", 14540),
+        speed: float = 1.0,
+        reference: bool = True,
+        faults: list[Fault] | None = None,
+        tlog: str | Path | None = None,
+        highres: bool = False,
+        seed: int = 1,
+        bind: tuple[str, int] = ("127.0.0.1", 0),
+    ) -> None:
+        if flavour not in ("px4", "ardupilot"):
+            raise ValueError(f"flavour must be px4 or ardupilot, not {flavour!r}")
+        if not speed > 0:
+            raise ValueError("speed must be positive")
+        self.ds = dataset
+        self.flavour = flavour
+        self.target = target
+        self.speed = float(speed)
+        self.use_reference = reference and dataset.reference is not None and len(dataset.reference) > 0
+        self.faults = list(faults or [])
+        self.highres = highres or flavour == "px4"
+        self.rng = random.Random(seed)
+        self.np_rng = np.random.default_rng(seed)
+        self.stats = SimStats()
+        self.checker = AcceptanceChecker(flavour)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._lock = threading.Lock()
+        self._tlog_path = Path(tlog) if tlog else None
+        self._tlog: BinaryIO | None = None
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._sock.bind(bind)
+        self._sock.setblocking(False)
+        out = _Out(self)
+        self.mav = mavlink2.MAVLink(out, srcSystem=VEHICLE_SYSID, srcComponent=VEHICLE_COMPID)
+        self.mav_ref = mavlink2.MAVLink(out, srcSystem=REFERENCE_SYSID, srcComponent=REFERENCE_COMPID)
+        self.mav_str = mavlink2.MAVLink(out, srcSystem=STRANGER_SYSID, srcComponent=1)
+        self.parser = mavlink2.MAVLink(None)
+        self.parser.robust_parsing = True
+        for m in (self.mav, self.mav_ref, self.mav_str):
+            m.robust_parsing = True
+        self._t0 = float(dataset.imu[0, 0])
+        self._t_end = float(dataset.imu[-1, 0])
+        self._wall0 = 0.0
+        self.t_sim = self._t0  # the dataset time being streamed
+        self._reboot_shift = 0.0  # vehicle clock = t + BOOT_OFFSET_S - shift
+        self._rebooted: list[Fault] = []
+        self._rates = dict(DEFAULT_RATES_HZ[flavour])
+        self._last_sent: dict[str, float] = {}
+        self._ts_samples: deque[tuple[float, float, float]] = deque(maxlen=10)  # rtt, off, tc
+        self._ts_count = 0
+        self._ts_pending: set[int] = set()
+        self._ap_baro: tuple[float, float, float] | None = None  # ArduPilot held baro
+        self._ap_baro_t = -math.inf
+        self._last_baro: tuple[float, float, float] | None = None
+        self._last_gyro = (0.0, 0.0, 0.0)
+        self._last_att = (0.0, 0.0, 0.0)
+        self._lpn_err = 0.0
+        self.companion_addr: tuple[str, int] | None = None
+        self.local_address = self._sock.getsockname()
+
+    # -- clocks --------------------------------------------------------------------------------
+    def vclock(self, t: float) -> float:
+        """The autopilot's boot clock (s) at dataset time t."""
+        return t + BOOT_OFFSET_S - self._reboot_shift
+
+    def now_dataset(self) -> float:
+        """Dataset time now, from the wall clock."""
+        return self._t0 + (time.monotonic() - self._wall0) * self.speed
+
+    def _faulty(self, kind: str, t: float) -> Fault | None:
+        for f in self.faults:
+            if f.kind == kind and f.active(t):
+                return f
+        return None
+
+    # -- wire -------------------------------------------------------------------------------
+    def _write(self, buf: bytes) -> None:
+        t = self.t_sim
+        if self._faulty("link_drop", t) or self._reboot_silent(t):
+            return
+        if self._faulty("malformed", t) and self.rng.random() < 0.2:
+            b = bytearray(buf)
+            b[min(len(b) - 3, 12)] ^= 0x5A  # payload byte: the CRC no longer matches
+            buf = bytes(b)
+        self._record(buf, t)
+        with contextlib.suppress(OSError):
+            self._sock.sendto(buf, self.target)
+
+    def _record(self, buf: bytes, t: float) -> None:
+        if self._tlog is not None:
+            us = int((UNIX_EPOCH0 + t) * 1e6)
+            self._tlog.write(struct.pack(">Q", us) + buf)
+
+    def _send(self, mav: Any, name: str, **fields: Any) -> None:
+        msg = getattr(mav, name.lower() + "_encode")(**fields)
+        mav.send(msg)
+        self.stats.sent[name] = self.stats.sent.get(name, 0) + 1
+
+    # -- schedule ---------------------------------------------------------------------------
+    def _due(self, name: str, t: float) -> bool:
+        rate = self._rates.get(name, 0.0)
+        if rate <= 0:
+            return False
+        last = self._last_sent.get(name, -math.inf)
+        if t - last >= 1.0 / rate - 0.25e-3:
+            self._last_sent[name] = t
+            return True
+        return False
+
+    def _events(self) -> list[tuple[np.ndarray, str]]:
+        ds = self.ds
+        ev = [(ds.imu[:, 0], "imu"), (ds.attitude[:, 0], "att"), (ds.baro[:, 0], "baro")]
+        if self.use_reference:
+            ev.append((ds.reference[:, 0], "ref"))
+        span = np.arange(self._t0, self._t_end, 1.0)
+        ev.append((span, "hb"))
+        ev.append((np.arange(self._t0, self._t_end, 1.0 / 50.0), "lpn"))
+        if self.flavour == "px4":
+            ev.append((np.arange(self._t0, self._t_end, 1.0 / TIMESYNC_REQUEST_HZ), "ts"))
+        else:
+            ev.append((np.arange(self._t0, self._t_end, 1.0 / 50.0), "apbaro"))
+        if any(f.kind == "stranger" for f in self.faults):
+            ev.append((np.arange(self._t0, self._t_end, 1.0 / 20.0), "stranger"))
+        return ev
+
+    def run(self, duration: float | None = None) -> SimStats:
+        """Stream until the dataset ends, ``duration`` dataset seconds pass, or stop()."""
+        if self._tlog_path is not None:
+            self._tlog_path.parent.mkdir(parents=True, exist_ok=True)
+            self._tlog = self._tlog_path.open("wb")
+        t_stop = self._t_end if duration is None else min(self._t_end, self._t0 + duration)
+        streams = self._events()
+        idx = [0] * len(streams)
+        self._wall0 = time.monotonic()
+        try:
+            while not self._stop.is_set():
+                k, t_next = -1, math.inf
+                for i, (times, _) in enumerate(streams):
+                    j = idx[i]
+                    if j < len(times) and times[j] < t_next:
+                        k, t_next = i, float(times[j])
+                if k < 0 or t_next > t_stop:
+                    break
+                self._wait_until(t_next)
+                self.t_sim = t_next
+                self._emit(streams[k][1], idx[k], t_next)
+                idx[k] += 1
+        finally:
+            if self._tlog is not None:
+                self._tlog.close()
+                self._tlog = None
+        return self.stats
+
+    def _wait_until(self, t: float) -> None:
+        """Sleep until dataset time t, answering the companion meanwhile."""
+        while True:
+            self._receive()
+            lag = self.now_dataset() - t
+            if lag >= 0:
+                self.stats.lag_s = max(self.stats.lag_s, lag / self.speed)
+                return
+            wait = min(-lag / self.speed, 0.005)
+            if wait > 2e-4:
+                with contextlib.suppress(OSError, ValueError):
+                    import select
+
+                    select.select([self._sock], [], [], wait)
+
+    def start(self, duration: float | None = None) -> threading.Thread:
+        self._thread = threading.Thread(target=self.run, args=(duration,), daemon=True,
+                                        name="sim-autopilot")
+        self._thread.start()
+        return self._thread
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def join(self, timeout: float | None = None) -> None:
+        if self._thread is not None:
+            self._thread.join(timeout)
+
+    def close(self) -> None:
+        self.stop()
+        self.join(5.0)
+        with contextlib.suppress(OSError):
+            self._sock.close()
+
+    # -- what the autopilot sends ---------------------------------------------------------------
+    def _emit(self, kind: str, i: int, t: float) -> None:
+        if self._faulty("link_drop", t):
+            return
+        rb = self._reboot_check(t)
+        if rb:
+            return
+        if kind == "imu":
+            self._emit_imu(i, t)
+        elif kind == "att":
+            self._emit_attitude(i, t)
+        elif kind == "baro":
+            self._emit_baro(i, t)
+        elif kind == "apbaro":
+            self._emit_ap_pressure(t)
+        elif kind == "ref":
+            self._emit_reference(i, t)
+        elif kind == "hb":
+            self._emit_heartbeat(t)
+        elif kind == "lpn":
+            self._emit_lpn(t)
+        elif kind == "ts":
+            self._emit_timesync(t)
+        elif kind == "stranger":
+            self._emit_stranger(t)
+        if self._faulty("malformed", t) and self.rng.random() < 0.02:
+            junk = bytes([0xFD, 9]) + bytes(self.rng.randrange(256) for _ in range(20))
+            self._record(junk, t)
+            with contextlib.suppress(OSError):
+                self._sock.sendto(junk, self.target)
+
+    def _reboot_check(self, t: float) -> bool:
+        """True while a reboot keeps the autopilot silent; at its start the clock restarts
+        (≈0.3 s when the first message comes out again), rates fall back to the defaults
+        and TIMESYNC starts over."""
+        for f in self.faults:
+            if f.kind != "reboot" or not f.start <= t < f.start + REBOOT_SILENCE_S:
+                continue
+            if f not in self._rebooted:
+                self._rebooted.append(f)
+                self._reboot_shift = f.start + REBOOT_SILENCE_S + BOOT_OFFSET_S - 0.3
+                self._rates = dict(DEFAULT_RATES_HZ[self.flavour])
+                self._last_sent.clear()
+                self._ts_samples.clear()
+                self._ts_count = 0
+                self.checker.poisoned = False
+            return True
+        return False
+
+    def _armed(self, t: float) -> bool:
+        a = self.ds.armed
+        j = int(np.searchsorted(a[:, 0], t, side="right")) - 1
+        return bool(a[j, 1]) if j >= 0 else False
+
+    def _emit_heartbeat(self, t: float) -> None:
+        ap = MAV_AUTOPILOT_PX4 if self.flavour == "px4" else MAV_AUTOPILOT_ARDUPILOTMEGA
+        base = 1 | (128 if self._armed(t) else 0)
+        self._send(self.mav, "HEARTBEAT", type=MAV_TYPE_QUADROTOR, autopilot=ap, base_mode=base,
+                   custom_mode=0, system_status=4 if self._armed(t) else 3, mavlink_version=3)
+        if self.use_reference and not self._faulty("reference_silence", t):
+            self._send(self.mav_ref, "HEARTBEAT", type=MAV_TYPE_GENERIC,
+                       autopilot=MAV_AUTOPILOT_INVALID, base_mode=0, custom_mode=0,
+                       system_status=4, mavlink_version=3)
+
+    def _emit_imu(self, i: int, t: float) -> None:
+        row = self.ds.imu[i]
+        self._last_gyro = (float(row[4]), float(row[5]), float(row[6]))
+        drop = self._faulty("imu_drop", t)
+        if drop is not None and i % max(2, int(drop.value or 4)) != 0:
+            return
+        vt = self.vclock(t)
+        ax, ay, az, gx, gy, gz = (float(v) for v in row[1:7])
+        if self.flavour == "px4" or (self.highres and self._rates.get("HIGHRES_IMU", 0) > 0):
+            if self._due("HIGHRES_IMU", t):
+                p = self._last_baro
+                self._send(self.mav, "HIGHRES_IMU", time_usec=int(round(vt * 1e6)),
+                           xacc=ax, yacc=ay, zacc=az, xgyro=gx, ygyro=gy, zgyro=gz,
+                           xmag=0.2, ymag=0.0, zmag=0.4,
+                           abs_pressure=p[1] / 100.0 if p else 0.0, diff_pressure=0.0,
+                           pressure_alt=0.0, temperature=p[2] if p else 20.0,
+                           fields_updated=0x1E3F if p else 0x003F, id=0)
+        if self.flavour == "ardupilot":
+            mg = [max(-32768, min(32767, round(v / MG))) for v in (ax, ay, az)]
+            mr = [max(-32768, min(32767, round(v * 1000.0))) for v in (gx, gy, gz)]
+            if self._due("RAW_IMU", t):
+                self._send(self.mav, "RAW_IMU", time_usec=int(round(vt * 1e6)),
+                           xacc=mg[0], yacc=mg[1], zacc=mg[2], xgyro=mr[0], ygyro=mr[1],
+                           zgyro=mr[2], xmag=0, ymag=0, zmag=0, id=0, temperature=2500)
+            if self._due("SCALED_IMU", t):
+                self._send(self.mav, "SCALED_IMU", time_boot_ms=int(vt * 1000) & 0xFFFFFFFF,
+                           xacc=mg[0], yacc=mg[1], zacc=mg[2], xgyro=mr[0], ygyro=mr[1],
+                           zgyro=mr[2], xmag=0, ymag=0, zmag=0, temperature=2500)
+
+    def _emit_attitude(self, i: int, t: float) -> None:
+        _, roll, pitch, yaw = (float(v) for v in self.ds.attitude[i])
+        self._last_att = (roll, pitch, yaw)
+        ms = int(self.vclock(t) * 1000) & 0xFFFFFFFF
+        gx, gy, gz = self._last_gyro
+        if self._due("ATTITUDE", t):
+            self._send(self.mav, "ATTITUDE", time_boot_ms=ms, roll=roll, pitch=pitch, yaw=yaw,
+                       rollspeed=gx, pitchspeed=gy, yawspeed=gz)
+        if self._rates.get("ATTITUDE_QUATERNION", 0) > 0 and self._due("ATTITUDE_QUATERNION", t):
+            from fusion.frames import quaternion_from_euler
+
+            w, x, y, z = quaternion_from_euler(roll, pitch, yaw)
+            self._send(self.mav, "ATTITUDE_QUATERNION", time_boot_ms=ms, q1=w, q2=x, q3=y,
+                       q4=z, rollspeed=gx, pitchspeed=gy, yawspeed=gz)
+
+    def _baro_value(self, i: int, t: float) -> tuple[float, float, float]:
+        _, p, temp = (float(v) for v in self.ds.baro[i])
+        for f in self.faults:
+            if f.kind == "baro_spike" and (f.active(t) or abs(t - f.start) < 0.5 / 50):
+                p += f.value or 300.0
+        return t, p, temp
+
+    def _emit_baro(self, i: int, t: float) -> None:
+        val = self._baro_value(i, t)
+        self._last_baro = val
+        if self.flavour == "px4":
+            if self._due("SCALED_PRESSURE", t):
+                self._send_pressure(self.mav, self.vclock(t), val[1], val[2])
+        elif t - self._ap_baro_t >= 1.0 / ARDUPILOT_BARO_HZ - 1e-3:
+            self._ap_baro, self._ap_baro_t = val, t  # the 10 Hz barometer driver
+
+    def _emit_ap_pressure(self, t: float) -> None:
+        """ArduPilot's SCALED_PRESSURE stream: the held 10 Hz value, up to 20 Hz."""
+        if self._ap_baro is None:
+            return
+        rate = min(self._rates.get("SCALED_PRESSURE", 0.0), ARDUPILOT_MAX_PRESSURE_HZ)
+        last = self._last_sent.get("SCALED_PRESSURE", -math.inf)
+        if rate <= 0 or t - last < 1.0 / rate - 1e-3:
+            return
+        self._last_sent["SCALED_PRESSURE"] = t
+        self._send_pressure(self.mav, self.vclock(t), self._ap_baro[1], self._ap_baro[2])
+
+    def _send_pressure(self, mav: Any, vt: float, p: float, temp: float) -> None:
+        self._send(mav, "SCALED_PRESSURE", time_boot_ms=int(vt * 1000) & 0xFFFFFFFF,
+                   press_abs=p / 100.0, press_diff=0.0, temperature=int(round(temp * 100)),
+                   temperature_press_diff=0)
+
+    def _emit_reference(self, i: int, t: float) -> None:
+        if self._faulty("reference_silence", t):
+            return
+        _, p, temp = (float(v) for v in self.ds.reference[i])
+        self._send_pressure(self.mav_ref, t + REFERENCE_CLOCK_OFFSET_S, p, temp)
+
+    def _emit_lpn(self, t: float) -> None:
+        if self.flavour == "ardupilot" and t - self._t0 < ARDUPILOT_ORIGIN_S:
+            return
+        if not self._due("LOCAL_POSITION_NED", t):
+            return
+        h = float(self.ds.truth_height_at(np.array([t]))[0])
+        vz = float(np.interp(t, self.ds.truth[:, 0], self.ds.truth[:, 2]))
+        self._lpn_err = 0.98 * self._lpn_err + 0.02 * self.np_rng.normal(0.0, LPN_NOISE_M * 5)
+        self._send(self.mav, "LOCAL_POSITION_NED", time_boot_ms=int(self.vclock(t) * 1000),
+                   x=0.3 * math.sin(0.05 * t), y=0.2 * math.cos(0.05 * t),
+                   z=-(h + self._lpn_err), vx=0.0, vy=0.0, vz=-vz)
+
+    def _emit_timesync(self, t: float) -> None:
+        ts1 = int(self.vclock(self.now_dataset()) * 1e9)
+        self._ts_pending.add(ts1)
+        if len(self._ts_pending) > 50:
+            self._ts_pending = set(sorted(self._ts_pending)[-50:])
+        self._send(self.mav, "TIMESYNC", tc1=0, ts1=ts1)
+
+    def _emit_stranger(self, t: float) -> None:
+        if not self._faulty("stranger", t):
+            return
+        if int(t * 20) % 20 == 0:
+            self._send(self.mav_str, "HEARTBEAT", type=MAV_TYPE_QUADROTOR,
+                       autopilot=MAV_AUTOPILOT_PX4, base_mode=129, custom_mode=0,
+                       system_status=4, mavlink_version=3)
+        self._send(self.mav_str, "HIGHRES_IMU", time_usec=int(t * 1e6) + 7_000_000,
+                   xacc=3.0, yacc=-2.0, zacc=5.0, xgyro=1.0, ygyro=0.0, zgyro=0.0, xmag=0.0,
+                   ymag=0.0, zmag=0.0, abs_pressure=900.0, diff_pressure=0.0,
+                   pressure_alt=0.0, temperature=20.0, fields_updated=0x3F, id=0)
+        self._send_pressure(self.mav_str, t + 99.0, 90000.0, 20.0)
+
+    # -- what the companion sends -----------------------------------------------------------
+    def _receive(self) -> None:
+        while True:
+            try:
+                data, addr = self._sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return  # e.g. ECONNREFUSED from an earlier datagram: nobody listening yet
+            now_t = self.now_dataset()
+            if self._faulty("link_drop", now_t) or self._reboot_silent(now_t):
+                continue
+            self.companion_addr = addr
+            self._record(data, now_t)
+            try:
+                msgs = self.parser.parse_buffer(data) or []
+            except Exception:  # the companion must never send these; count them
+                self.stats.bad_replies += 1
+                continue
+            for msg in msgs:
+                self._handle(msg, now_t)
+
+    def _reboot_silent(self, t: float) -> bool:
+        return any(f.kind == "reboot" and f.start <= t < f.start + REBOOT_SILENCE_S
+                   for f in self.faults)
+
+    def to_vehicle(self, time_usec: int) -> float | None:
+        """PX4's mapping of a companion time_usec onto the dataset axis (None: not yet)."""
+        if self._ts_count < TIMESYNC_CONVERGED_AFTER or not self._ts_samples:
+            return None
+        _, offset, tc = min(self._ts_samples)  # vehicle − companion (s) at companion time tc
+        tu = time_usec * 1e-6
+        # the vehicle clock runs `speed` times the companion's: the offset grows with it
+        offset += (self.speed - 1.0) * (tu - tc)
+        return tu + offset - BOOT_OFFSET_S + self._reboot_shift
+
+    def _handle(self, msg: Any, now_t: float) -> None:
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            self.stats.bad_replies += 1
+            return
+        self.stats.received[kind] = self.stats.received.get(kind, 0) + 1
+        if kind == "HEARTBEAT":
+            self.stats.heartbeats.append((msg.get_srcSystem(), msg.get_srcComponent(),
+                                          msg.type, msg.autopilot))
+        elif kind == "COMMAND_LONG" and msg.command == MAV_CMD_SET_MESSAGE_INTERVAL:
+            self._set_interval(msg)
+        elif kind == "TIMESYNC":
+            self._timesync(msg, now_t)
+        elif kind == "STATUSTEXT":
+            text = msg.text if isinstance(msg.text, str) else msg.text.decode("ascii", "replace")
+            self.stats.statustext.append(text.rstrip("\x00"))
+        elif kind in ("ODOMETRY", "VISION_POSITION_ESTIMATE", "DISTANCE_SENSOR"):
+            r, p = self._last_att[0], self._last_att[1]
+            with self._lock:
+                self.checker.check(msg, now_t, self.to_vehicle if self.flavour == "px4" else
+                                   self._ardupilot_to_vehicle, self._truth_at,
+                                   math.cos(r) * math.cos(p), time.monotonic())
+
+    def _ardupilot_to_vehicle(self, time_usec: int) -> float | None:
+        """ArduPilot jitter-corrects usec: it uses the sample's age, not its absolute value
+        (a sample stamped later than its arrival is taken at arrival). None: use arrival."""
+        return None
+
+    def _truth_at(self, t: float) -> float:
+        return float(np.interp(t, self.ds.truth[:, 0], self.ds.truth[:, 1]))
+
+    def _set_interval(self, msg: Any) -> None:
+        mid, interval_us = int(msg.param1), float(msg.param2)
+        name = MSG_NAME.get(mid)
+        ok = name is not None
+        if name == "HIGHRES_IMU" and self.flavour == "ardupilot" and not self.highres:
+            ok = False
+        if name in ("RAW_IMU", "SCALED_IMU") and self.flavour == "px4":
+            ok = False
+        if ok and name is not None:
+            rate = 0.0 if interval_us < 0 else (
+                DEFAULT_RATES_HZ[self.flavour].get(name, 0.0) if interval_us == 0
+                else 1e6 / interval_us)
+            self._rates[name] = rate
+            self.stats.requests.append((name, rate))
+        self._send(self.mav, "COMMAND_ACK", command=MAV_CMD_SET_MESSAGE_INTERVAL,
+                   result=MAV_RESULT_ACCEPTED if ok else MAV_RESULT_FAILED, progress=0,
+                   result_param2=0, target_system=msg.get_srcSystem(),
+                   target_component=msg.get_srcComponent())
+
+    def _timesync(self, msg: Any, now_t: float) -> None:
+        now_ns = int(self.vclock(now_t) * 1e9)
+        if msg.tc1 == 0:
+            self._send(self.mav, "TIMESYNC", tc1=now_ns, ts1=msg.ts1)
+            self.stats.timesync_answered += 1
+            return
+        if msg.ts1 not in self._ts_pending:
+            return
+        self._ts_pending.discard(msg.ts1)
+        rtt = (now_ns - msg.ts1) * 1e-9
+        if rtt < 0:
+            return
+        # PX4: offset = vehicle − companion, from the (ts1 + now)/2 midpoint
+        offset = ((msg.ts1 + now_ns) / 2.0 - msg.tc1) * 1e-9
+        self._ts_samples.append((rtt, offset, msg.tc1 * 1e-9))
+        self._ts_count += 1
+        self.stats.timesync_replies += 1
+
+
+# --------------------------------------------------------------------------------------------
+# entry points
+# --------------------------------------------------------------------------------------------
+def load_scenario(name: str, seed: int | None = None, duration: float | None = None) -> Any:
+    """A dataset from :data:`fusion.sim.scenarios.SCENARIOS` (or a saved ``.npz``)."""
+    if name.endswith(".npz"):
+        from fusion.sim.dataset import Dataset
+
+        return Dataset.from_npz(name)
+    from fusion.sim import scenarios
+
+    table = scenarios.SCENARIOS
+    if name not in table:
+        raise KeyError(f"unknown scenario {name!r}; known: {', '.join(sorted(table))}")
+    make = table[name]
+    kwargs: dict[str, Any] = {}
+    if seed is not None:
+        kwargs["seed"] = seed
+    params = inspect.signature(make).parameters
+    if duration is not None and "duration_s" in params:
+        kwargs["duration_s"] = duration
+    return make(**kwargs)
+
+
+def write_truth_csv(dataset: Any, path: str | Path, rate_hz: float = 50.0) -> None:
+    """``time_s`` (vehicle boot clock, as in the messages) and ``height_m`` (up)."""
+    tr = dataset.truth
+    t = np.arange(tr[0, 0], tr[-1, 0], 1.0 / rate_hz)
+    h = np.interp(t, tr[:, 0], tr[:, 1])
+    with Path(path).open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["time_s", "height_m"])
+        for ti, hi in zip(t, h, strict=True):
+            w.writerow([f"{ti + BOOT_OFFSET_S:.3f}", f"{hi:.4f}"])
+
+
+def record(args: argparse.Namespace) -> int:
+    """Stream a scenario over 127.0.0.1 with the companion answering; keep the tlog."""
+    from companion.config import load_config
+    from companion.run import Companion
+
+    ds = load_scenario(args.scenario, args.seed, args.duration)
+    if not args.reference:
+        ds.reference = None
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    faults = [Fault.parse(f) for f in args.fault or []]
+    cfg = load_config(args.config, {"output.rate_hz": args.rate})
+    cfg.link.connect = "udpin:127.0.0.1:0"
+    comp = Companion(cfg, backend_name="pymavlink")
+    comp.open()
+    port = comp.local_port()
+    sim = SimAutopilot(ds, flavour=args.flavour, target=("127.0.0.1", port), speed=args.speed,
+                       reference=args.reference, faults=faults, tlog=out.with_suffix(".tlog"),
+                       seed=args.seed or 1)
+    sim.start()
+    try:
+        comp.run(stop=lambda: sim._thread is not None and not sim._thread.is_alive())
+    finally:
+        comp.close()
+        sim.close()
+    write_truth_csv(ds, out.parent / f"{out.name}_truth.csv")
+    print(f"{out.with_suffix('.tlog')}: {out.with_suffix('.tlog').stat().st_size / 1e6:.2f} MB, "
+          f"sent {sum(sim.stats.sent.values())} frames, heights accepted "
+          f"{len(sim.checker.accepted)}, refused {sim.checker.violations}", file=sys.stderr)
+    return 0
+
+
+def serve(args: argparse.Namespace) -> int:
+    ds = load_scenario(args.scenario, args.seed, args.duration)
+    host, _, port = args.target.rpartition(":")
+    sim = SimAutopilot(ds, flavour=args.flavour, target=(host or "127.0.0.1", int(port)),
+                       speed=args.speed, reference=args.reference,
+                       faults=[Fault.parse(f) for f in args.fault or []],
+                       tlog=args.tlog, highres=args.highres, seed=args.seed or 1)
+    try:
+        sim.run()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        sim.close()
+    c = sim.checker
+    errs = c.errors()
+    rms = float(np.sqrt(np.mean(errs**2))) if errs.size else math.nan
+    print(f"heights accepted {len(c.accepted)} (RMS error {rms:.3f} m), refused "
+          f"{c.violations}; requests {sim.stats.requests}", file=sys.stderr)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m companion.sim_autopilot",
+                                description="A simulated PX4/ArduPilot over MAVLink/UDP.")
+    sub = p.add_subparsers(dest="cmd", required=True)
+    for name in ("serve", "record"):
+        s = sub.add_parser(name)
+        s.add_argument("--scenario", default="multicopter")
+        s.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4")
+        s.add_argument("--speed", type=float, default=1.0)
+        s.add_argument("--seed", type=int, default=None)
+        s.add_argument("--duration", type=float, default=None)
+        s.add_argument("--no-reference", dest="reference", action="store_false")
+        s.add_argument("--fault", action="append", help="kind@start[+duration][=value]")
+    sub.choices["serve"].add_argument("--target", default="127.0.0.1:14540")
+    sub.choices["serve"].add_argument("--tlog", default=None)
+    sub.choices["serve"].add_argument("--highres", action="store_true")
+    sub.choices["record"].add_argument("--out", required=True, help="sitl_fixtures/<name>")
+    sub.choices["record"].add_argument("--rate", type=float, default=None)
+    sub.choices["record"].add_argument("--config", default=None)
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    if args.cmd == "record" and args.config is None:
+        args.config = []
+    return record(args) if args.cmd == "record" else serve(args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

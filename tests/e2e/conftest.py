@@ -1,0 +1,95 @@
+"""End-to-end fixtures: the simulated autopilot and the companion over 127.0.0.1.
+
+``backend_name`` runs every live test on the pymavlink backend, and on the MAVSDK backend
+too when ``companion.backends.mavsdk_backend`` imports.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import pytest
+
+BACKENDS = ["pymavlink"]
+try:
+    import companion.backends.mavsdk_backend  # noqa: F401
+
+    BACKENDS.append("mavsdk")
+except ImportError:
+    pass
+
+
+@pytest.fixture(params=BACKENDS, scope="module")
+def backend_name(request: pytest.FixtureRequest) -> str:
+    return request.param
+
+
+@dataclass
+class Session:
+    sim: Any  # companion.sim_autopilot.SimAutopilot, finished
+    comp: Any  # companion.run.Companion, closed
+    wall_s: float
+
+
+_DATASETS: dict[tuple[int, float], Any] = {}
+
+
+def dataset(seed: int = 3, duration_s: float = 60.0) -> Any:
+    """The multicopter scenario (cached: the sim never modifies it, reference aside)."""
+    from companion.sim_autopilot import load_scenario
+
+    key = (seed, duration_s)
+    if key not in _DATASETS:
+        _DATASETS[key] = load_scenario("multicopter", seed, duration_s)
+    return _DATASETS[key]
+
+
+def run_session(
+    backend: str = "pymavlink",
+    flavour: str = "px4",
+    duration: float = 20.0,
+    speed: float = 1.8,
+    faults: list[Any] | None = None,
+    reference: bool = True,
+    overrides: dict[str, Any] | None = None,
+    timeout_s: float = 40.0,
+) -> Session:
+    """Stream ``duration`` dataset seconds to a companion on a free port; both stop after."""
+    import copy
+
+    from companion.config import load_config
+    from companion.demo import free_udp_port
+    from companion.run import Companion
+    from companion.sim_autopilot import SimAutopilot
+
+    ds = copy.copy(dataset())
+    if not reference:
+        ds.reference = None
+    port = free_udp_port()
+    cfg = load_config([], {"output.status_period_s": 3600.0, **(overrides or {})})
+    cfg.link.connect = f"udpin:127.0.0.1:{port}"
+    comp = Companion(cfg, backend_name=backend, status_stream=None)
+    comp.open()
+    sim = SimAutopilot(ds, flavour=flavour, target=("127.0.0.1", port), speed=speed,
+                       reference=reference, faults=faults or [], seed=5)
+    t0 = time.monotonic()
+    done = threading.Event()
+
+    def companion_loop() -> None:
+        try:
+            while not done.is_set():
+                comp.step(0.01)
+        finally:
+            comp.close()
+
+    th = threading.Thread(target=companion_loop, daemon=True)
+    th.start()
+    sim.start(duration=duration)
+    sim.join(timeout_s)
+    sim.close()
+    done.set()
+    th.join(5.0)
+    return Session(sim, comp, time.monotonic() - t0)

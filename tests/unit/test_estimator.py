@@ -1,0 +1,307 @@
+"""fusion.estimator.Estimator on small synthetic sequences (200 Hz IMU, 50 Hz barometer).
+
+Each sequence is built inline from a vertical acceleration profile, integrated with the
+filter's own scheme, so the truth is exact. The vehicle is level (attitude 0, 0); the
+accelerometer reads the body-FRD specific force ``f_z = −(g + a_up)`` plus bias and noise.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from fusion.atmosphere import G0, P0_PA, hypsometric_height, isothermal_pressure
+from fusion.estimator import Estimator
+from fusion.samples import AttitudeSample, BaroSample, Health, ImuSample, ReferenceSample
+
+DT = 0.005
+BARO_EVERY = 4  # 50 Hz
+TEMP_C = 15.0  # the estimator's default temperature (no temperature given)
+
+
+@dataclass
+class Track:
+    t: np.ndarray
+    h: np.ndarray  # true height (m, up)
+    v: np.ndarray
+    a: np.ndarray  # true vertical acceleration
+
+
+def track(a_up: np.ndarray) -> Track:
+    """Integrate an acceleration profile with the filter's scheme (exact truth)."""
+    n = len(a_up)
+    t = np.arange(1, n + 1) * DT
+    v = np.cumsum(a_up) * DT
+    v_prev = np.concatenate([[0.0], v[:-1]])
+    h = np.cumsum((v_prev + 0.5 * a_up * DT) * DT)
+    return Track(t, h, v, a_up)
+
+
+def rest(seconds: float) -> np.ndarray:
+    return np.zeros(round(seconds / DT))
+
+
+def run(
+    est: Estimator,
+    tr: Track,
+    *,
+    seed: int = 0,
+    bias_z: float = 0.0,
+    accel_noise: float = 0.02,
+    baro_noise_m: float = 0.05,
+    baro_offset_m: np.ndarray | None = None,
+    weather_pa: np.ndarray | None = None,
+    reference_until: float = -math.inf,
+    reference_every: int = 20,
+    probe=None,
+) -> dict[str, np.ndarray]:
+    """Feed the estimator; returns its height, vz and σ at every IMU sample."""
+    rng = np.random.default_rng(seed)
+    n = len(tr.t)
+    az = -(G0 + tr.a) + bias_z + rng.normal(0.0, accel_noise, n)
+    baro_h = tr.h + rng.normal(0.0, baro_noise_m, n)
+    if baro_offset_m is not None:
+        baro_h = baro_h + baro_offset_m
+    weather = np.zeros(n) if weather_pa is None else weather_pa
+    p_vehicle = P0_PA * np.exp(-baro_h / (287.05287 * (TEMP_C + 273.15) / G0)) + weather
+    p_ref = 100800.0 + weather + rng.normal(0.0, 0.5, n)
+    out_h, out_v, out_s = np.empty(n), np.empty(n), np.empty(n)
+    est.attitude(0.0, 0.0, 0.0)
+    for i in range(n):
+        ti = float(tr.t[i])
+        est.imu(ti, 0.0, 0.0, float(az[i]))
+        if i % BARO_EVERY == 0:
+            est.baro(ti, float(p_vehicle[i]))
+        if ti < reference_until and i % reference_every == 0 and i >= 20:
+            # the arrival time, 0.1 s after the sample was taken (the configured latency)
+            est.reference(ti, float(p_ref[i - 20]))
+        out_h[i], out_v[i], out_s[i] = est.height, est.vz, est.height_std
+        if probe is not None:
+            probe(i, ti, est)
+    return {"h": out_h, "v": out_v, "s": out_s}
+
+
+# ---------------------------------------------------------------- bias and rest
+def test_accel_bias_learned_at_rest() -> None:
+    """A +0.3 m/s² bias on body z (FRD, down) reads as −0.3 m/s² of vertical (up)
+    acceleration: the zero-velocity updates teach it within 0.01 m/s² in 10 s."""
+    est = Estimator()
+    tr = track(rest(10.0))
+    out = run(est, tr, bias_z=0.3)
+    assert est.stats.zupt_updates > 50
+    assert est.accel_bias == pytest.approx(-0.3, abs=0.01)
+    assert np.all(np.isfinite(out["h"]))
+    assert abs(out["h"][-1] - tr.h[-1]) < 0.1
+    assert abs(est.vz) < 0.02
+    assert est.health & Health.AT_REST
+
+
+def test_steady_climb_is_not_rest() -> None:
+    """Rest 10 s, accelerate to 1 m/s, climb 10 s at constant speed (accelerometer reads
+    exactly g: the still test passes), stop, rest. No ZUPT may be fused during the climb."""
+    a = np.concatenate([rest(10.0), np.full(400, 0.5), rest(10.0), np.full(400, -0.5), rest(5)])
+    tr = track(a)
+    est = Estimator()
+    i_climb0, i_climb1 = 2000 + 400, 2000 + 400 + 2000
+    counts = {}
+
+    def probe(i: int, t: float, e: Estimator) -> None:
+        if i in (i_climb0, i_climb1):
+            counts[i] = (e.stats.zupt_updates, e.stats.zupt_rejected)
+
+    out = run(est, tr, bias_z=0.1, probe=probe)
+    zu0, _ = counts[i_climb0]
+    zu1, _ = counts[i_climb1]
+    assert zu1 == zu0, "zero-velocity updates fused during a steady climb"
+    assert tr.v[i_climb0:i_climb1].min() > 0.99
+    err = np.abs(out["h"] - tr.h)
+    assert err[i_climb0:i_climb1].max() < 0.3
+    assert err.max() < 0.3
+    assert abs(out["h"][-1] - tr.h[-1]) < 0.2
+    assert out["v"][i_climb0:i_climb1] == pytest.approx(1.0, abs=0.15)
+    # rest is found again after the stop
+    assert est.stats.zupt_updates > zu1
+
+
+# ---------------------------------------------------------------- barometer faults
+def test_single_baro_spike_does_not_move_height() -> None:
+    tr = track(rest(20.0))
+    offset = np.zeros(len(tr.t))
+    k = 15 * 200  # on a baro sample (index divisible by 4)
+    offset[k] = 5.0
+    ref = run(Estimator(), tr, seed=4)
+    spiked_est = Estimator()
+    spiked = run(spiked_est, tr, seed=4, baro_offset_m=offset)
+    assert np.max(np.abs(spiked["h"] - ref["h"])) < 0.01
+    assert spiked_est.stats.baro_rejected >= 1
+
+
+def test_lasting_baro_step_is_reacquired() -> None:
+    tr = track(rest(30.0))
+    t_step = 15.0
+    offset = np.where(tr.t >= t_step, 3.0, 0.0)
+    est = Estimator()
+    flags = []
+
+    def probe(i: int, t: float, e: Estimator) -> None:
+        if i % 50 == 0:
+            flags.append((t, e.health))
+
+    out = run(est, tr, seed=5, baro_offset_m=offset, probe=probe)
+    assert est.stats.baro_resets >= 1
+    after = tr.t >= t_step + 5.0
+    # the height follows the barometer's new level within 5 s
+    assert np.max(np.abs(out["h"][after] - 3.0)) < 0.15
+    assert np.all(np.isfinite(out["h"])) and np.all(np.isfinite(out["s"]))
+    assert any(h & Health.BARO_RESET for t, h in flags if t_step <= t <= t_step + 10)
+    assert any(h & Health.BARO_REJECTING for t, h in flags if t_step <= t <= t_step + 5)
+
+
+# ---------------------------------------------------------------- reference barometer
+def _weather(tr: Track, pa_per_hour: float) -> np.ndarray:
+    return pa_per_hour / 3600.0 * tr.t
+
+
+def test_reference_removes_weather_ramp() -> None:
+    """+190 Pa/h (the paper's experiment 1) on both barometers over 5 min at rest."""
+    tr = track(rest(300.0))
+    weather = _weather(tr, 190.0)
+    est = Estimator()
+    out = run(est, tr, seed=6, weather_pa=weather, reference_until=math.inf)
+    settled = tr.t > 10.0
+    assert np.max(np.abs(out["h"][settled] - tr.h[settled])) < 0.1
+    assert est.health & Health.REFERENCE_ACTIVE
+    # the correction it removed is the weather's apparent height (~1.3 m over 5 min)
+    weather_h = hypsometric_height(P0_PA + weather[-1], P0_PA, TEMP_C)
+    assert est.reference_correction == pytest.approx(-weather_h, abs=0.1)
+    assert est.reference_correction > 1.0
+    # the reference did the work: the baro-drift state did not have to absorb the weather
+    # (without the reference it takes up the ~1.3 m itself)
+    assert abs(est.baro_bias) < 0.1
+    assert est.stats.reference_used > 1000
+
+
+def test_reference_silent_sets_lost_and_stays_finite() -> None:
+    tr = track(rest(60.0))
+    weather = _weather(tr, 190.0)
+    est = Estimator()
+    seen = []
+
+    def probe(i: int, t: float, e: Estimator) -> None:
+        if i % 100 == 0:
+            seen.append((t, e.health))
+
+    out = run(est, tr, seed=7, weather_pa=weather, reference_until=30.0, probe=probe)
+    assert any(h & Health.REFERENCE_ACTIVE for t, h in seen if t < 30.0)
+    late = [h for t, h in seen if t > 36.0]
+    assert late and all(h & Health.REFERENCE_LOST for h in late)
+    assert not any(h & Health.REFERENCE_ACTIVE for h in late)
+    for k in ("h", "v", "s"):
+        assert np.all(np.isfinite(out[k]))
+    assert np.max(np.abs(out["h"] - tr.h)) < 0.3
+    e = est.estimate()
+    assert math.isfinite(e.height_m) and math.isfinite(e.height_std_m)
+
+
+# ---------------------------------------------------------------- datum, health, API
+def test_set_datum_shifts_output() -> None:
+    tr = track(rest(5.0))
+    est = Estimator()
+    run(est, tr, seed=8)
+    h0, baro0 = est.height, est.baro_height
+    est.set_datum(100.0)
+    assert est.height == pytest.approx(100.0, abs=1e-12)
+    assert est.baro_height == pytest.approx(baro0 + 100.0 - h0, abs=1e-9)
+    assert est.estimate().height_m == pytest.approx(100.0, abs=1e-12)
+    # later samples keep the shift: still at rest, still ~100 m
+    t_next = tr.t[-1]
+    for i in range(1, 400):
+        est.imu(t_next + i * DT, 0.0, 0.0, -G0)
+        if i % 4 == 0:
+            est.baro(t_next + i * DT, P0_PA + 0.3 * math.sin(i))
+    assert est.height == pytest.approx(100.0, abs=0.1)
+
+
+def test_set_datum_before_start() -> None:
+    est = Estimator()
+    est.set_datum(12.5)
+    run(est, track(rest(2.0)), seed=9)
+    assert est.height == pytest.approx(12.5, abs=0.1)
+
+
+def test_health_converged_and_imu_timeout() -> None:
+    est = Estimator()
+    cfg = est.config.filter
+    seen = []
+
+    def probe(i: int, t: float, e: Estimator) -> None:
+        seen.append((t, e.health))
+
+    run(est, track(rest(6.0)), seed=10, probe=probe)
+    t_init = next(t for t, h in seen if h & Health.INITIALISED)
+    before = [h for t, h in seen if t - t_init < cfg.converged_min_time_s - 0.05]
+    after = [h for t, h in seen if t - t_init > cfg.converged_min_time_s + 0.05]
+    assert before and not any(h & Health.CONVERGED for h in before)
+    assert after and all(h & Health.CONVERGED for h in after)
+    assert est.health.healthy
+    assert not est.health & Health.IMU_TIMEOUT
+    late = est.health_at(est.t + 1.0)
+    assert late & Health.IMU_TIMEOUT
+    assert late & Health.BARO_TIMEOUT
+    assert not late.healthy
+
+
+def test_not_initialised_before_baro() -> None:
+    est = Estimator()
+    est.attitude(0.0, 0.0, 0.0)
+    for i in range(1, 50):
+        est.imu(i * DT, 0.0, 0.0, -G0)
+    assert est.health == Health.NONE
+    assert math.isnan(est.height) and est.height_std == math.inf
+    assert est.baro(50 * DT, P0_PA)
+    assert est.health & Health.INITIALISED
+    assert est.height == 0.0
+
+
+def test_add_dispatches_sample_types() -> None:
+    est = Estimator()
+    assert est.add(AttitudeSample(0.0, 0.0, 0.0))
+    assert est.add(ImuSample(0.005, 0.0, 0.0, -G0))
+    assert est.add(BaroSample(0.005, P0_PA, 20.0))
+    assert est.add(ImuSample(0.010, 0.0, 0.0, -G0))
+    assert est.add(ReferenceSample(0.010, 100900.0, 18.0))
+    assert est.stats.attitude_used == 1 and est.stats.imu_used == 2
+    assert est.stats.baro_used + 1 >= 1 and est.stats.reference_used == 1
+    with pytest.raises(TypeError):
+        est.add(object())
+
+
+def test_quaternion_attitude_equals_euler() -> None:
+    from fusion.frames import quaternion_from_euler
+
+    tr = track(rest(3.0))
+    a, b = Estimator(), Estimator()
+    roll, pitch = 0.1, -0.05
+    for est in (a, b):
+        if est is a:
+            est.attitude(0.0, roll, pitch, 0.3)
+        else:
+            est.attitude_quaternion(0.0, *quaternion_from_euler(roll, pitch, 0.3))
+    rng = np.random.default_rng(1)
+    # a tilted vehicle at rest: the specific force is −g along the body image of down
+    from fusion.frames import rotation_from_euler
+
+    f = np.array(rotation_from_euler(roll, pitch, 0.3)).T @ np.array([0.0, 0.0, -G0])
+    for i, t in enumerate(tr.t):
+        n = rng.normal(0.0, 0.02, 3)
+        p = isothermal_pressure(0.0, P0_PA, 15.0) + rng.normal(0.0, 0.5)
+        for est in (a, b):
+            est.imu(float(t), *(f + n))
+            if i % 4 == 0:
+                est.baro(float(t), float(p))
+    assert a.height == pytest.approx(b.height, abs=1e-9)
+    assert a.accel_up == pytest.approx(b.accel_up, abs=1e-9)
+    assert abs(a.accel_up) < 0.1
