@@ -75,7 +75,9 @@ def _ms(values: list[float]) -> str:
     return f"{a.mean():.3f} ± {a.std():.3f}"
 
 
-def accuracy_table(names: list[str], seeds: int, duration: float, progress: bool) -> tuple[str, bool]:
+def accuracy_table(
+    names: list[str], seeds: int, duration: float, progress: bool
+) -> tuple[str, bool]:
     """The accuracy table (Markdown) and whether every goal was met."""
     lines = [
         f"Seeds 0–{seeds - 1} per scenario (mean ± std over seeds); heights relative to the "
@@ -121,6 +123,16 @@ def accuracy_table(names: list[str], seeds: int, duration: float, progress: bool
     return "\n".join([*lines, "", "Goals:", *notes]), ok
 
 
+def _budget_rms(name: str, errors: ErrorSources, seeds: int, duration: float) -> float:
+    vals = []
+    for seed in range(seeds):
+        ds = _dataset(name, seed, duration, errors)
+        cal = _calibration(name, ds, seed)
+        track, _ = ev.run_default(ds, ev.default_config(ds, cal))
+        vals.append(ev.metrics(ds, track).rms)
+    return float(np.mean(vals))
+
+
 def budget_table(names: list[str], seeds: int, duration: float, progress: bool) -> str:
     """Each error source's share: RMS with all sources minus RMS without that one."""
     lines = [
@@ -131,21 +143,12 @@ def budget_table(names: list[str], seeds: int, duration: float, progress: bool) 
         "|---|---|" + "---|" * len(BUDGET_SOURCES),
     ]
     for name in names:
-        def rms(errors: ErrorSources) -> float:
-            vals = []
-            for seed in range(seeds):
-                ds = _dataset(name, seed, duration, errors)
-                cal = _calibration(name, ds, seed)
-                track, _ = ev.run_default(ds, ev.default_config(ds, cal))
-                vals.append(ev.metrics(ds, track).rms)
-            return float(np.mean(vals))
-
         if progress:
             print(f"  budget {name}", file=sys.stderr)
-        full = rms(ErrorSources())
+        full = _budget_rms(name, ErrorSources(), seeds, duration)
         cells = []
         for src in BUDGET_SOURCES:
-            r = rms(ErrorSources().without(src))
+            r = _budget_rms(name, ErrorSources().without(src), seeds, duration)
             share = max(0.0, 1.0 - r * r / (full * full)) if full > 0 else 0.0
             cells.append(f"{r:.3f} ({share:.0%})")
         lines.append(f"| {name} | {full:.3f} | " + " | ".join(cells) + " |")
@@ -198,7 +201,10 @@ def write_section(path: Path, key: str, body: str) -> None:
     text = path.read_text(encoding="utf-8") if path.exists() else "# Benchmarks\n"
     block = f"{begin}\n{body}\n{end}"
     pattern = re.compile(re.escape(begin) + r".*?" + re.escape(end), re.S)
-    text = pattern.sub(lambda _m: block, text) if pattern.search(text) else text + "\n" + block + "\n"
+    if pattern.search(text):
+        text = pattern.sub(lambda _m: block, text)
+    else:
+        text = text + "\n" + block + "\n"
     path.write_text(text, encoding="utf-8")
 
 

@@ -158,14 +158,14 @@ def write_synthetic_tlog(
         r = recv(t)
         for name in imus:
             if name == "HIGHRES_IMU":
-                m = _make(dialect, name, time_usec=int(round(tv * 1e6)), xacc=ax, yacc=ay,
+                m = _make(dialect, name, time_usec=round(tv * 1e6), xacc=ax, yacc=ay,
                           zacc=az, xgyro=gx, ygyro=gy, zgyro=gz, xmag=0.2, zmag=0.4,
                           fields_updated=0x3F)
             elif name == "RAW_IMU":
-                m = _make(dialect, name, time_usec=int(round(tv * 1e6)),
+                m = _make(dialect, name, time_usec=round(tv * 1e6),
                           **_imu_ints(ax, ay, az, gx, gy, gz))
             else:
-                m = _make(dialect, name, time_boot_ms=int(round(tv * 1e3)),
+                m = _make(dialect, name, time_boot_ms=round(tv * 1e3),
                           **_imu_ints(ax, ay, az, gx, gy, gz))
             emit(m, r)
     # attitude
@@ -173,13 +173,13 @@ def write_synthetic_tlog(
         t = float(t)
         r = recv(t)
         if attitude == "ATTITUDE":
-            m = _make(dialect, "ATTITUDE", time_boot_ms=int(round(vt(t) * 1e3)),
+            m = _make(dialect, "ATTITUDE", time_boot_ms=round(vt(t) * 1e3),
                       roll=float(roll), pitch=float(pitch), yaw=float(yaw))
         else:
             from fusion.frames import quaternion_from_euler
 
             q = quaternion_from_euler(float(roll), float(pitch), float(yaw))
-            m = _make(dialect, "ATTITUDE_QUATERNION", time_boot_ms=int(round(vt(t) * 1e3)),
+            m = _make(dialect, "ATTITUDE_QUATERNION", time_boot_ms=round(vt(t) * 1e3),
                       q1=q[0], q2=q[1], q3=q[2], q4=q[3])
         emit(m, r)
     # barometer
@@ -199,8 +199,8 @@ def write_synthetic_tlog(
         reps = ((0.0,), (0.0, 0.05))[baro_repeats]
         for k, name in enumerate(baros):
             for d in reps:
-                m = _make(dialect, name, time_boot_ms=int(round((vt(t) + d) * 1e3)),
-                          press_abs=p / 100.0 + 0.01 * k, temperature=int(round(temp * 100)))
+                m = _make(dialect, name, time_boot_ms=round((vt(t) + d) * 1e3),
+                          press_abs=p / 100.0 + 0.01 * k, temperature=round(temp * 100))
                 emit(m, recv(t + d))
         del j
     # reference barometer: its own clock, arrival only
@@ -210,8 +210,8 @@ def write_synthetic_tlog(
             if "reference_silent" in events and t >= events["reference_silent"]:
                 break
             m = _make(dialect, "SCALED_PRESSURE",
-                      time_boot_ms=int(round((t + 5000.0) * 1e3)) & 0xFFFFFFFF,
-                      press_abs=p / 100.0, temperature=int(round(temp * 100)))
+                      time_boot_ms=round((t + 5000.0) * 1e3) & 0xFFFFFFFF,
+                      press_abs=p / 100.0, temperature=round(temp * 100))
             emit(m, recv(t) - latency_s, rmav)
     # heartbeats (armed flag), local position, script traffic
     arm = ds.armed
@@ -231,7 +231,7 @@ def write_synthetic_tlog(
         tr = truth_a
         for i in range(0, len(tr), 4):
             tt, h, vz = (float(x) for x in tr[i])
-            emit(_make(dialect, "LOCAL_POSITION_NED", time_boot_ms=int(round(vt(tt) * 1e3)),
+            emit(_make(dialect, "LOCAL_POSITION_NED", time_boot_ms=round(vt(tt) * 1e3),
                        z=-h, vz=-vz), recv(tt))
     out.sort()
     p = Path(path)
@@ -271,13 +271,13 @@ def _mg(ax: float, ay: float, az: float) -> tuple[int, int, int]:
     def c(a: float) -> int:
         if not math.isfinite(a):
             return 0
-        return max(-32768, min(32767, int(round(a / (G0 * 1e-3)))))
+        return max(-32768, min(32767, round(a / (G0 * 1e-3))))
 
     return c(ax), c(ay), c(az)
 
 
 def _mrad(gx: float, gy: float, gz: float) -> tuple[int, int, int]:
-    return tuple(max(-32768, min(32767, int(round(v * 1e3)))) for v in (gx, gy, gz))  # type: ignore[return-value]
+    return tuple(max(-32768, min(32767, round(v * 1e3))) for v in (gx, gy, gz))  # type: ignore[return-value]
 
 
 # ------------------------------------------------------------------ benchmark

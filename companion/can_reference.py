@@ -24,9 +24,15 @@ DSDL payload). This module adds what a reference barometer needs on top:
   id) and dropouts (the node went silent for longer than ``stale_after_s``).
 
 The reading goes to the companion's reference path exactly like a MAVLink reference
-barometer: the companion maps the arrival time onto the vehicle clock and hands the
-estimator a :class:`fusion.samples.ReferenceSample`; the estimator itself handles latency
-and staleness of the reference.
+barometer: :class:`CanReferenceBackend` is a receive-only
+:class:`~companion.backends.base.Backend` whose messages are the readings dressed as a
+reference system's SCALED_PRESSURE (:class:`CanPressureMessage`), so ``heightfuse run
+--reference can:…`` reads the bus through the same code as a second MAVLink link: the
+pipeline maps the arrival time onto the vehicle clock (:class:`companion.clock.ClockMap`)
+and hands the estimator a reference sample; the estimator handles latency and staleness
+(``reference.timeout_s``). Library users without the companion call
+:meth:`CanReference.poll` and pass the readings to
+:meth:`companion.api.HeightFuse.reference`.
 
 :class:`SimulatedStaticPressureNode` is a DroneCAN node for tests and the demo: it publishes
 pressure (and temperature, and NodeStatus) on any python-can bus, typically python-can's

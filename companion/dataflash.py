@@ -60,7 +60,7 @@ def open_dataflash(path: str | Path) -> Any:
         from pymavlink import DFReader
 
         return DFReader.DFReader_binary(str(path), zero_time_base=False)
-    except Exception as exc:  # noqa: BLE001 - DFReader raises anything on a bad file
+    except Exception as exc:
         raise UsageError(f"{path}: not a readable DataFlash log ({type(exc).__name__})") from exc
 
 
@@ -70,7 +70,7 @@ def iter_messages(reader: Any, types: tuple[str, ...]) -> Any:
     while True:
         try:  # recv_match with a type set skips the other types by DFReader's index
             m = reader.recv_match(type=wanted, strict=True)
-        except Exception as exc:  # noqa: BLE001 - a damaged tail ends the log
+        except Exception as exc:
             log.warning("DataFlash read stopped: %s", exc)
             return
         if m is None:

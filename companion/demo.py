@@ -38,7 +38,8 @@ def _view_line(sim: Any, comp: Any, now_wall: float) -> str:
     got = acc[-1] if acc else None
     s = comp.status(now_wall)
     if got is not None and now_wall - got.recv_wall < 1.0:
-        rx = f"received {got.height_m:+7.2f} m  σ {got.sigma_m:4.2f}  err {got.height_m - got.truth_m:+5.2f}"
+        err = got.height_m - got.truth_m
+        rx = f"received {got.height_m:+7.2f} m  σ {got.sigma_m:4.2f}  err {err:+5.2f}"
     else:
         rx = f"received    —      ({s['reason'] or 'waiting'})"
     return (f"t {t:6.1f} s | truth {truth:+7.2f} m | {rx} | in imu {s['imu_hz']:3.0f} Hz "

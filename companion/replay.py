@@ -320,7 +320,7 @@ def _replay_job(args: tuple[str, str, dict[str, Any]]) -> ReplayResult:
     except UsageError as exc:
         return ReplayResult(path=path, kind="?", out=None, rows=0, summary={},
                             read_stats={}, wall_s=0.0, error=str(exc))
-    except Exception as exc:  # noqa: BLE001 - one bad log must not stop a fleet
+    except Exception as exc:
         log.exception("replay of %s failed", path)
         return ReplayResult(path=path, kind="?", out=None, rows=0, summary={},
                             read_stats={}, wall_s=0.0, error=f"{type(exc).__name__}: {exc}")
@@ -388,7 +388,7 @@ def _run_dask(address: str, tasks: list[tuple[str, str, dict[str, Any]]]) -> lis
         raise UsageError("--dask needs dask.distributed: pip install 'heightfuse[dask]'") \
             from exc
     try:
-        client = Client(address) if isinstance(address, str) else Client(address)
+        client = Client(address, timeout=10)
     except (OSError, TimeoutError, ValueError) as exc:
         raise UsageError(f"cannot connect to the Dask scheduler at {address}: {exc}") from exc
     try:

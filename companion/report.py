@@ -33,7 +33,8 @@ def format_report(res: Any) -> str:
                  + (f" (receive span {span:.1f} s, clock skew {s.get('clock_skew', 0.0):+.4f})"
                     if span else ""))
     v = s.get("vehicle")
-    lines.append(f"vehicle       {'system %d component %d' % tuple(v) if v else 'unknown'}, "
+    who = f"system {v[0]} component {v[1]}" if v else "unknown"
+    lines.append(f"vehicle       {who}, "
                  f"autopilot {s.get('autopilot')}")
     streams = {(x["type"], x["sysid"], x["compid"]): x for x in s.get("streams", [])}
 

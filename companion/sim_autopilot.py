@@ -315,7 +315,8 @@ class SimAutopilot:
         self.flavour = flavour
         self.target = target
         self.speed = float(speed)
-        self.use_reference = reference and dataset.reference is not None and len(dataset.reference) > 0
+        self.use_reference = bool(reference and dataset.reference is not None
+                                  and len(dataset.reference) > 0)
         self.faults = list(faults or [])
         self.highres = highres or flavour == "px4"
         self.rng = random.Random(seed)
@@ -332,7 +333,8 @@ class SimAutopilot:
         self._sock.setblocking(False)
         out = _Out(self)
         self.mav = mavlink2.MAVLink(out, srcSystem=VEHICLE_SYSID, srcComponent=VEHICLE_COMPID)
-        self.mav_ref = mavlink2.MAVLink(out, srcSystem=REFERENCE_SYSID, srcComponent=REFERENCE_COMPID)
+        self.mav_ref = mavlink2.MAVLink(out, srcSystem=REFERENCE_SYSID,
+                                        srcComponent=REFERENCE_COMPID)
         self.mav_str = mavlink2.MAVLink(out, srcSystem=STRANGER_SYSID, srcComponent=1)
         self.parser = mavlink2.MAVLink(None)
         self.parser.robust_parsing = True
@@ -557,20 +559,20 @@ class SimAutopilot:
             return
         vt = self.vclock(t)
         ax, ay, az, gx, gy, gz = (float(v) for v in row[1:7])
-        if self.flavour == "px4" or (self.highres and self._rates.get("HIGHRES_IMU", 0) > 0):
-            if self._due("HIGHRES_IMU", t):
-                p = self._last_baro
-                self._send(self.mav, "HIGHRES_IMU", time_usec=int(round(vt * 1e6)),
-                           xacc=ax, yacc=ay, zacc=az, xgyro=gx, ygyro=gy, zgyro=gz,
-                           xmag=0.2, ymag=0.0, zmag=0.4,
-                           abs_pressure=p[1] / 100.0 if p else 0.0, diff_pressure=0.0,
-                           pressure_alt=0.0, temperature=p[2] if p else 20.0,
-                           fields_updated=0x1E3F if p else 0x003F, id=0)
+        send_highres = self.flavour == "px4" or self._rates.get("HIGHRES_IMU", 0) > 0
+        if send_highres and self.highres and self._due("HIGHRES_IMU", t):
+            p = self._last_baro
+            self._send(self.mav, "HIGHRES_IMU", time_usec=round(vt * 1e6),
+                       xacc=ax, yacc=ay, zacc=az, xgyro=gx, ygyro=gy, zgyro=gz,
+                       xmag=0.2, ymag=0.0, zmag=0.4,
+                       abs_pressure=p[1] / 100.0 if p else 0.0, diff_pressure=0.0,
+                       pressure_alt=0.0, temperature=p[2] if p else 20.0,
+                       fields_updated=0x1E3F if p else 0x003F, id=0)
         if self.flavour == "ardupilot":
             mg = [max(-32768, min(32767, round(v / MG))) for v in (ax, ay, az)]
             mr = [max(-32768, min(32767, round(v * 1000.0))) for v in (gx, gy, gz)]
             if self._due("RAW_IMU", t):
-                self._send(self.mav, "RAW_IMU", time_usec=int(round(vt * 1e6)),
+                self._send(self.mav, "RAW_IMU", time_usec=round(vt * 1e6),
                            xacc=mg[0], yacc=mg[1], zacc=mg[2], xgyro=mr[0], ygyro=mr[1],
                            zgyro=mr[2], xmag=0, ymag=0, zmag=0, id=0, temperature=2500)
             if self._due("SCALED_IMU", t):
@@ -622,7 +624,7 @@ class SimAutopilot:
 
     def _send_pressure(self, mav: Any, vt: float, p: float, temp: float) -> None:
         self._send(mav, "SCALED_PRESSURE", time_boot_ms=int(vt * 1000) & 0xFFFFFFFF,
-                   press_abs=p / 100.0, press_diff=0.0, temperature=int(round(temp * 100)),
+                   press_abs=p / 100.0, press_diff=0.0, temperature=round(temp * 100),
                    temperature_press_diff=0)
 
     def _emit_reference(self, i: int, t: float) -> None:
@@ -809,7 +811,7 @@ def record(args: argparse.Namespace) -> int:
     from companion.config import load_config
     from companion.run import Companion
 
-    ds = load_scenario(args.scenario, args.seed, args.duration)
+    ds = load_scenario(args.scenario, args.seed, _scenario_length(args.duration))
     if not args.reference:
         ds.reference = None
     out = Path(args.out)
@@ -823,7 +825,7 @@ def record(args: argparse.Namespace) -> int:
     sim = SimAutopilot(ds, flavour=args.flavour, target=("127.0.0.1", port), speed=args.speed,
                        reference=args.reference, faults=faults, tlog=out.with_suffix(".tlog"),
                        seed=args.seed or 1)
-    sim.start()
+    sim.start(duration=args.duration)
     try:
         comp.run(stop=lambda: sim._thread is not None and not sim._thread.is_alive())
     finally:
@@ -836,15 +838,20 @@ def record(args: argparse.Namespace) -> int:
     return 0
 
 
+def _scenario_length(duration: float | None) -> float | None:
+    """The scenario's own length for a stream of ``duration`` s (the flight needs ≥ 60 s)."""
+    return None if duration is None else max(60.0, duration + 5.0)
+
+
 def serve(args: argparse.Namespace) -> int:
-    ds = load_scenario(args.scenario, args.seed, args.duration)
+    ds = load_scenario(args.scenario, args.seed, _scenario_length(args.duration))
     host, _, port = args.target.rpartition(":")
     sim = SimAutopilot(ds, flavour=args.flavour, target=(host or "127.0.0.1", int(port)),
                        speed=args.speed, reference=args.reference,
                        faults=[Fault.parse(f) for f in args.fault or []],
                        tlog=args.tlog, highres=args.highres, seed=args.seed or 1)
     try:
-        sim.run()
+        sim.run(duration=args.duration)
     except KeyboardInterrupt:
         pass
     finally:

@@ -102,13 +102,13 @@ class _RecordBase(tuple):
     def get_type(self) -> str:
         return self._NAME
 
-    def get_msgId(self) -> int:
+    def get_msgId(self) -> int:  # noqa: N802 - pymavlink's names
         return self._MSGID
 
-    def get_srcSystem(self) -> int:
+    def get_srcSystem(self) -> int:  # noqa: N802
         return self[self._NF]
 
-    def get_srcComponent(self) -> int:
+    def get_srcComponent(self) -> int:  # noqa: N802
         return self[self._NF + 1]
 
     def get_seq(self) -> int:
@@ -337,7 +337,7 @@ class TlogReader:
             if closer is not None:
                 closer()
 
-    def _scan(self, buf: Any) -> Iterator[_RecordBase]:  # noqa: C901 - one hot loop
+    def _scan(self, buf: Any) -> Iterator[_RecordBase]:
         st = self.stats
         n = len(buf)
         st.bytes_total = n

@@ -71,9 +71,9 @@ class ZeroVelocityConfig:
     accel_tol_mps2: float = 0.15  # | |f| − g | below this ...
     gyro_tol_rps: float = 0.05  # ... and |ω| below this ...
     min_duration_s: float = 0.5  # ... for this long: at rest
-    noise_mps: float = 0.02
+    noise_mps: float = 0.002  # residual motion at rest (1σ)
     disarmed_is_rest: bool = True
-    interval_s: float = 0.05
+    interval_s: float = 0.02  # between zero-velocity updates
 
 
 @dataclass(slots=True)

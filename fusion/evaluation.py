@@ -79,11 +79,12 @@ def default_config(ds, calibration: AccelCalibration | None = None) -> Estimator
     fc = FilterConfig(
         accel_noise_mps2=m["accel_noise_std_mps2"],
         accel_bias_instability_mps2=max(m.get("accel_bias_instability_mps2_sqrt_s", 0.0), 5e-5),
-        tilt_error_std_rad=math.radians(m.get("ahrs_tilt_error_max_deg", 1.0)),
+        # an AHRS data sheet gives a bound: take half of it as 1σ
+        tilt_error_std_rad=0.5 * math.radians(m.get("ahrs_tilt_error_max_deg", 2.0)),
     )
     if m.get("grade") == "paper":
         fc.baro_drift_with_reference_m_per_sqrt_s = 0.003
-        fc.accel_bias_calibrated_std_mps2 = 0.002
+        fc.accel_bias_calibrated_std_mps2 = 0.0005  # what a six-pose calibration reports
     cfg.filter = fc
     cfg.calibration = calibration
     return cfg

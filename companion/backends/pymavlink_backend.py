@@ -132,17 +132,19 @@ class PymavlinkBackend(Backend):
         if conn is None:
             raise OSError("connection not open")
         out: list[Received] = []
+        t = time.monotonic()  # arrival: taken before the frame is read and parsed
         msg = self._recv_one()
         if msg is None:
             self._wait(timeout_s)
+            t = time.monotonic()
             msg = self._recv_one()
         while msg is not None and len(out) < MAX_BATCH:
-            t = time.monotonic()
             if msg.get_type() == "BAD_DATA":
                 self.bad_frames += 1
             else:
                 self.received += 1
                 out.append(Received(t, msg))
+            t = time.monotonic()
             msg = self._recv_one()
         return out
 

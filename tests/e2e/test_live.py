@@ -70,13 +70,15 @@ def ardupilot(backend_name):
                        overrides={"output.rate_hz": RATE_HZ})
 
 
-def test_heartbeat_identity(px4):
+def test_heartbeat_identity(px4, backend_name):
     hb = px4.sim.stats.heartbeats
     assert hb, "no HEARTBEAT from the companion"
     sysid, compid, mav_type, autopilot = hb[-1]
     assert (sysid, compid) == (1, 197)  # the autopilot's sysid, MAV_COMP_ID_VIO
     assert mav_type == MAV_TYPE_ONBOARD_CONTROLLER and autopilot == 8
-    assert 0.5 < len(hb) / (20.0 / 1.8) < 1.6  # ~1 Hz of wall time
+    # ours at 1 Hz of wall time; MAVSDK adds its own heartbeat with the same identity
+    upper = 1.6 if backend_name == "pymavlink" else 2.6
+    assert 0.5 < len(hb) / (20.0 / 1.8) < upper
 
 
 def test_stream_requests(px4):
@@ -206,7 +208,7 @@ def test_cli_run_and_sigterm(tmp_path: Path):
         sim.start(duration=14.0)
         sim.join(30.0)
         proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=10.0)
+        _, err = proc.communicate(timeout=10.0)
     finally:
         sim.close()
         if proc.poll() is None:

@@ -335,3 +335,57 @@ def test_can_reference_feeds_the_pipeline(channel: str) -> None:
     used = pipe.est.stats.reference_used
     assert used >= readings - 2  # all but what came before the clock map existed
     assert pipe.counters.reference_rejected == 0
+
+
+@pytest.mark.e2e
+def test_live_companion_with_a_can_reference(channel: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``heightfuse run --reference can:virtual:CH:42``: the simulated autopilot (no MAVLink
+    reference) plus a simulated DroneCAN node; the companion's reference link is the CAN
+    bus and its readings reach the estimator as the reference barometer."""
+    import threading
+
+    from companion import run as run_mod
+    from companion.config import load_config
+    from companion.demo import free_udp_port
+    from companion.sim_autopilot import SimAutopilot, load_scenario
+
+    original = run_mod.make_backend
+
+    def make_backend(name: str, url: str, sysid: int = 1, compid: int = 197) -> object:
+        if is_can_url(url):  # the one-line hook run.make_backend needs for can: URLs
+            return CanReferenceBackend(url, sysid, compid)
+        return original(name, url, sysid, compid)
+
+    monkeypatch.setattr(run_mod, "make_backend", make_backend)
+    port = free_udp_port()
+    cfg = load_config([], {"output.status_period_s": 3600.0})
+    cfg.link.connect = f"udpin:127.0.0.1:{port}"
+    cfg.link.reference = f"can:virtual:{channel}:42"
+    comp = run_mod.Companion(cfg, backend_name="pymavlink", status_stream=None)
+    comp.open()
+    node = SimulatedStaticPressureNode(channel, 42, rate_hz=10.0, noise_pa=0.5, seed=2)
+    sim = SimAutopilot(load_scenario("multicopter", 3, 60.0), flavour="px4",
+                       target=("127.0.0.1", port), speed=1.8, reference=False, seed=5)
+    done = threading.Event()
+
+    def loop() -> None:
+        while not done.is_set():
+            comp.step(0.01)
+
+    th = threading.Thread(target=loop, daemon=True)
+    try:
+        node.start()
+        th.start()
+        sim.start(duration=12.0)
+        sim.join(40.0)
+    finally:
+        done.set()
+        th.join(5.0)
+        node.close()
+        sim.close()
+        comp.close()
+    pipe = comp.pipeline
+    assert pipe.sel.reference == ("SCALED_PRESSURE", 250, 42)
+    assert pipe.est.stats.reference_used > 20
+    assert comp.ref_backend.counters.pressure >= pipe.est.stats.reference_used
+    assert sim.checker.violations == {} and len(sim.checker.accepted) > 0

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -36,7 +38,7 @@ def test_timeline_reboot_starts_a_new_continuous_epoch() -> None:
     assert tl.stats.epochs == 1
     assert out2[:4] == [None] * 4  # held until confirmed
     cont = [x for x in out + out2 if x is not None]
-    assert all(b > a for a, b in zip(cont, cont[1:], strict=False))
+    assert all(b > a for a, b in itertools.pairwise(cont))
     # continuous time goes on by the receive-time gap
     assert out2[4] == pytest.approx(50.0 - 0.01 + 4.0 + 0.01 + 0.04, abs=0.02)
 
@@ -64,7 +66,7 @@ def test_timeline_without_receive_clock() -> None:
     after = _feed(tl, np.arange(1.0, 5.0, 0.02), None)
     assert tl.stats.epochs == 1
     vals = [x for x in before + after if x is not None]
-    assert all(b > a for a, b in zip(vals, vals[1:], strict=False))
+    assert all(b > a for a, b in itertools.pairwise(vals))
     assert tl.map(float("nan"), None) is None
 
 

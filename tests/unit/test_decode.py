@@ -53,7 +53,7 @@ def test_scaled_imu_milli_g(name: str, i: int) -> None:
 
 def test_raw_imu_ardupilot_units() -> None:
     m = both("RAW_IMU", time_usec=2_451_519, xacc=20, yacc=-15, zacc=-970, xgyro=1)[1]
-    t, ax, ay, az, gx, _, _ = decode.imu_raw(m)
+    t, _ax, _ay, az, gx, _, _ = decode.imu_raw(m)
     assert t == pytest.approx(2.451519)
     assert az == pytest.approx(-970 * 9.80665e-3) and gx == pytest.approx(1e-3)
 

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion import encode as E
+from companion import encode as E  # noqa: N812
 from fusion.frames import up_to_down
 from fusion.samples import Estimate, Health
 

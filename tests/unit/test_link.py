@@ -242,7 +242,7 @@ def test_link_loss_and_return(setup):
 
 
 def test_unexpected_systems_ignored_reference_accepted(setup):
-    be, clk, link = setup
+    _, clk, link = setup
     assert feed(link, clk, imu(1.0)) is None  # nothing before the autopilot is known
     feed(link, clk, heartbeat())
     assert feed(link, clk, imu(1.0)) == "vehicle"
@@ -256,7 +256,7 @@ def test_unexpected_systems_ignored_reference_accepted(setup):
 
 
 def test_statustext_fits_50_bytes(setup):
-    be, clk, link = setup
+    be, _, link = setup
     link.send_statustext("x" * 80)
     text = be.of("STATUSTEXT")[-1]["text"]
     assert isinstance(text, bytes) and len(text) == 50

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
 from fusion.atmosphere import G0, P0_PA
@@ -86,6 +86,8 @@ perturbation = st.one_of(
 @settings(
     max_examples=25,
     deadline=None,
+    database=None,
+    phases=[Phase.explicit, Phase.generate],  # no shrinking: a failure prints its input
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
 )
 @given(
@@ -103,6 +105,7 @@ def test_estimator_survives_hostile_streams(seed: int, edits) -> None:
     expected_imu_bad = 0
     expected_baro_bad = 0
     skip = 0
+    reset_expected = False
     for i, e in enumerate(base):
         e = list(e)
         e[1] += shift
@@ -115,6 +118,13 @@ def test_estimator_survives_hostile_streams(seed: int, edits) -> None:
             elif kind == "reset":  # the autopilot rebooted: its clock starts lower
                 shift -= what[1]
                 e[1] -= what[1]
+                # IMU samples follow (no drop edits), after the filter started: a reset
+                reset_expected |= (
+                    est.filter is not None
+                    and i < len(base) - 20
+                    and skip == 0
+                    and not any(w[0] == "gap" for w in marks[i])
+                )
             elif kind == "repeat":
                 extra += [list(e) for _ in range(what[1])]
             elif kind == "back":
@@ -124,18 +134,14 @@ def test_estimator_survives_hostile_streams(seed: int, edits) -> None:
                 if e[0] in ("imu", "baro") and not (e[0] == "baro" and k == 3):
                     bad = list(e)
                     bad[k] = what[2]
-                    extra.append(bad)
-                    if e[0] == "imu":
-                        expected_imu_bad += 1
-                    else:
-                        expected_baro_bad += 1
-                elif e[0] in ("att", "ref"):
+                    extra.append([*bad, f"bad-{e[0]}"])
+                elif e[0] == "att" or (e[0] == "ref" and k != 1):
+                    # (a reference sample with a non-finite *time*: see the xfail test below)
                     bad = list(e)
                     bad[k] = what[2]
                     extra.append(bad)
             elif kind == "pressure" and e[0] == "baro":
-                extra.append([e[0], e[1], what[1], e[3]])
-                expected_baro_bad += 1
+                extra.append([e[0], e[1], what[1], e[3], "bad-baro"])
             elif kind == "drop":
                 skip = max(skip, what[1])
             elif kind == "quat":
@@ -146,9 +152,15 @@ def test_estimator_survives_hostile_streams(seed: int, edits) -> None:
         _feed(est, e)
         _check_state(est)
         for x in extra:
+            if isinstance(x[-1], str):  # a corrupted sample: must be skipped and counted
+                tag = x.pop()
+                expected_imu_bad += tag == "bad-imu"
+                expected_baro_bad += tag == "bad-baro"
             _feed(est, x)
             _check_state(est)
     assert est.stats.imu_nonfinite == expected_imu_bad
+    if reset_expected and not any(w[0] == "drop" for _, w in edits):
+        assert est.stats.clock_resets >= 1
     assert est.stats.baro_invalid == expected_baro_bad
     if est.filter is not None:
         e = est.estimate()
@@ -202,7 +214,7 @@ def test_skipped_samples_are_counted() -> None:
 
 def test_backward_jump_is_a_clock_reset() -> None:
     est = Estimator()
-    t = _start(est)
+    _start(est)
     h_before = est.height
     t_new = 0.5  # rebooted autopilot: its clock starts again near zero
     assert not est.imu(t_new, 0.0, 0.0, -G0)
@@ -233,13 +245,17 @@ def test_long_gap_stays_finite_and_widens_sigma() -> None:
 
 @pytest.mark.xfail(
     strict=True,
-    reason="sources/reference/control.py ReferenceControl.add accepts a non-finite time: "
-    "counted as used, last_t and trend.t become NaN (REFERENCE_LOST until the next sample)",
+    reason="sources/reference/control.py ReferenceControl.add (and Estimator.reference) "
+    "accept a non-finite time: an inf time makes the held/regained correction NaN and "
+    "`filter.bb -= new - held` writes NaN into the state; a NaN time is counted as used",
 )
-def test_reference_with_nan_time_is_invalid() -> None:
+@pytest.mark.parametrize("bad_t", [math.nan, math.inf, -math.inf])
+def test_reference_with_nonfinite_time_is_invalid(bad_t: float) -> None:
     est = Estimator()
     t = _start(est)
     assert est.reference(t, 100900.0)
-    assert not est.reference(math.nan, 100901.0)
+    est.reference(bad_t, 100901.0)
+    for v in (est.height, est.vz, est.height_std, est.baro_bias):
+        assert math.isfinite(v)
     assert est.stats.reference_invalid == 1
     assert est.health & Health.REFERENCE_ACTIVE

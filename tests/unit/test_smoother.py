@@ -225,10 +225,10 @@ def test_estimator_smooth_is_aligned_and_finite() -> None:
     est = Estimator(record=True)
     _rest_scenario(est, 20.0)
     out = est.smooth()
-    n = est.stats.imu_used - 1  # the first IMU sample only times the filter start
+    n = est.stats.imu_used - 1  # the first IMU sample comes before the filter starts
     assert set(out) == {"t", "height", "vz", "height_std"}
     for k in ("t", "height", "vz", "height_std"):
-        assert out[k].shape == (n,) or out[k].shape == (len(out["t"]),)
+        assert out[k].shape == (n,), k
         assert np.all(np.isfinite(out[k])), k
     assert np.all(np.diff(out["t"]) > 0)
     assert np.all(out["height_std"] > 0)
@@ -268,3 +268,14 @@ def test_smoothed_track_keeps_old_level_before_reacquired_step() -> None:
     # nothing moved before the step: the smoothed track stays at the old level
     assert np.max(np.abs(sm["height"][before])) < 0.1
     assert sm["height"][-1] == pytest.approx(3.0, abs=0.15)
+
+
+def test_estimator_smooth_has_no_jumps_at_zupt_samples() -> None:
+    """Regression: samples recorded right after a zero-velocity update used to be smoothed
+    as if they sat at the previous epoch (2.5 cm / 6 cm/s jumps at rest)."""
+    est = Estimator(record=True)
+    _rest_scenario(est, 20.0)
+    assert est.stats.zupt_updates > 100
+    out = est.smooth()
+    assert np.max(np.abs(np.diff(out["height"]))) < 1e-3
+    assert np.max(np.abs(np.diff(out["vz"]))) < 5e-3

@@ -1,0 +1,102 @@
+"""``heightfuse bench live``: the live companion's CPU share and its latency.
+
+The simulated autopilot (PX4 flavour: HIGHRES_IMU at the dataset's 200 Hz, ATTITUDE
+100 Hz, SCALED_PRESSURE 50 Hz, LOCAL_POSITION_NED 20 Hz, TIMESYNC 20 Hz, reference 10 Hz)
+runs in a *separate process* streaming in real time to 127.0.0.1; the companion runs in
+this process, so ``time.process_time()`` counts the companion alone. Figures, measured
+once the companion is sending:
+
+* CPU share = Δ process CPU time / Δ wall time (100 % = one core);
+* latency = from the arrival of the IMU message (the time stamped by the backend before
+  the frame is parsed) to the return of the send of the estimate propagated to it, p50/p99.
+
+Goals (issue 4): ≤ 5 % of one core, p99 ≤ 2 ms. Printed, never asserted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+GOAL_CPU = 5.0
+GOAL_P99_MS = 2.0
+
+
+def measure(duration_s: float = 30.0, backend: str = "pymavlink", rate_hz: float = 30.0,
+            warmup_s: float = 8.0) -> dict[str, float]:
+    from companion.config import load_config
+    from companion.demo import free_udp_port
+    from companion.run import Companion
+
+    port = free_udp_port()
+    cfg = load_config([], {"output.rate_hz": rate_hz, "output.status_period_s": 3600.0})
+    cfg.link.connect = f"udpin:127.0.0.1:{port}"
+    comp = Companion(cfg, backend_name=backend, status_stream=None)
+    comp.record_latency = True
+    comp.open()
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]) + os.pathsep
+               + os.environ.get("PYTHONPATH", ""))
+    sim = subprocess.Popen(
+        [sys.executable, "-m", "companion.sim_autopilot", "serve", "--flavour", "px4",
+         "--target", f"127.0.0.1:{port}", "--duration", str(warmup_s + duration_s + 2.0),
+         "--seed", "1"],
+        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        t_end_warm = time.monotonic() + warmup_s + 5.0
+        while not comp.sending and time.monotonic() < t_end_warm:
+            comp.step(0.01)
+        if not comp.sending:
+            raise RuntimeError(f"the companion never started sending ({comp.reason})")
+        comp.latencies.clear()
+        n_imu0 = comp.link.rates.rate("HIGHRES_IMU", time.monotonic())
+        cpu0, wall0, sent0 = time.process_time(), time.monotonic(), comp.sent
+        while time.monotonic() - wall0 < duration_s:
+            comp.step(0.01)
+        cpu1, wall1 = time.process_time(), time.monotonic()
+        imu_hz = comp.link.rates.rate("HIGHRES_IMU", wall1)
+    finally:
+        comp.close()
+        sim.terminate()
+        try:
+            sim.wait(5.0)
+        except subprocess.TimeoutExpired:
+            sim.kill()
+    lat = np.array(comp.latencies) * 1e3
+    return {
+        "duration_s": wall1 - wall0,
+        "imu_hz": float(imu_hz or n_imu0),
+        "out_hz": (comp.sent - sent0) / (wall1 - wall0),
+        "cpu_percent": 100.0 * (cpu1 - cpu0) / (wall1 - wall0),
+        "latency_p50_ms": float(np.percentile(lat, 50)) if lat.size else float("nan"),
+        "latency_p99_ms": float(np.percentile(lat, 99)) if lat.size else float("nan"),
+        "latency_max_ms": float(lat.max()) if lat.size else float("nan"),
+        "samples": float(lat.size),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="heightfuse bench live", description=__doc__.split("\n")[0])
+    p.add_argument("--duration", type=float, default=30.0, help="measured seconds (default 30)")
+    p.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink")
+    p.add_argument("--rate", type=float, default=30.0, help="output rate, Hz (default 30)")
+    args = p.parse_args(argv)
+    r = measure(args.duration, args.backend, args.rate)
+    cpu_ok = "meets" if r["cpu_percent"] <= GOAL_CPU else "MISSES"
+    lat_ok = "meets" if r["latency_p99_ms"] <= GOAL_P99_MS else "MISSES"
+    print(f"live companion ({args.backend}), {r['duration_s']:.0f} s at {r['imu_hz']:.0f} Hz "
+          f"HIGHRES_IMU, output {r['out_hz']:.1f} Hz")
+    print(f"  CPU: {r['cpu_percent']:.1f} % of one core ({cpu_ok} the goal ≤ {GOAL_CPU:g} %)")
+    print(f"  latency IMU arrival → estimate sent: p50 {r['latency_p50_ms']:.2f} ms, "
+          f"p99 {r['latency_p99_ms']:.2f} ms, max {r['latency_max_ms']:.2f} ms over "
+          f"{r['samples']:.0f} messages ({lat_ok} the goal p99 ≤ {GOAL_P99_MS:g} ms)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,197 @@
+"""The library API (companion.api.HeightFuse): messages in (pymavlink objects, dicts,
+MavlinkDirect JSON), estimates, health and encoded output fields out; and one of the
+runnable examples against the simulated autopilot."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from companion.api import HeightFuse
+from companion.config import AppConfig
+from fusion.samples import Health
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _hdr(m: Any, sysid: int = 1, compid: int = 1) -> Any:
+    m._header = mav.MAVLink_header(m.id, srcSystem=sysid, srcComponent=compid)
+    return m
+
+
+def stream(seconds: float, autopilot: int = 12, offset: float = 500.0,
+           reference: bool = False) -> Iterator[tuple[float, Any]]:
+    """A vehicle at rest 2 m above its EKF origin: HIGHRES_IMU 200 Hz, ATTITUDE 100 Hz,
+    SCALED_PRESSURE 50 Hz (deterministic ±0.3 Pa ripple), LOCAL_POSITION_NED 10 Hz,
+    HEARTBEAT 1 Hz; arrival = vehicle time + offset + 1 ms. ``reference``: a second system's
+    SCALED_PRESSURE at 5 Hz."""
+    for k in range(int(seconds * 200)):
+        t = k / 200.0
+        r = offset + t + 0.001
+        if k % 200 == 0:
+            yield r, _hdr(mav.MAVLink_heartbeat_message(2, autopilot, 0, 0, 3, 3))
+        if k % 20 == 0:
+            yield r, _hdr(mav.MAVLink_local_position_ned_message(int(t * 1e3), 0.5, -0.25,
+                                                                 -2.0, 0.0, 0.0, 0.0))
+        if k % 2 == 0:
+            yield r, _hdr(mav.MAVLink_attitude_message(int(t * 1e3), 0.01, -0.02, 0.5, 0.0,
+                                                       0.0, 0.0))
+        if k % 4 == 0:
+            p = 1013.25 + 0.003 * math.sin(0.7 * k)
+            yield r, _hdr(mav.MAVLink_scaled_pressure_message(int(t * 1e3), p, 0.0, 2000, 0))
+        if reference and k % 40 == 10:
+            p_ref = 1000.0 + 1e-5 * k  # a new value each time (repeats are not new samples)
+            yield r, _hdr(mav.MAVLink_scaled_pressure_message(int(t * 1e3), p_ref, 0.0, 1500,
+                                                              0), sysid=2)
+        yield r, _hdr(mav.MAVLink_highres_imu_message(int(t * 1e6), 0.0, 0.0, -9.80665, 0.0,
+                                                      0.0, 0.0, 0.2, 0.0, 0.4, 1013.25, 0.0,
+                                                      0.0, 20.0, 0x1FFF, 0))
+
+
+def run(hf: HeightFuse, items: Iterator[tuple[float, Any]], as_: str = "object") -> list[Any]:
+    out = []
+    for r, msg in items:
+        if as_ == "dict":
+            d = msg.to_dict()
+            e = hf.feed(d, r, sysid=msg.get_srcSystem(), compid=msg.get_srcComponent())
+        elif as_ == "json":
+            d = msg.to_dict()
+            name = d.pop("mavpackettype")
+            js = json.dumps({k: (None if isinstance(v, float) and math.isnan(v) else v)
+                             for k, v in d.items()})
+            e = hf.feed_json(name, js, msg.get_srcSystem(), msg.get_srcComponent(), r)
+        else:
+            e = hf.feed(msg, r)
+        if e is not None:
+            out.append(e)
+    return out
+
+
+def test_estimates_health_and_px4_output() -> None:
+    hf = HeightFuse()
+    first = list(stream(0.2))
+    assert run(hf, iter(first)) == [] or hf.output(now=first[-1][0]) is None
+    assert hf.why_silent(first[-1][0]) is not None  # silent before converging
+    ests = run(hf, stream(20.0, offset=500.0))
+    assert len(ests) > 3000  # one per IMU sample used
+    now = 500.0 + 20.0
+    assert hf.autopilot == "px4" and hf.output_type == "odometry"
+    assert hf.health(now) & Health.CONVERGED and hf.healthy is False  # wall clock: timed out
+    assert hf.why_silent(now) is None
+    out = hf.output(now=now)
+    assert out is not None and out.name == "ODOMETRY"
+    f = out.fields
+    assert (f["frame_id"], f["child_frame_id"], f["estimator_type"]) == (1, 12, 2)
+    assert (f["x"], f["y"]) == (0.5, -0.25)  # the autopilot's own x, y echoed (finite)
+    assert f["z"] == pytest.approx(-2.0, abs=0.05)  # datum taken from LOCAL_POSITION_NED
+    sigma = hf.estimate.height_std_m
+    assert f["pose_covariance"][11] == pytest.approx(sigma**2, rel=1e-6)
+    assert math.isfinite(f["pose_covariance"][0]) and math.isfinite(f["pose_covariance"][6])
+    # stamped with the newest IMU sample's arrival-clock time, never after its arrival
+    assert f["time_usec"] <= int(hf._last_imu_t * 1e6)
+    assert f["time_usec"] == pytest.approx((500.0 + 19.995 + 0.001) * 1e6, abs=3000)
+    # once the IMU stops, the output stops
+    assert hf.output(now=now + 1.0) is None
+    assert hf.why_silent(now + 1.0) == "no IMU data"
+
+
+def test_ardupilot_and_distance_output() -> None:
+    hf = HeightFuse()
+    run(hf, stream(10.0, autopilot=3))
+    now = 510.0
+    out = hf.output(now=now)
+    assert out is not None and out.name == "ODOMETRY"
+    f = out.fields
+    assert (f["frame_id"], f["child_frame_id"], f["estimator_type"]) == (20, 12, 3)
+    sigma = hf.estimate.height_std_m
+    noise = (f["pose_covariance"][0] ** 2 + f["pose_covariance"][6] ** 2
+             + f["pose_covariance"][11] ** 2) ** (1 / 3)
+    assert noise == pytest.approx(sigma, rel=1e-6)  # what ArduPilot will read
+    hf_d = HeightFuse(autopilot="ardupilot", output="distance")
+    run(hf_d, stream(10.0, autopilot=3))
+    d = hf_d.output(now=now)
+    assert d is not None and d.name == "DISTANCE_SENSOR"
+    assert d.fields["orientation"] == 25 and d.fields["current_distance"] == pytest.approx(
+        200, abs=5)
+
+
+def test_dict_and_json_input_give_the_same_estimates() -> None:
+    results = []
+    for as_ in ("object", "dict", "json"):
+        hf = HeightFuse()
+        ests = run(hf, stream(4.0), as_)
+        results.append([(e.t, e.height_m, e.height_std_m) for e in ests])
+        assert hf.undecodable == 0
+    assert results[0] == results[1] == results[2]
+    assert len(results[0]) > 700
+
+
+def test_mavsdk_message_object() -> None:
+    pytest.importorskip("mavsdk")
+    from mavsdk.plugins.mavlink_direct import MavlinkMessage
+
+    hf = HeightFuse()
+    n = 0
+    for r, msg in stream(2.0):
+        d = msg.to_dict()
+        name = d.pop("mavpackettype")
+        mm = MavlinkMessage(name, msg.get_srcSystem(), msg.get_srcComponent(), 0, 0,
+                            json.dumps({k: (None if isinstance(v, float) and math.isnan(v)
+                                            else v) for k, v in d.items()}))
+        n += hf.feed(mm, r) is not None  # feed() recognises MavlinkMessage
+    assert n > 300 and hf.pipeline.sel.imu == ("HIGHRES_IMU", 1, 1)
+
+
+def test_reference_from_elsewhere_and_bad_input() -> None:
+    hf = HeightFuse()
+    assert hf.reference(499.0, 100_000.0) is False  # no vehicle clock yet
+    run(hf, stream(3.0))
+    used = sum(hf.reference(500.0 + 0.2 * i + 0.01, 100_000.0 - 0.01 * i, 12.0)
+               for i in range(3, 15))
+    assert used == 12 and hf.estimator.stats.reference_used == 12
+    assert hf.feed({"no": "name"}, 503.0) is None
+    assert hf.feed({"message_name": "ATTITUDE", "roll": "abc"}, 503.0) is None
+    assert hf.feed_json("ATTITUDE", "{not json", 1, 1, 503.0) is None
+    assert hf.undecodable == 3
+    with pytest.raises(ValueError):
+        HeightFuse(autopilot="betaflight")
+    with pytest.raises(TypeError):
+        HeightFuse(config="defaults")  # type: ignore[arg-type]
+
+
+def test_reference_on_the_link_is_used() -> None:
+    cfg = AppConfig()
+    hf = HeightFuse(cfg)
+    run(hf, stream(6.0, reference=True))
+    assert hf.pipeline.sel.reference == ("SCALED_PRESSURE", 2, 1)
+    assert hf.estimator.stats.reference_used > 20
+    assert hf.summary()["api"]["messages"] > 0
+
+
+@pytest.mark.e2e
+def test_pymavlink_example_runs_against_the_simulated_autopilot() -> None:
+    """examples/embed_pymavlink.py, briefly, against companion.sim_autopilot: heights are
+    printed, sent, and accepted by the simulated autopilot's acceptance rules."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "examples" / "embed_pymavlink.py"), "--sim", "--duration",
+         "7", "--send"], capture_output=True, text=True, timeout=90, env=env, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    lines = proc.stdout.splitlines()
+    assert any(line.startswith("height ") for line in lines)
+    last = lines[-1]
+    assert last.startswith("simulated autopilot: accepted")
+    accepted = int(last.split("accepted ")[1].split()[0])
+    refused = int(last.split("refused ")[1].split()[0])
+    assert accepted > 10 and refused == 0
