@@ -56,9 +56,11 @@ def measure(duration_s: float = 30.0, backend: str = "pymavlink", rate_hz: float
         comp.latencies.clear()
         n_imu0 = comp.link.rates.rate("HIGHRES_IMU", time.monotonic())
         cpu0, wall0, sent0 = time.process_time(), time.monotonic(), comp.sent
+        os0 = os.times()
         while time.monotonic() - wall0 < duration_s:
             comp.step(0.01)
         cpu1, wall1 = time.process_time(), time.monotonic()
+        os1 = os.times()
         imu_hz = comp.link.rates.rate("HIGHRES_IMU", wall1)
     finally:
         comp.close()
@@ -73,6 +75,8 @@ def measure(duration_s: float = 30.0, backend: str = "pymavlink", rate_hz: float
         "imu_hz": float(imu_hz or n_imu0),
         "out_hz": (comp.sent - sent0) / (wall1 - wall0),
         "cpu_percent": 100.0 * (cpu1 - cpu0) / (wall1 - wall0),
+        "user_percent": 100.0 * (os1.user - os0.user) / (wall1 - wall0),
+        "system_percent": 100.0 * (os1.system - os0.system) / (wall1 - wall0),
         "latency_p50_ms": float(np.percentile(lat, 50)) if lat.size else float("nan"),
         "latency_p99_ms": float(np.percentile(lat, 99)) if lat.size else float("nan"),
         "latency_max_ms": float(lat.max()) if lat.size else float("nan"),
@@ -91,7 +95,8 @@ def main(argv: list[str] | None = None) -> int:
     lat_ok = "meets" if r["latency_p99_ms"] <= GOAL_P99_MS else "MISSES"
     print(f"live companion ({args.backend}), {r['duration_s']:.0f} s at {r['imu_hz']:.0f} Hz "
           f"HIGHRES_IMU, output {r['out_hz']:.1f} Hz")
-    print(f"  CPU: {r['cpu_percent']:.1f} % of one core ({cpu_ok} the goal ≤ {GOAL_CPU:g} %)")
+    print(f"  CPU: {r['cpu_percent']:.1f} % of one core (user {r['user_percent']:.1f} %, "
+          f"kernel {r['system_percent']:.1f} %; {cpu_ok} the goal ≤ {GOAL_CPU:g} %)")
     print(f"  latency IMU arrival → estimate sent: p50 {r['latency_p50_ms']:.2f} ms, "
           f"p99 {r['latency_p99_ms']:.2f} ms, max {r['latency_max_ms']:.2f} ms over "
           f"{r['samples']:.0f} messages ({lat_ok} the goal p99 ≤ {GOAL_P99_MS:g} ms)")

@@ -87,7 +87,8 @@ def write_synthetic_tlog(
     its own unrelated ``time_boot_ms`` and arrives on the receive clock only. ``imu`` /
     ``baro`` may name several streams (all written). ``faults``: any of ``nan``,
     ``dup_time``, ``backwards``, ``baro_spike``, ``baro_stuck``, ``baro_dropout``,
-    ``imu_gap``, ``reference_silent``, ``reboot`` (times in :attr:`SynthResult.events`).
+    ``imu_gap``, ``reference_silent``, ``reboot``, ``primary_imu_stops`` (the first of
+    ``imu`` stops, the others go on) — times in :attr:`SynthResult.events`.
     ``crop_s``: keep only the first seconds of the flight (simulated flights last ≥ 60 s).
     """
     from fusion.sim.scenarios import multicopter_flight
@@ -103,7 +104,8 @@ def write_synthetic_tlog(
                                             cut(ds.reference), cut(ds.truth))
     faults = set(faults)
     unknown = faults - {"nan", "dup_time", "backwards", "baro_spike", "baro_stuck",
-                        "baro_dropout", "imu_gap", "reference_silent", "reboot"}
+                        "baro_dropout", "imu_gap", "reference_silent", "reboot",
+                        "primary_imu_stops"}
     if unknown:
         raise ValueError(f"unknown faults {sorted(unknown)}")
     imus = [imu] if isinstance(imu, str) else list(imu)
@@ -113,6 +115,7 @@ def write_synthetic_tlog(
         "nan": 0.30 * dur, "dup_time": 0.35 * dur, "backwards": 0.40 * dur,
         "baro_spike": 0.45 * dur, "baro_stuck": 0.50 * dur, "baro_dropout": 0.60 * dur,
         "imu_gap": 0.70 * dur, "reference_silent": 0.75 * dur, "reboot": 0.85 * dur,
+        "primary_imu_stops": 0.55 * dur,
     }
     events = {k: v for k, v in ev.items() if k in faults}
     rng = np.random.default_rng(seed + 1000)
@@ -156,7 +159,9 @@ def write_synthetic_tlog(
         if "backwards" in events and 0 <= t - events["backwards"] < 0.02:
             tv = tv - 0.5
         r = recv(t)
-        for name in imus:
+        for k, name in enumerate(imus):
+            if k == 0 and t >= events.get("primary_imu_stops", math.inf):
+                continue
             if name == "HIGHRES_IMU":
                 m = _make(dialect, name, time_usec=round(tv * 1e6), xacc=ax, yacc=ay,
                           zacc=az, xgyro=gx, ygyro=gy, zgyro=gz, xmag=0.2, zmag=0.4,

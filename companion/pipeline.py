@@ -93,6 +93,7 @@ class Counters:
     attitude_switches: int = 0
     epochs: int = 0  # reboots / time jumps
     undecodable: int = 0  # messages whose fields could not be read
+    header_only: int = 0  # the first message of a stream switched to, read header-only
     imu_gaps: int = 0  # consecutive used IMU samples more than gap_s apart
     max_imu_gap_s: float = 0.0
 
@@ -175,6 +176,9 @@ class Pipeline:
         self.baro_failover_s = baro_failover_s
         self.gap_s = gap_s
         self.on_imu = on_imu
+        # a reader that can skip payloads (companion.tlog.TlogReader.set_plan) is told
+        # which types the pipeline needs decoded, and which only as arrivals
+        self.plan_hook: Callable[[set[str], set[str]], None] | None = None
         self.sel = Selection()
         self.counters = Counters()
         self.streams: dict[Key, StreamInfo] = {}
@@ -249,6 +253,21 @@ class Pipeline:
             self.counters.undecodable += 1
             return False
 
+    def decode_plan(self) -> tuple[set[str], set[str]]:
+        """(types needed with their fields, types needed only as arrivals): once the IMU
+        and attitude streams are chosen, the others only count and wait for a failover."""
+        full = self.wanted_types()
+        header: set[str] = set()
+        if self.sel.imu is not None and not self._selecting:
+            header |= {n for n in decode.IMU_TYPES if n != self.sel.imu[0]}
+            if self.sel.attitude is not None:
+                header |= {n for n in decode.ATTITUDE_TYPES if n != self.sel.attitude[0]}
+        return full - header, header
+
+    def _update_plan(self) -> None:
+        if self.plan_hook is not None:
+            self.plan_hook(*self.decode_plan())
+
     def flush(self) -> None:
         """End of input: decide the selection and process what was held (a log shorter
         than the selection window)."""
@@ -318,6 +337,7 @@ class Pipeline:
         if att:
             self.sel.attitude = min(att, key=lambda k: (ATT_PRIORITY[k[0]], -att[k]))
         held, self._held = self._held, []
+        self._update_plan()
         # the chosen streams count as heard at the window's start (no instant failover)
         t_first = (self._select_deadline - self.select_window_s
                    if self._select_deadline is not None else None)
@@ -344,6 +364,8 @@ class Pipeline:
         self.sel.imu = key
         self._imu_decoder = decode.IMU_DECODERS[key[0]]
         self.sel.imu_history.append((t if t is not None else math.nan, key[0]))
+        if not self._selecting:
+            self._update_plan()
 
     # ------------------------------------------------------------------ handlers
 
@@ -366,6 +388,9 @@ class Pipeline:
             if sel.imu is None or self._imu_fo.candidate(key, recv_t):
                 self._select_imu(key, self.last_t)
                 self._imu_fo.heard_current(recv_t)
+                if getattr(msg, "_HEADER_ONLY", False):
+                    self.counters.header_only += 1
+                    return False
             else:
                 self.counters.other_imu_stream += 1
                 return False
@@ -489,6 +514,10 @@ class Pipeline:
                 if cur is not None:
                     self.counters.attitude_switches += 1
                 sel.attitude = key
+                self._update_plan()
+                if getattr(msg, "_HEADER_ONLY", False):
+                    self.counters.header_only += 1
+                    return False
             else:
                 self.counters.other_attitude_stream += 1
                 return False

@@ -77,7 +77,7 @@ class TrackRecorder:
         tr.t.append(est.t)
         tr.h.append(est.height)
         tr.vz.append(flt.v)
-        tr.std.append(est.height_std)
+        tr.std.append(flt.height_var())  # variance here: the square root is taken at once
         tr.baro_h.append(est.baro_height)
         tr.ref_corr.append(est.reference_correction)
         tr.accel_bias.append(flt.ba)
@@ -94,7 +94,7 @@ def track_arrays(track: Track) -> dict[str, Any]:
         "time_s": np.asarray(track.t, dtype=float),
         "height_m": np.asarray(track.h, dtype=float),
         "vz_mps": np.asarray(track.vz, dtype=float),
-        "height_std_m": np.asarray(track.std, dtype=float),
+        "height_std_m": np.sqrt(np.maximum(np.asarray(track.std, dtype=float), 0.0)),
         "baro_height_m": np.asarray(track.baro_h, dtype=float),
         "reference_correction_m": np.asarray(track.ref_corr, dtype=float),
         "accel_bias_mps2": np.asarray(track.accel_bias, dtype=float),
@@ -217,6 +217,7 @@ def run_pipeline_tlog(path: str | Path, pipe: Any, recorder: TrackRecorder | Non
             last[0] = pos
 
     reader = TlogReader(path, types=pipe.wanted_types(), progress=tick if bar else None)
+    pipe.plan_hook = reader.set_plan  # skip the payloads of the streams not used
     feed = pipe.feed
     if recorder is not None:
         for msg in reader:

@@ -454,19 +454,22 @@ class SimAutopilot:
         return self.stats
 
     def _wait_until(self, t: float) -> None:
-        """Sleep until dataset time t, answering the companion meanwhile."""
+        """Sleep until dataset time t, then answer what the companion sent meanwhile.
+
+        The socket is polled, never waited on: a companion's datagram does not wake this
+        process (on a shared machine the wake-up would preempt the companion and show up in
+        its latency); an autopilot, too, reads its link on its own schedule."""
         while True:
-            self._receive()
             lag = self.now_dataset() - t
             if lag >= 0:
                 self.stats.lag_s = max(self.stats.lag_s, lag / self.speed)
+                self._receive()
                 return
             wait = min(-lag / self.speed, 0.005)
-            if wait > 2e-4:
-                with contextlib.suppress(OSError, ValueError):
-                    import select
-
-                    select.select([self._sock], [], [], wait)
+            if wait > 1e-4:
+                time.sleep(wait)
+            else:
+                self._receive()
 
     def start(self, duration: float | None = None) -> threading.Thread:
         self._thread = threading.Thread(target=self.run, args=(duration,), daemon=True,

@@ -128,6 +128,28 @@ class _RecordBase(tuple):
         return f"{self._NAME} {{{body}}}"
 
 
+class _HeaderRecord(_RecordBase):
+    """A message whose payload was not decoded (only who sent it, and when): what the
+    pipeline needs of the streams it does not use, to count them and to fail over."""
+
+    __slots__ = ()
+    _HEADER_ONLY = True
+
+
+_HEADER_CLASSES: dict[int, type] = {}
+
+
+def header_record_class(name_or_id: str | int) -> type:
+    spec = spec_for(name_or_id)
+    cls = _HEADER_CLASSES.get(spec.msgid)
+    if cls is None:
+        cls = _HEADER_CLASSES[spec.msgid] = type(
+            f"{spec.name}Header", (_HeaderRecord,),
+            {"__slots__": (), "_NAME": spec.name, "_MSGID": spec.msgid, "_NF": 0,
+             "_timestamp": _getter(3, "receive time, s since the epoch")})
+    return cls
+
+
 def _getter(i: int, doc: str):
     if _tuplegetter is not None:
         return _tuplegetter(i, doc)
@@ -325,9 +347,23 @@ class TlogReader:
             for name in types:
                 spec = spec_for(name)
                 self.wanted[spec.msgid] = spec
-        self.extras = crc_extras()
+        self.extras = {k: bytes([v]) for k, v in crc_extras().items()}
+        self.headers_only: dict[int, type] = {}  # ids yielded without their payload
         self.stats = ReadStats()
         self.progress = progress  # callable(bytes_done) or None
+
+    def set_plan(self, full: Iterable[str], header_only: Iterable[str] = ()) -> None:
+        """Change what is decoded from now on (also while iterating): ``full`` types with
+        their fields, ``header_only`` types as header records (type, sysid, compid, seq,
+        receive time), everything else only checked and counted."""
+        specs = {spec_for(n).msgid: spec_for(n) for n in full}
+        headers = {spec_for(n).msgid: header_record_class(n) for n in header_only}
+        for k in [k for k in headers if k in specs]:
+            del headers[k]
+        self.wanted.clear()
+        self.wanted.update(specs)
+        self.headers_only.clear()
+        self.headers_only.update(headers)
 
     def __iter__(self) -> Iterator[_RecordBase]:
         buf, closer = _open_buffer(self.source)
@@ -342,6 +378,7 @@ class TlogReader:
         n = len(buf)
         st.bytes_total = n
         wanted = self.wanted
+        headers = self.headers_only
         extras = self.extras
         by_id = st.by_id
         crcf = _crc_fn()
@@ -381,7 +418,7 @@ class TlogReader:
                                     st.unknown_ids += 1
                                     pos = floor = end
                                     continue
-                            elif crcf(bytes([extra]), crcf(buf[m + 1 : body_end], 0xFFFF)) \
+                            elif crcf(extra, crcf(buf[m + 1 : body_end], 0xFFFF)) \
                                     == crc_unpack(buf, body_end)[0]:
                                 ok = True
                                 v2 += 1
@@ -401,6 +438,12 @@ class TlogReader:
                                     yield tuple.__new__(spec.record, (
                                         *values, buf[m + 5], buf[m + 6], buf[m + 4],
                                         tus * 1.0e-6))
+                                elif headers:
+                                    hcls = headers.get(msgid)
+                                    if hcls is not None:
+                                        tus = ts_unpack(buf, pos)[0]
+                                        yield tuple.__new__(hcls, (
+                                            buf[m + 5], buf[m + 6], buf[m + 4], tus * 1.0e-6))
                             else:
                                 st.crc_errors += 1
                         elif tail_start < 0:
@@ -421,7 +464,7 @@ class TlogReader:
                                 st.unknown_ids += 1
                                 pos = floor = end
                                 continue
-                        elif crcf(bytes([extra]), crcf(buf[m + 1 : body_end], 0xFFFF)) \
+                        elif crcf(extra, crcf(buf[m + 1 : body_end], 0xFFFF)) \
                                 == crc_unpack(buf, body_end)[0]:
                             ok = True
                             v1 += 1
@@ -439,6 +482,12 @@ class TlogReader:
                                 yield tuple.__new__(spec.record, (
                                     *values, buf[m + 3], buf[m + 4], buf[m + 2],
                                     tus * 1.0e-6))
+                            elif headers:
+                                hcls = headers.get(msgid)
+                                if hcls is not None:
+                                    tus = ts_unpack(buf, pos)[0]
+                                    yield tuple.__new__(hcls, (
+                                        buf[m + 3], buf[m + 4], buf[m + 2], tus * 1.0e-6))
                         else:
                             st.crc_errors += 1
                     elif tail_start < 0:

@@ -26,7 +26,7 @@ class FilterConfig:
     accel_bias_instability_mps2: float = 0.002  # bias random walk: σ growth per √s
     # baro drift state b_p: random walk (σ growth per √s), Gauss-Markov if tau is finite
     baro_drift_m_per_sqrt_s: float = 0.1  # no reference: weather is in b_p
-    baro_drift_with_reference_m_per_sqrt_s: float = 0.03  # thermal drift, prop wash
+    baro_drift_with_reference_m_per_sqrt_s: float = 0.02  # thermal drift, prop wash
     baro_bias_tau_s: float = math.inf
     init_height_std_m: float = 0.01  # the datum is the start height: known by definition
     init_baro_bias_std_m: float = 0.1  # baro offset at start beyond its noise
@@ -34,7 +34,8 @@ class FilterConfig:
     converged_height_std_m: float = 0.6  # healthy only below this σ ...
     converged_min_time_s: float = 3.0  # ... and after this long since start
     imu_timeout_s: float = 0.2
-    max_imu_gap_s: float = 0.5  # a larger gap resets the velocity uncertainty
+    max_imu_gap_s: float = 0.5  # a larger gap reopens the velocity uncertainty ...
+    gap_accel_mps2: float = 2.0  # ... by what this acceleration could do over the gap
 
 
 @dataclass(slots=True)

@@ -49,6 +49,7 @@ from fusion.sources.baro.fusion import (
     pressure_height,
 )
 from fusion.sources.reference.control import ReferenceControl, ReferenceState
+from fusion.sources.reference.fusion import WeatherTrend, trend_process_noise
 from fusion.sources.zero_velocity.control import RestDetector
 from fusion.sources.zero_velocity.fusion import ZUPT_HVEC, zupt_noise
 
@@ -57,6 +58,8 @@ _GYRO_LIMIT = 100.0  # rad/s
 _HUBER_K = 3.0
 _CLOCK_RESET_S = 1.0
 _ZUPT_GATE2 = 9.0  # 3σ χ² gate on the zero-velocity innovation
+_BARO_RATE_TAU_S = 2.0  # time constant of the barometer's climb-rate estimate
+_BARO_RATE_TOL = 0.05  # m/s: a climb rate the rest test tolerates beyond 3σ
 
 
 @dataclass(slots=True)
@@ -148,6 +151,7 @@ class Estimator:
         self._datum = 0.0
         self._reset_flag_until = -math.inf
         self._accel_up = 0.0
+        self._baro_trend: WeatherTrend | None = None
 
     # ================================================================ inputs
     def add(self, sample: object) -> bool:
@@ -266,9 +270,13 @@ class Estimator:
         if rec is not None and rec.open:
             rec.posterior(flt)
         if dt > self.config.filter.max_imu_gap_s:
-            # a gap: coast without the (unknown) acceleration, with its uncertainty
+            # a gap: coast without the (unknown) acceleration, and open the uncertainty by
+            # what an acceleration up to gap_accel_mps2 could have done meanwhile
             self.stats.imu_gaps += 1
             flt.predict(dt, flt.ba)
+            self._inject(1, (self.config.filter.gap_accel_mps2 * dt) ** 2)
+            self._inject(0, (0.5 * self.config.filter.gap_accel_mps2 * dt * dt) ** 2)
+            self.rest.still_since = math.inf
         else:
             self._imu_dt += 0.01 * (dt - self._imu_dt)
             flt.predict(dt, a_up)
@@ -306,6 +314,16 @@ class Estimator:
         self.rest.still_since = math.inf
         self.rest.last_zupt_t = -math.inf
         self._t_init += shift
+
+    def _inject(self, index: int, var: float) -> None:
+        """Extra uncertainty on one state (a reset, a gap), also for the smoother."""
+        flt = self.filter
+        assert flt is not None
+        if flt._tau > 0.0:
+            self._propagate_noise()  # the injection belongs to a closed interval's prior
+        flt.add_variance(index, var)
+        if self._recorder is not None:
+            self._recorder.injected(index, var)
 
     # ---------------------------------------------------------------- noise
     def _noise(self) -> HeightNoise:
@@ -365,6 +383,7 @@ class Estimator:
             corr, corr_var = self.ref_ctl.correction(t, hypsometric_scale(scale_t))
         self._ref_corr = corr
         z = h_baro - corr
+        self._update_baro_rate(t, z)
         flt = self.filter
         self._propagate_noise()
         in_ge = (
@@ -383,7 +402,7 @@ class Estimator:
         if decision == Decision.RESET:
             # a lasting step: open the height up to it, then fuse
             self.stats.baro_resets += 1
-            flt.add_variance(0, ctl.last_step**2)
+            self._inject(0, ctl.last_step**2)
             self._reset_flag_until = t + 5.0
         elif nis > _HUBER_K:
             self.stats.baro_downweighted += 1
@@ -391,6 +410,21 @@ class Estimator:
         flt.update(hvec, z, r)
         self.stats.baro_used += 1
         return True
+
+    def _update_baro_rate(self, t: float, z: float) -> None:
+        """The barometer's own climb rate (level-trend over ~2 s) tells the rest detector
+        whether a still accelerometer means rest or a steady climb."""
+        r = self.config.baro.noise_m**2
+        bt = self._baro_trend
+        if bt is None or t - bt.t > 5.0:
+            self._baro_trend = WeatherTrend(
+                t, z, r, trend_process_noise(self.config.baro.noise_m, 0.02, _BARO_RATE_TAU_S)
+            )
+            self.rest.baro_still = True
+            return
+        bt.q = trend_process_noise(self.config.baro.noise_m, max(t - bt.t, 1e-3), _BARO_RATE_TAU_S)
+        bt.update(t, z)
+        self.rest.baro_still = abs(bt.cd) < 3.0 * math.sqrt(bt.p11) + _BARO_RATE_TOL
 
     def _initialise(self, t: float, pressure_pa: float, temperature_c: float | None) -> bool:
         if self._row is None or self.t == -math.inf:

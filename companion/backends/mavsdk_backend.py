@@ -62,6 +62,13 @@ from companion.backends.base import Backend, Received
 log = logging.getLogger(__name__)
 mavsdk_log = logging.getLogger("mavsdk")
 
+# What the companion reads (the pipeline's types and the link's): subscribing to these only
+# spares MAVSDK and us the JSON of everything else an autopilot streams.
+WANTED: tuple[str, ...] = (
+    "HEARTBEAT", "HIGHRES_IMU", "RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3",
+    "ATTITUDE", "ATTITUDE_QUATERNION", "SCALED_PRESSURE", "SCALED_PRESSURE2",
+    "SCALED_PRESSURE3", "LOCAL_POSITION_NED", "TIMESYNC", "COMMAND_ACK", "STATUSTEXT",
+)
 MAX_QUEUE = 20_000  # messages waiting for recv() at most (≈ 40 s of our streams)
 MAX_BATCH = 2000  # messages returned per recv() call at most
 ATTACH_PERIOD_S = 0.1  # how often recv() looks for newly heard systems
@@ -421,7 +428,7 @@ def route_mavsdk_logs() -> None:
 class _Attached:
     system: Any
     direct: Any
-    handle: Any
+    handles: list[Any]
     mocap: Any = None
 
 
@@ -430,8 +437,10 @@ class MavsdkBackend(Backend):
 
     name = "mavsdk"
 
-    def __init__(self, url: str, source_system: int = 1, source_component: int = 197) -> None:
+    def __init__(self, url: str, source_system: int = 1, source_component: int = 197,
+                 messages: tuple[str, ...] | None = WANTED) -> None:
         self.url = mavsdk_url(url)
+        self.messages = messages  # subscribed message names; None: every message
         self._src = (int(source_system), int(source_component))
         self._mavsdk: Any = None
         self._config: Any = None
@@ -497,10 +506,11 @@ class MavsdkBackend(Backend):
             systems, self._systems = self._systems, {}
             self._system_count = 0
         for att in systems.values():
-            try:
-                att.direct.unsubscribe_message(att.handle)
-            except (RuntimeError, OSError) as exc:  # pragma: no cover - already torn down
-                log.debug("unsubscribe: %s", exc)
+            for handle in att.handles:
+                try:
+                    att.direct.unsubscribe_message(handle)
+                except (RuntimeError, OSError) as exc:  # pragma: no cover - torn down
+                    log.debug("unsubscribe: %s", exc)
         if m is not None:
             m.destroy()  # also destroys systems and plugins; waits for running callbacks
 
@@ -531,8 +541,9 @@ class MavsdkBackend(Backend):
                 system.destroy()  # get_systems() hands out a new handle each time
                 continue
             direct = MavlinkDirect(system)
-            handle = direct.subscribe_message("", self._on_message)
-            self._systems[sysid] = _Attached(system, direct, handle)
+            names = ("",) if self.messages is None else self.messages
+            handles = [direct.subscribe_message(n, self._on_message) for n in names]
+            self._systems[sysid] = _Attached(system, direct, handles)
             log.debug("MAVSDK: listening to system %d", sysid)
         self._system_count = count
 

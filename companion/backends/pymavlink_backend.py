@@ -7,7 +7,9 @@ serial device ``/dev/ttyAMA0,921600`` (device, baud).
 MAVLink 2 is forced (``MAVLINK20=1`` before the dialect is chosen): ODOMETRY and the
 extension fields of the messages we send exist only in MAVLink 2. Frames that fail to parse
 come back from pymavlink as ``BAD_DATA``; they are counted in :attr:`bad_frames` and dropped
-here, never passed on.
+here, never passed on. Received bytes go straight to the connection's parser
+(``conn.mav.parse_buffer``); mavutil's ``recv_msg`` bookkeeping (per-message copies, target
+tracking) is not needed here and costs more than the parse itself.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ log = logging.getLogger(__name__)
 
 DIALECT = "ardupilotmega"  # a superset of common.xml: both autopilots' messages decode
 MAX_BATCH = 2000  # messages drained per recv() call at most (bounded work per loop turn)
+READ_SIZE = 4096  # bytes asked of a stream transport per read (a datagram is read whole)
 
 
 def _mavutil() -> Any:
@@ -132,41 +135,39 @@ class PymavlinkBackend(Backend):
         if conn is None:
             raise OSError("connection not open")
         out: list[Received] = []
-        t = time.monotonic()  # arrival: taken before the frame is read and parsed
-        msg = self._recv_one()
-        if msg is None:
-            self._wait(timeout_s)
-            t = time.monotonic()
-            msg = self._recv_one()
-        while msg is not None and len(out) < MAX_BATCH:
+        self._wait(timeout_s)  # returns at once when something is waiting
+        while len(out) < MAX_BATCH and self._read_into(out):
+            pass
+        return out
+
+    def _read_into(self, out: list[Received]) -> bool:
+        """Read what the transport has (one datagram, or the bytes waiting) and parse it
+        with the connection's MAVLink parser: False when there was nothing. (mavutil's
+        recv_msg is skipped: its per-message bookkeeping costs more than the parse.)"""
+        conn = self._conn
+        if conn is None:
+            return False
+        t = time.monotonic()  # arrival: taken before the bytes are read and parsed
+        try:
+            data = conn.recv(READ_SIZE)
+        except OSError as exc:
+            log.debug("receive error on %s: %s", self.url, exc)
+            return False
+        if not data:
+            return False
+        try:
+            msgs = conn.mav.parse_buffer(data)
+        except Exception as exc:  # pymavlink's MAVError, struct.error, ...: a bad frame
+            self.bad_frames += 1
+            log.debug("malformed frame: %s", exc)
+            return True
+        for msg in msgs or ():
             if msg.get_type() == "BAD_DATA":
                 self.bad_frames += 1
             else:
                 self.received += 1
                 out.append(Received(t, msg))
-            t = time.monotonic()
-            msg = self._recv_one()
-        return out
-
-    def _recv_one(self) -> Any:
-        conn = self._conn
-        if conn is None:
-            return None
-        try:
-            return conn.recv_msg()
-        except (struct.error, ValueError, IndexError, TypeError, KeyError) as exc:
-            # a malformed frame pymavlink could not even turn into BAD_DATA
-            self.bad_frames += 1
-            log.debug("malformed frame: %s", exc)
-            return None
-        except OSError as exc:
-            log.debug("receive error on %s: %s", self.url, exc)
-            return None
-        except Exception as exc:  # pymavlink's MAVError and friends
-            if type(exc).__name__ == "MAVError":
-                self.bad_frames += 1
-                return None
-            raise
+        return True
 
     def send(self, name: str, **fields: Any) -> None:
         conn = self._conn

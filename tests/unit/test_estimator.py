@@ -305,3 +305,30 @@ def test_quaternion_attitude_equals_euler() -> None:
     assert a.height == pytest.approx(b.height, abs=1e-9)
     assert a.accel_up == pytest.approx(b.accel_up, abs=1e-9)
     assert abs(a.accel_up) < 0.1
+
+
+def test_imu_gap_during_acceleration_reopens_velocity() -> None:
+    """No arming information (hand-held, the paper's use): a 1 s IMU dropout while the
+    vehicle accelerates from rest to 1 m/s, then a steady climb."""
+    a = np.concatenate([rest(10.0), np.full(200, 1.0), rest(8.0)])
+    tr = track(a)
+    est = Estimator()
+    rng = np.random.default_rng(12)
+    est.attitude(0.0, 0.0, 0.0)
+    first_after = None
+    errs = []
+    for i in range(len(tr.t)):
+        t = float(tr.t[i])
+        if 10.0 < t <= 11.0:
+            continue  # the IMU stream dropped (the barometer too: nothing arrives)
+        est.imu(t, 0.0, 0.0, float(-(G0 + a[i]) + rng.normal(0.0, 0.02)))
+        if i % 4 == 0:
+            est.baro(t, isothermal_pressure(float(tr.h[i]), P0_PA, TEMP_C) + rng.normal(0, 0.6))
+        if first_after is None and t > 11.0:
+            first_after = (est.vz - tr.v[i], est.vz_std)
+        if t > 14.0:
+            errs.append(est.height - tr.h[i])
+    assert est.stats.imu_gaps == 1
+    dv, sv = first_after
+    assert abs(dv) < 3.0 * sv, f"velocity error {dv:.2f} m/s against σ {sv:.3f} m/s"
+    assert np.max(np.abs(errs)) < 0.5

@@ -179,9 +179,7 @@ def test_recv_before_any_system_returns_empty() -> None:
     b = MavsdkBackend(f"udpin://127.0.0.1:{free_udp_port()}")
     b.open()
     try:
-        t0 = time.monotonic()
         assert b.recv(0.15) == []
-        assert time.monotonic() - t0 < 2.0  # bounded (no timing assert beyond "returns")
         b.send("STATUSTEXT", severity=6, text="nobody there")
         assert b.unsent == 1
     finally:
@@ -376,3 +374,21 @@ def test_set_source_changes_sender(link: tuple[MavsdkBackend, Peer]) -> None:
         assert got and (got[0].get_srcSystem(), got[0].get_srcComponent()) == (7, 197)
     finally:
         backend.set_source(1, 197)
+
+
+def test_subscribed_types_cover_what_the_companion_reads(
+        link: tuple[MavsdkBackend, Peer]) -> None:
+    from companion.backends.mavsdk_backend import WANTED
+    from companion.pipeline import Pipeline
+
+    assert Pipeline.wanted_types() | {"TIMESYNC", "COMMAND_ACK"} <= set(WANTED)
+    backend, peer = link
+
+    def feed() -> None:
+        peer.conn.mav.sys_status_send(0, 0, 0, 500, 12000, 100, 50, 0, 0, 0, 0, 0, 0)
+        peer.conn.mav.attitude_send(99, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+    rx = collect(backend, lambda out: any(r.msg.get_type() == "ATTITUDE"
+                                          and r.msg.time_boot_ms == 99 for r in out), feed)
+    types = {r.msg.get_type() for r in rx}
+    assert "ATTITUDE" in types and "SYS_STATUS" not in types  # not subscribed

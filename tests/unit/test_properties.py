@@ -243,12 +243,6 @@ def test_long_gap_stays_finite_and_widens_sigma() -> None:
     assert est.height_std > s_before
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="sources/reference/control.py ReferenceControl.add (and Estimator.reference) "
-    "accept a non-finite time: an inf time makes the held/regained correction NaN and "
-    "`filter.bb -= new - held` writes NaN into the state; a NaN time is counted as used",
-)
 @pytest.mark.parametrize("bad_t", [math.nan, math.inf, -math.inf])
 def test_reference_with_nonfinite_time_is_invalid(bad_t: float) -> None:
     est = Estimator()

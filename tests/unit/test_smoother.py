@@ -245,12 +245,6 @@ def test_estimator_without_record_refuses_to_smooth() -> None:
     assert math.isnan(Estimator(record=True).height)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="estimator.py: the baro RESET's add_variance(0, step²) comes after the epoch's "
-    "prior was recorded, so the smoother does not see the injection and drags the whole "
-    "track before the step up to the new level (fix: call recorder.injected(0, step²))",
-)
 def test_smoothed_track_keeps_old_level_before_reacquired_step() -> None:
     est = Estimator(record=True)
     rng = np.random.default_rng(5)

@@ -255,3 +255,24 @@ def test_equal_to_pymavlink_on_a_whole_shared_log() -> None:
     if not logs:
         pytest.skip("shared PX4 log absent")
     assert assert_same_as_pymavlink(logs[0]) > 30000
+
+
+def test_set_plan_switches_to_header_only_records_mid_stream() -> None:
+    recs = _clean_records(10)
+    reader = tlog.TlogReader(b"".join(recs), {"SCALED_PRESSURE"})
+    out = []
+    for i, m in enumerate(reader):
+        out.append(m)
+        if i == 3:
+            reader.set_plan(full=(), header_only={"SCALED_PRESSURE"})
+    assert len(out) == 10
+    assert out[3].time_boot_ms == 30 and not getattr(out[3], "_HEADER_ONLY", False)
+    hdr = out[4]
+    assert hdr._HEADER_ONLY and hdr.get_type() == "SCALED_PRESSURE"
+    assert hdr.get_srcSystem() == 7 and hdr.get_srcComponent() == 1
+    assert hdr._timestamp == pytest.approx(1_797_000_000.04)
+    with pytest.raises(AttributeError):
+        _ = hdr.time_boot_ms
+    reader = tlog.TlogReader(b"".join(recs), {"SCALED_PRESSURE"})
+    reader.set_plan(full=(), header_only=())
+    assert list(reader) == [] and reader.stats.frames == 10

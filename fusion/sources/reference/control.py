@@ -59,7 +59,7 @@ class ReferenceControl:
 
     def add(self, t_arrival: float, pressure_pa: float, temperature_c: float | None) -> bool:
         """Take one reference sample (time on the vehicle clock, at arrival)."""
-        if not 10000.0 < pressure_pa < 120000.0:
+        if not (10000.0 < pressure_pa < 120000.0 and -1e12 < t_arrival < 1e12):
             self.n_invalid += 1
             return False
         t = t_arrival - self.cfg.latency_s

@@ -8,7 +8,9 @@ The test runs on the bias-corrected vertical acceleration ``e = a_up − b̂_a``
   ``0.3·accel_tol + 3σ(b̂_a)`` and its standard deviation below ``accel_tol / 2`` (a gentle
   steady acceleration — an elevator — passes the norm test but not this one once the bias
   is known);
-* both for ``min_duration_s``.
+* the barometer's climb rate (a level-and-trend filter over ~2 s) consistent with zero: an
+  accelerometer cannot tell rest from a steady climb, the barometer can;
+* all for ``min_duration_s``.
 
 The tolerances widen with the bias uncertainty, so a large unknown bias (0.3 m/s² is common
 on hobby autopilots) does not keep the first rest from being detected, and they tighten
@@ -34,6 +36,7 @@ class RestDetector:
         "_tol",
         "_var",
         "armed",
+        "baro_still",
         "cfg",
         "last_zupt_t",
         "still_since",
@@ -50,6 +53,7 @@ class RestDetector:
         self._var = 0.0
         self._t_prev = -math.inf
         self._alpha = 0.02
+        self.baro_still = True  # the barometer's climb rate is consistent with rest
 
     def set_armed(self, armed: bool) -> None:
         self.armed = armed
@@ -75,7 +79,8 @@ class RestDetector:
         tol = self._tol
         widen = 3.0 * bias_std
         if (
-            -tol - widen < e < tol + widen
+            self.baro_still
+            and -tol - widen < e < tol + widen
             and gyro_norm2 < self._gyro_tol2
             and abs(self._mean) < 0.3 * tol + widen
             and self._var < 0.25 * tol * tol
