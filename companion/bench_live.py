@@ -16,6 +16,7 @@ Goals (issue 4): ≤ 5 % of one core, p99 ≤ 2 ms. Printed, never asserted.
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import subprocess
 import sys
@@ -54,6 +55,8 @@ def measure(duration_s: float = 30.0, backend: str = "pymavlink", rate_hz: float
         if not comp.sending:
             raise RuntimeError(f"the companion never started sending ({comp.reason})")
         comp.latencies.clear()
+        gc.collect()
+        gc.freeze()
         n_imu0 = comp.link.rates.rate("HIGHRES_IMU", time.monotonic())
         cpu0, wall0, sent0 = time.process_time(), time.monotonic(), comp.sent
         os0 = os.times()

@@ -109,11 +109,12 @@ def _sitl_series(path: Path) -> dict[str, Any]:
     return out
 
 
-def compare_sitl(path: Path, smooth: bool = False, use_reference: bool = True
-                 ) -> dict[str, Any]:
+def compare_sitl(path: Path, smooth: bool = False, use_reference: bool = True,
+                 config_files: list[str] | None = None) -> dict[str, Any]:
     from companion.replay import replay_file
 
-    res = replay_file(path, None, smooth=smooth, use_reference=use_reference, keep_track=True)
+    res = replay_file(path, None, smooth=smooth, use_reference=use_reference, keep_track=True,
+                      config_files=config_files)
     cols = res.info.pop("_cols")
     ref = _sitl_series(path)
     t0 = ref["origin"]
@@ -132,11 +133,12 @@ def compare_sitl(path: Path, smooth: bool = False, use_reference: bool = True
     return row
 
 
-def compare_dataflash(path: Path, smooth: bool = False) -> dict[str, Any]:
+def compare_dataflash(path: Path, smooth: bool = False,
+                      config_files: list[str] | None = None) -> dict[str, Any]:
     from companion.dataflash import read_reference_heights
     from companion.replay import replay_file
 
-    res = replay_file(path, None, smooth=smooth, keep_track=True)
+    res = replay_file(path, None, smooth=smooth, keep_track=True, config_files=config_files)
     cols = res.info.pop("_cols")
     refs = read_reference_heights(path)
     ekf, gps = refs["ekf"], refs["gps"]
@@ -174,6 +176,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--shared", type=Path, default=default_shared(),
                     help="the shared recordings (default: <checkout>/../shared)")
     ap.add_argument("--smooth", action="store_true", help="compare the smoothed track too")
+    ap.add_argument("--config", action="append", metavar="FILE",
+                    help="TOML config for the replays (e.g. a [site] air temperature)")
     ap.add_argument("logs", nargs="*", type=Path, help="only these SITL tlogs")
     args = ap.parse_args(argv)
     import logging
@@ -187,14 +191,15 @@ def main(argv: list[str] | None = None) -> int:
           + " autopilot EKF (m) | raw baro (m) | IMU used | flight s | replay s |")
     print("|---|---|" + ("---|" if args.smooth else "") + "---|---|---|---|---|")
     for p in sitl:
-        row = compare_sitl(p)
-        sm = f" {compare_sitl(p, smooth=True)['ours']:.3f} |" if args.smooth else ""
+        row = compare_sitl(p, config_files=args.config)
+        sm = (f" {compare_sitl(p, smooth=True, config_files=args.config)['ours']:.3f} |"
+              if args.smooth else "")
         print(f"| {p.parent.name + '/' if p.parent.name == 'px4' else ''}{row['log']} | "
               f"{row['ours']:.3f} |{sm} {row['peer']:.3f} | {row['baro']:.3f} | {row['imu']} | "
               f"{row['duration_s']:.0f} | {row['wall_s']:.2f} |")
     real = args.shared / "real_logs" / "arducopter-log171.bin"
     if real.exists() and not args.logs:
-        r = compare_dataflash(real)
+        r = compare_dataflash(real, config_files=args.config)
         print()
         print("| real log | ours vs EKF (m) | ours vs GPS (m) | EKF vs GPS (m) | "
               "ours vs EKF incl. ACRO (m) | compared s | replay s |")

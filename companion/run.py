@@ -28,6 +28,7 @@ Never mislead the autopilot:
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import math
 import signal
@@ -63,6 +64,7 @@ REFERENCE_PROXY_SYSID = 250  # a reference on its own link, renamed so it never 
 DATUM_MAX_AGE_S = 1.0  # LOCAL_POSITION_NED older than this is not used as the datum
 STATUSTEXT_MIN_GAP_S = 0.2
 RESUME_HOLDOFF_S = 1.0  # healthy this long (wall clock) before sending starts or resumes
+POLL_PERIOD_S = 0.02  # link housekeeping (heartbeat, requests, time-outs) at 50 Hz
 HEALTH_CHECK_PERIOD_S = 0.05  # while sending, health is re-checked this often without IMU
 
 
@@ -142,6 +144,7 @@ class Companion:
         self._datum_set = False
         self._healthy_since: float | None = None
         self._last_check = -math.inf
+        self._last_poll = -math.inf
         self._initialised = False
         self._ref_state: str | None = None
         self._last_ref_rx = -math.inf
@@ -196,6 +199,8 @@ class Companion:
     def run(self, duration: float | None = None, stop: Callable[[], bool] | None = None) -> int:
         """Until ``duration`` s have passed, ``stop()`` says so, or :meth:`stop` is called."""
         t_end = self.clock() + duration if duration is not None else math.inf
+        gc.collect()
+        gc.freeze()  # start-up objects (numpy, pymavlink's dialect) out of the GC's way
         while not self._stop and self.clock() < t_end:
             if stop is not None and stop():
                 break
@@ -221,9 +226,11 @@ class Companion:
             except OSError as exc:
                 log.debug("reference receive failed: %s", exc)
         now = self.clock()
-        self.link.poll(now)
-        for kind, text in self.link.pop_events():
-            self._on_link_event(kind, text)
+        if now - self._last_poll >= POLL_PERIOD_S or self.link.events:
+            self._last_poll = now
+            self.link.poll(now)
+            for kind, text in self.link.pop_events():
+                self._on_link_event(kind, text)
         self._maybe_send(now)
         if self.sending and now - self._last_check >= HEALTH_CHECK_PERIOD_S:
             # nothing arrives (link lost, IMU gone): notice it without waiting for data

@@ -59,7 +59,7 @@ class BaroConfig:
 class ReferenceConfig:
     enabled: bool = True
     latency_s: float = 0.1  # radio latency removed from the mapped arrival time
-    lowpass_tau_s: float = 10.0  # weather time scale (a front moves ~1 Pa/s)
+    lowpass_tau_s: float = 5.0  # level-trend time constant: follows a front of ~1 Pa/s
     timeout_s: float = 5.0  # no sample this long: reference lost (held)
     hold_growth_m_per_sqrt_s: float = 0.02  # σ growth of the held correction
     max_hold_s: float = 600.0  # past this, drop the reference for the baro-drift state

@@ -180,13 +180,16 @@ def test_reference_on_the_link_is_used() -> None:
 
 
 @pytest.mark.e2e
-def test_pymavlink_example_runs_against_the_simulated_autopilot() -> None:
-    """examples/embed_pymavlink.py, briefly, against companion.sim_autopilot: heights are
-    printed, sent, and accepted by the simulated autopilot's acceptance rules."""
+@pytest.mark.parametrize("example", ["embed_pymavlink.py", "embed_mavsdk.py"])
+def test_example_runs_against_the_simulated_autopilot(example: str) -> None:
+    """The examples, briefly, against companion.sim_autopilot: heights are printed, sent,
+    and accepted by the simulated autopilot's acceptance rules."""
+    if example == "embed_mavsdk.py":
+        pytest.importorskip("mavsdk")
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.run(
-        [sys.executable, str(ROOT / "examples" / "embed_pymavlink.py"), "--sim", "--duration",
-         "7", "--send"], capture_output=True, text=True, timeout=90, env=env, cwd=ROOT)
+        [sys.executable, str(ROOT / "examples" / example), "--sim", "--duration", "7",
+         "--send"], capture_output=True, text=True, timeout=90, env=env, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr[-2000:]
     lines = proc.stdout.splitlines()
     assert any(line.startswith("height ") for line in lines)

@@ -9,12 +9,15 @@ import random
 import time
 import uuid
 
-import can
 import pytest
-from dronecan import transport
-from dronecan.dsdl import common as dc_common
 
-from companion.can_reference import (
+can = pytest.importorskip("can")
+pytest.importorskip("dronecan")
+
+from dronecan import transport  # noqa: E402
+from dronecan.dsdl import common as dc_common  # noqa: E402
+
+from companion.can_reference import (  # noqa: E402
     DTID_STATIC_PRESSURE,
     DTID_STATIC_TEMPERATURE,
     STATIC_PRESSURE,

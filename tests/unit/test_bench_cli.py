@@ -1,0 +1,32 @@
+"""`heightfuse bench` prints measured tables and writes them into a Markdown file."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from companion.bench import write_section
+from companion.cli import main
+
+
+def test_bench_accuracy_writes_its_tables(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "BENCH.md"
+    out.write_text("# Benchmarks\n\n<!-- accuracy:begin -->\nold\n<!-- accuracy:end -->\n")
+    rc = main(["bench", "accuracy", "--scenario", "paper_exp1", "--seeds", "1",
+               "--duration", "60", "--write", str(out), "--quiet-progress"])
+    assert rc == 0
+    printed = capsys.readouterr().out
+    assert "| paper_exp1 | default |" in printed
+    assert "IMU call median" in printed
+    text = out.read_text()
+    assert "old" not in text
+    assert text.count("<!-- accuracy:begin -->") == 1
+    assert "| paper_exp1 | PaperFilter |" in text
+    assert "<!-- cost:begin -->" in text
+
+
+def test_write_section_appends_and_replaces(tmp_path: Path) -> None:
+    p = tmp_path / "b.md"
+    write_section(p, "x", "one")
+    write_section(p, "x", "two")
+    text = p.read_text()
+    assert "two" in text and "one" not in text
