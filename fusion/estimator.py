@@ -60,6 +60,7 @@ _CLOCK_RESET_S = 1.0
 _ZUPT_GATE2 = 9.0  # 3σ χ² gate on the zero-velocity innovation
 _BARO_RATE_TAU_S = 2.0  # time constant of the barometer's climb-rate estimate
 _BARO_RATE_TOL = 0.05  # m/s: a climb rate the rest test tolerates beyond 3σ
+_MIN_NOISE = 1e-3  # m: configured noises below this are taken as this (no zero variances)
 
 
 @dataclass(slots=True)
@@ -414,15 +415,14 @@ class Estimator:
     def _update_baro_rate(self, t: float, z: float) -> None:
         """The barometer's own climb rate (level-trend over ~2 s) tells the rest detector
         whether a still accelerometer means rest or a steady climb."""
-        r = self.config.baro.noise_m**2
+        sigma = max(self.config.baro.noise_m, _MIN_NOISE)
         bt = self._baro_trend
         if bt is None or t - bt.t > 5.0:
-            self._baro_trend = WeatherTrend(
-                t, z, r, trend_process_noise(self.config.baro.noise_m, 0.02, _BARO_RATE_TAU_S)
-            )
+            q = trend_process_noise(sigma, 0.02, _BARO_RATE_TAU_S)
+            self._baro_trend = WeatherTrend(t, z, sigma * sigma, q)
             self.rest.baro_still = True
             return
-        bt.q = trend_process_noise(self.config.baro.noise_m, max(t - bt.t, 1e-3), _BARO_RATE_TAU_S)
+        bt.q = trend_process_noise(sigma, max(t - bt.t, 1e-3), _BARO_RATE_TAU_S)
         bt.update(t, z)
         self.rest.baro_still = abs(bt.cd) < 3.0 * math.sqrt(bt.p11) + _BARO_RATE_TOL
 

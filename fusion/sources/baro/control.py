@@ -90,7 +90,7 @@ class BaroControl:
     def noise_and_gate(self, in_ground_effect: bool) -> tuple[float, float]:
         """(R, gate σ) for the current conditions."""
         c = self.cfg
-        r = c.noise_m * c.noise_m
+        r = max(c.noise_m, 1e-3) ** 2
         if in_ground_effect:
             return r + c.ground_effect_noise_m**2, c.ground_effect_gate_sigma
         return r, c.gate_sigma

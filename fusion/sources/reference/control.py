@@ -72,14 +72,15 @@ class ReferenceControl:
             self._p0 = pressure_pa
             if self.temperature_c is not None:
                 self._scale = hypsometric_scale(self.temperature_c)
-            q = trend_process_noise(self.cfg.noise_m, self._interval, self.cfg.lowpass_tau_s)
-            self.trend = WeatherTrend(t, 0.0, self.cfg.noise_m**2, q)
+            sigma = max(self.cfg.noise_m, 1e-3)
+            q = trend_process_noise(sigma, self._interval, self.cfg.lowpass_tau_s)
+            self.trend = WeatherTrend(t, 0.0, sigma * sigma, q)
         else:
             dt = t - self.last_t
             if dt < 5.0:
                 self._interval += 0.05 * (dt - self._interval)
                 self.trend.q = trend_process_noise(
-                    self.cfg.noise_m, self._interval, self.cfg.lowpass_tau_s
+                    max(self.cfg.noise_m, 1e-3), self._interval, self.cfg.lowpass_tau_s
                 )
             self.trend.update(t, apparent_height(pressure_pa, self._p0, self._scale))
         self.last_t = t
