@@ -60,6 +60,19 @@ def isa_pressure(altitude_m: float, p0_pa: float = P0_PA, t0_c: float = 15.0) ->
     return p0_pa * (1.0 - LAPSE_K_PER_M * altitude_m / t0) ** exponent
 
 
+def pressure_altitude(pressure_pa: float) -> float:
+    """ISA (geopotential) altitude of ``pressure_pa`` above the 101325 Pa level."""
+    exponent = R_DRY_AIR * LAPSE_K_PER_M / G0
+    return T0_K / LAPSE_K_PER_M * (1.0 - (pressure_pa / P0_PA) ** exponent)
+
+
+def isa_temperature_c(pressure_pa: float) -> float:
+    """Standard-atmosphere air temperature (°C) at the pressure altitude of
+    ``pressure_pa``: the best guess when no air temperature is known (an onboard
+    barometer's die reads 5–20 K warmer than the air)."""
+    return T0_K - KELVIN - LAPSE_K_PER_M * pressure_altitude(pressure_pa)
+
+
 def isothermal_pressure(height_m: float, p0_pa: float, temperature_c: float) -> float:
     """Inverse of :func:`hypsometric_height`."""
     return p0_pa * math.exp(-height_m / hypsometric_scale(temperature_c))

@@ -25,7 +25,7 @@ class FilterConfig:
     accel_bias_calibrated_std_mps2: float = 0.01  # the same after a static calibration
     accel_bias_instability_mps2: float = 0.002  # bias random walk: σ growth per √s
     # baro drift state b_p: random walk (σ growth per √s), Gauss-Markov if tau is finite
-    baro_drift_m_per_sqrt_s: float = 0.1  # no reference: weather is in b_p
+    baro_drift_m_per_sqrt_s: float = 0.03  # no reference: weather and thermal drift in b_p
     baro_drift_with_reference_m_per_sqrt_s: float = 0.02  # thermal drift, prop wash
     baro_bias_tau_s: float = math.inf
     init_height_std_m: float = 0.01  # the datum is the start height: known by definition
@@ -41,6 +41,7 @@ class FilterConfig:
 @dataclass(slots=True)
 class BaroConfig:
     noise_m: float = 0.5  # 1σ barometric height noise of one sample
+    delay_s: float = 0.0  # the reading describes the height this long before its time stamp
     formula: str = "hypsometric"  # "hypsometric" (temperature-aware) or "paper" (eq. 5)
     gate_sigma: float = 5.0  # χ² gate on the normalised innovation (in σ)
     reacquire_after_s: float = 2.0  # consistent rejections this long: accept the step

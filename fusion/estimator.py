@@ -28,7 +28,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from fusion.atmosphere import G0, hypsometric_scale, local_gravity
+from fusion.atmosphere import G0, hypsometric_scale, isa_temperature_c, local_gravity
 from fusion.config import EstimatorConfig
 from fusion.filters.height import HeightFilter, HeightNoise
 from fusion.frames import down_row_from_euler, down_row_from_quaternion
@@ -370,7 +370,7 @@ class Estimator:
             return False
         if self.filter is None:
             return self._initialise(t, pressure_pa, temperature_c)
-        delay = self.t - t
+        delay = self.t - (t - self.config.baro.delay_s)
         if not -0.5 < delay < 2.0:
             self.stats.baro_early += 1
             return False
@@ -426,12 +426,14 @@ class Estimator:
         bt.update(t, z)
         self.rest.baro_still = abs(bt.cd) < 3.0 * math.sqrt(bt.p11) + _BARO_RATE_TOL
 
-    def _initialise(self, t: float, pressure_pa: float, temperature_c: float | None) -> bool:
+    def _initialise(self, t: float, pressure_pa: float, _temperature_c: float | None) -> bool:
         if self._row is None or self.t == -math.inf:
             self.stats.baro_early += 1
             return False
         fc = self.config.filter
-        self.temperature.offer(temperature_c, 1, "onboard barometer at start (may read warm)")
+        self.temperature.offer(
+            isa_temperature_c(pressure_pa), 1, "standard atmosphere at the pressure altitude"
+        )
         self._p0 = pressure_pa
         self._baro_h = 0.0
         self._ref_update_state(t)

@@ -32,7 +32,7 @@ class TemperatureChoice:
 
     value_c: float = 15.0
     source: str = "ISA 15 °C (no temperature known)"
-    rank: int = 0  # 3 reference, 2 configured, 1 onboard sensor at start, 0 default
+    rank: int = 0  # 3 reference, 2 configured, 1 standard atmosphere at the pressure, 0 ISA
 
     def offer(self, value_c: float | None, rank: int, source: str) -> None:
         if value_c is None or not math.isfinite(value_c) or not -60.0 < value_c < 70.0:
