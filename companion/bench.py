@@ -279,4 +279,4 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     ):
         d = bsub.add_parser(name, help=text, add_help=False)
         d.add_argument("rest", nargs=argparse.REMAINDER)
-        d.set_defaults(func=_delegate(module))
+        d.set_defaults(func=_delegate(module), pass_through=True)

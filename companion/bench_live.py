@@ -48,6 +48,8 @@ def measure(duration_s: float = 30.0, backend: str = "pymavlink", rate_hz: float
          "--target", f"127.0.0.1:{port}", "--duration", str(warmup_s + duration_s + 2.0),
          "--seed", "1"],
         env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    gc.collect()
+    gc.freeze()  # as Companion.run does
     try:
         t_end_warm = time.monotonic() + warmup_s + 5.0
         while not comp.sending and time.monotonic() < t_end_warm:
@@ -55,8 +57,6 @@ def measure(duration_s: float = 30.0, backend: str = "pymavlink", rate_hz: float
         if not comp.sending:
             raise RuntimeError(f"the companion never started sending ({comp.reason})")
         comp.latencies.clear()
-        gc.collect()
-        gc.freeze()
         n_imu0 = comp.link.rates.rate("HIGHRES_IMU", time.monotonic())
         cpu0, wall0, sent0 = time.process_time(), time.monotonic(), comp.sent
         os0 = os.times()
@@ -87,12 +87,64 @@ def measure(duration_s: float = 30.0, backend: str = "pymavlink", rate_hz: float
     }
 
 
+def measure_offline(seconds: float = 30.0, backend: str = "pymavlink") -> dict[str, float]:
+    """The companion's own cost per frame, without sockets or scheduling: the simulator's
+    frames for ``seconds`` of PX4 traffic (at the rates the companion asks for) are parsed
+    with pymavlink and fed through :meth:`Companion._on_rx` on a simulated clock."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav2
+
+    from companion.backends.base import Received
+    from companion.config import load_config
+    from companion.run import Companion
+    from companion.sim_autopilot import SimAutopilot, load_scenario
+
+    frames: list[tuple[float, bytes]] = []
+    ds = load_scenario("multicopter", 1, max(60.0, seconds + 5.0))
+    sim = SimAutopilot(ds, "px4", speed=1e6, sink=lambda t, b: frames.append((t, b)))
+    sim._rates.update({"HIGHRES_IMU": 250.0, "ATTITUDE": 100.0, "SCALED_PRESSURE": 50.0,
+                       "LOCAL_POSITION_NED": 20.0})
+    sim.run(duration=seconds)
+    sim.close()
+    parser = mav2.MAVLink(None)
+    parser.robust_parsing = True
+    t0 = time.perf_counter()
+    msgs = [(t, parser.parse_buffer(b) or []) for t, b in frames]
+    parse_s = time.perf_counter() - t0
+    cfg = load_config([], {"output.status_period_s": 3600.0})
+    cfg.link.connect = "udpin:127.0.0.1:0"
+    now = [0.0]
+    comp = Companion(cfg, backend_name=backend, status_stream=None, clock=lambda: now[0])
+    sent: list[str] = []
+    comp.backend.send = lambda name, **f: sent.append(name)  # type: ignore[method-assign]
+    t0 = time.perf_counter()
+    for t, ms in msgs:
+        now[0] = t
+        for m in ms:
+            comp._on_rx(Received(t, m))
+    feed_s = time.perf_counter() - t0
+    n = len(frames)
+    return {"frames": float(n), "frames_per_s": n / seconds,
+            "parse_us": 1e6 * parse_s / n, "companion_us": 1e6 * feed_s / n,
+            "cpu_percent": 100.0 * (parse_s + feed_s) / seconds,
+            "sent": float(sent.count("ODOMETRY"))}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="heightfuse bench live", description=__doc__.split("\n")[0])
     p.add_argument("--duration", type=float, default=30.0, help="measured seconds (default 30)")
     p.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink")
     p.add_argument("--rate", type=float, default=30.0, help="output rate, Hz (default 30)")
+    p.add_argument("--offline-only", action="store_true",
+                   help="only the per-frame cost without sockets")
+    if argv and argv[0] == "--":  # `heightfuse bench live -- --duration 20`
+        argv = argv[1:]
     args = p.parse_args(argv)
+    o = measure_offline(args.duration)
+    print(f"offline, {o['frames_per_s']:.0f} frames/s of PX4 traffic: pymavlink parse "
+          f"{o['parse_us']:.1f} µs/frame + companion {o['companion_us']:.1f} µs/frame = "
+          f"{o['cpu_percent']:.1f} % of one core (the floor, without sockets and wake-ups)")
+    if args.offline_only:
+        return 0
     r = measure(args.duration, args.backend, args.rate)
     cpu_ok = "meets" if r["cpu_percent"] <= GOAL_CPU else "MISSES"
     lat_ok = "meets" if r["latency_p99_ms"] <= GOAL_P99_MS else "MISSES"

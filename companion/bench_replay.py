@@ -85,7 +85,7 @@ def write_synthetic_tlog(
     Vehicle messages arrive at ``EPOCH_S + t / speed + latency + jitter`` (``speed`` 0.95:
     a simulator slower than real time); the reference barometer (another system) carries
     its own unrelated ``time_boot_ms`` and arrives on the receive clock only. ``imu`` /
-    ``baro`` may name several streams (all written). ``faults``: any of ``nan``,
+    ``baro`` may name several streams (all written). ``faults``: any of ``nan`` (NaN, inf),
     ``dup_time``, ``backwards``, ``baro_spike``, ``baro_stuck``, ``baro_dropout``,
     ``imu_gap``, ``reference_silent``, ``reboot``, ``primary_imu_stops`` (the first of
     ``imu`` stops, the others go on) — times in :attr:`SynthResult.events`.
@@ -154,6 +154,8 @@ def write_synthetic_tlog(
         tv = vt(t)
         if "nan" in events and abs(t - events["nan"]) < 0.02:
             ax = float("nan")
+        if "nan" in events and abs(t - events["nan"] - 0.5) < 0.02:
+            gz = float("inf")
         if "dup_time" in events and 0 <= t - events["dup_time"] < 0.05 and i > 0:
             tv = vt(float(g[i - 1, 0]))
         if "backwards" in events and 0 <= t - events["backwards"] < 0.02:
@@ -282,7 +284,10 @@ def _mg(ax: float, ay: float, az: float) -> tuple[int, int, int]:
 
 
 def _mrad(gx: float, gy: float, gz: float) -> tuple[int, int, int]:
-    return tuple(max(-32768, min(32767, round(v * 1e3))) for v in (gx, gy, gz))  # type: ignore[return-value]
+    def c(v: float) -> int:
+        return max(-32768, min(32767, round(v * 1e3))) if math.isfinite(v) else 0
+
+    return c(gx), c(gy), c(gz)
 
 
 # ------------------------------------------------------------------ benchmark

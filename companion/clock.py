@@ -5,8 +5,9 @@ Two small models, used by replay and the live companion alike (through
 
 :class:`Timeline` — the vehicle's boot clock made continuous. An autopilot reboot makes
 its ``time_boot_ms`` / ``time_usec`` jump backwards; a glitch can make one timestamp jump
-anywhere. A sample whose vehicle-time step disagrees with its receive-time step by more
-than ``jump_tol_s`` is held as a candidate; ``confirm`` consecutive candidates that agree
+anywhere. A sample whose vehicle time goes back by more than ``jump_tol_s``, or runs ahead
+of the receive time elapsed by more than that (plus 10 %), is held as a candidate (a jump
+of the receive clock alone is no vehicle event); ``confirm`` consecutive candidates that agree
 among themselves start a new epoch, shifted so that the continuous vehicle time goes on
 by the receive-time gap (the estimator then sees an ordinary gap). Candidates that do not
 confirm are dropped and counted. Small backwards steps (duplicates, jitter) pass through:
@@ -74,8 +75,11 @@ class Timeline:
         if recv is None:
             consistent = t_raw > last - self.jump_tol_s
         else:
+            # the vehicle clock may not go back, nor run ahead of the receive clock (which
+            # may itself jump: a host clock step is no vehicle event)
             dr = recv - self._last_recv
-            consistent = abs((t_raw - last) - dr) <= self.jump_tol_s + 0.1 * abs(dr)
+            dv = t_raw - last
+            consistent = -self.jump_tol_s <= dv <= max(dr, 0.0) + self.jump_tol_s + 0.1 * abs(dr)
         if consistent:
             if drive:
                 if self._cand:  # the held candidates were outliers after all

@@ -7,8 +7,9 @@ prints one table row per log (the table BENCHMARKS.md carries).
 Method (the sitl_logs README's): the truth is SIM_STATE.alt − ground altitude (ArduPilot)
 or HIL_STATE_QUATERNION.alt (PX4), both on the tlog receive clock; the peer is the
 autopilot's EKF, −LOCAL_POSITION_NED.z; the raw barometer is each new SCALED_PRESSURE
-turned into a height (hypsometric, at the barometer's own temperature). The EKF origin is
-set when LOCAL_POSITION_NED starts. Every series is referred to its own mean over the
+turned into a height (hypsometric, at the air temperature the estimator used, or the
+configured ``[site] air_temperature_c``). The EKF origin is set when LOCAL_POSITION_NED
+starts. Every series is referred to its own mean over the
 5 s after that (the vehicle still on the ground), and the RMS error against the truth
 (linearly interpolated at the series' receive times) is taken from 5 s after the origin to
 the end. Our height is placed on the receive clock by the receive time of the IMU message
@@ -56,8 +57,9 @@ def rms_against(x: Series, truth: Series, t_from: float, t_to: float = math.inf)
     return float(np.sqrt(np.mean((x.h[m] - ref) ** 2)))
 
 
-def _sitl_series(path: Path) -> dict[str, Any]:
-    """Truth, peer and raw barometer series of a SITL tlog (receive clock)."""
+def _sitl_series(path: Path, air_temperature_c: float | None = None) -> dict[str, Any]:
+    """Truth, peer and raw barometer series of a SITL tlog (receive clock). The raw
+    barometer is hypsometric at ``air_temperature_c``, or at its own median temperature."""
     from companion import decode
     from companion.tlog import TlogReader
     from fusion.atmosphere import hypsometric_height
@@ -103,7 +105,8 @@ def _sitl_series(path: Path) -> dict[str, Any]:
     if baro:
         b = np.array(baro)
         p0 = b[0, 1]
-        temp = float(np.median(b[:, 2]))
+        temp = (float(air_temperature_c) if air_temperature_c is not None
+                else float(np.median(b[:, 2])))
         hb = np.array([hypsometric_height(p, p0, temp) for p in b[:, 1]])
         out["baro"] = Series(b[:, 0], hb)
     return out
@@ -116,7 +119,12 @@ def compare_sitl(path: Path, smooth: bool = False, use_reference: bool = True,
     res = replay_file(path, None, smooth=smooth, use_reference=use_reference, keep_track=True,
                       config_files=config_files)
     cols = res.info.pop("_cols")
-    ref = _sitl_series(path)
+    from companion.replay import _load_app_config
+
+    air = _load_app_config(config_files, True).estimator.site.air_temperature_c
+    if air is None and math.isfinite(res.final.get("temperature_c", math.nan)):
+        air = res.final["temperature_c"]  # the raw barometer at the estimator's temperature
+    ref = _sitl_series(path, air)
     t0 = ref["origin"]
     truth = ref["truth"].referred(t0, t0 + GROUND_S)
     ours = Series(cols["recv_s"], cols["height_m"]).referred(t0, t0 + GROUND_S)
@@ -167,6 +175,50 @@ def compare_dataflash(path: Path, smooth: bool = False,
     }
 
 
+def compare_fixture(path: Path, config_files: list[str] | None = None) -> dict[str, Any]:
+    """A recorded fixture (``sitl_fixtures/<name>.tlog`` + ``<name>_truth.csv``): RMS of
+    our height and of the autopilot's (LOCAL_POSITION_NED) against the truth, on the
+    vehicle clock, from 5 s after our start, up to a reboot (the truth's first epoch);
+    heights referred to their means over the first 5 s."""
+    import csv
+
+    from companion.replay import replay_file
+
+    truth_csv = path.with_name(path.stem + "_truth.csv")
+    with truth_csv.open() as fh:
+        header = next(csv.reader(fh))
+    data = np.loadtxt(truth_csv, delimiter=",", skiprows=1, ndmin=2)
+    if "epoch" in header:
+        e = header.index("epoch")
+        data = data[data[:, e] == data[0, e]]
+    truth = Series(data[:, header.index("time_s")], data[:, header.index("height_m")])
+    res = replay_file(path, None, keep_track=True, config_files=config_files)
+    cols = res.info.pop("_cols")
+    t0 = float(cols["time_s"][0])
+    ours = Series(cols["time_s"], cols["height_m"]).referred(t0, t0 + GROUND_S)
+    tr = truth.referred(t0, t0 + GROUND_S)
+    from companion import decode
+    from companion.tlog import TlogReader
+
+    pt, ph = [], []
+    for m in TlogReader(path, {"LOCAL_POSITION_NED"}):
+        if m.get_srcSystem() == 1 and m.get_srcComponent() == 1:
+            t, h, _ = decode.local_position_up(m)
+            pt.append(t)
+            ph.append(h)
+    peer = Series(np.array(pt), np.array(ph)).referred(t0, t0 + GROUND_S) if pt else None
+    s = res.summary
+    return {
+        "log": path.name, "ours": rms_against(ours, tr, t0 + GROUND_S, float(truth.t[-1])),
+        "peer": (rms_against(peer, tr, t0 + GROUND_S, float(truth.t[-1]))
+                 if peer is not None else math.nan),
+        "imu": s.get("imu"), "baro": s.get("baro"),
+        "reference": s.get("reference") or "-", "coverage": s.get("reference_coverage", 0.0),
+        "rows": res.rows, "crc_errors": res.read_stats.get("crc_errors", 0),
+        "epochs": s.get("counters", {}).get("epochs", 0), "wall_s": res.wall_s,
+    }
+
+
 def default_shared() -> Path:
     return Path(__file__).resolve().parents[1] / ".." / "shared"
 
@@ -197,6 +249,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f"| {p.parent.name + '/' if p.parent.name == 'px4' else ''}{row['log']} | "
               f"{row['ours']:.3f} |{sm} {row['peer']:.3f} | {row['baro']:.3f} | {row['imu']} | "
               f"{row['duration_s']:.0f} | {row['wall_s']:.2f} |")
+    fixtures = sorted((Path(__file__).resolve().parents[1] / "sitl_fixtures").glob("*.tlog"))
+    fixtures = [f for f in fixtures if f.with_name(f.stem + "_truth.csv").exists()]
+    if fixtures and not args.logs:
+        print()
+        print("| fixture | ours (m) | simulated autopilot (m) | IMU | baro | reference | "
+              "rows | CRC errors | reboots | replay s |")
+        print("|---|---|---|---|---|---|---|---|---|---|")
+        for f in fixtures:
+            r = compare_fixture(f, config_files=args.config)
+            print(f"| {r['log']} | {r['ours']:.3f} | {r['peer']:.3f} | {r['imu']} | "
+                  f"{r['baro']} | {r['reference']} | {r['rows']} | {r['crc_errors']} | "
+                  f"{r['epochs']} | {r['wall_s']:.2f} |")
     real = args.shared / "real_logs" / "arducopter-log171.bin"
     if real.exists() and not args.logs:
         r = compare_dataflash(real, config_files=args.config)

@@ -18,8 +18,14 @@ sample-level entry points (no receive clock, no reference barometer).
 
 from __future__ import annotations
 
+import contextlib
+import io
 import logging
 import math
+import os
+import sys
+import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -54,6 +60,51 @@ def _instance(m: Any) -> int:
         return 0
 
 
+class _Chatter(io.TextIOBase):
+    """Swallows what DFReader prints about a damaged log ("bad header 0x.. at N", one
+    line per byte it skips) and counts the lines, so that the report can say it."""
+
+    def __init__(self) -> None:
+        self.lines = 0
+        self.first = ""
+
+    def writable(self) -> bool:
+        return True
+
+    def write(self, s: str) -> int:
+        n = s.count("\n")
+        if n and not self.first and s.strip():
+            self.first = s.strip().splitlines()[0]
+        self.lines += n
+        return len(s)
+
+
+@contextlib.contextmanager
+def _quiet(chatter: _Chatter) -> Iterator[None]:
+    """DFReader's complaints — Python prints and its compiled indexer's writes to file
+    descriptor 2 alike — go to ``chatter`` instead of the terminal (process-wide while
+    the log is read: replay reads one log per process)."""
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):  # no real stderr (embedded): Python-level only
+        with contextlib.redirect_stderr(chatter), contextlib.redirect_stdout(chatter):
+            yield
+        return
+    with tempfile.TemporaryFile(mode="w+b") as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            with contextlib.redirect_stderr(chatter), contextlib.redirect_stdout(chatter):
+                yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            data = tmp.read().decode("utf-8", "replace")
+            if data:
+                chatter.write(data)
+
+
 def open_dataflash(path: str | Path) -> Any:
     """pymavlink's DFReader on ``path``; UsageError when it cannot read it."""
     try:
@@ -82,7 +133,19 @@ def iter_messages(reader: Any, types: tuple[str, ...]) -> Any:
 def run_pipeline_dataflash(path: str | Path, pipe: Any, progress: bool = False
                            ) -> dict[str, Any]:
     """Feed a DataFlash log's IMU, BARO, ATT and arming events through the pipeline."""
-    reader = open_dataflash(path)
+    chatter = _Chatter()
+    with _quiet(chatter):
+        reader = open_dataflash(path)
+        counts = _feed(reader, pipe, path)
+    if chatter.lines:
+        log.warning("DataFlash log damaged: %d reader complaints (first: %s)", chatter.lines,
+                    chatter.first)
+    return {"frames": sum(counts[k] for k in ("IMU", "BARO", "ATT", "EV")),
+            "crc_errors": 0, "bad_bytes": chatter.lines, "resyncs": 0, "truncated_tail": 0,
+            **counts}
+
+
+def _feed(reader: Any, pipe: Any, path: str | Path) -> dict[str, int]:
     counts = {"IMU": 0, "BARO": 0, "ATT": 0, "EV": 0, "other_instance": 0, "bad_time": 0}
     peer = pipe.peer_log  # a list when the caller wants the autopilot's EKF height
     types = _TYPES + (("EKF1", "XKF1") if peer is not None else ())
@@ -117,18 +180,24 @@ def run_pipeline_dataflash(path: str | Path, pipe: Any, progress: bool = False
                 pipe.armed_sample(ev == EV_ARMED)
     if counts["IMU"] == 0:
         raise UsageError(f"{path}: DataFlash log without IMU messages")
-    return {"frames": sum(counts[k] for k in ("IMU", "BARO", "ATT", "EV")),
-            "crc_errors": 0, "bad_bytes": 0, "resyncs": 0, "truncated_tail": 0, **counts}
+    return counts
 
 
 def read_reference_heights(path: str | Path) -> dict[str, Any]:
-    """The log's own heights for comparison: EKF (−PD), GPS altitude, raw baro (BARO.Alt
-    of instance 0, or CTUN.BarAlt), and the boot time of the first ACRO switch."""
+    """The log's own heights for comparison: the EKF's (−PD of EKF1, or XKF1 core 0), GPS
+    altitude (3-D fix only), and the boot time of the first ACRO switch."""
+
+
+    chatter = _Chatter()
+    with _quiet(chatter):
+        return _reference_heights(open_dataflash(path))
+
+
+def _reference_heights(reader: Any) -> dict[str, Any]:
     import numpy as np
 
     from companion.compare import Series
 
-    reader = open_dataflash(path)
     ekf_t: list[float] = []
     ekf_h: list[float] = []
     gps_t: list[float] = []

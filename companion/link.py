@@ -265,6 +265,8 @@ class Link:
     def _is_reference(self, sysid: int, compid: int) -> bool:
         if (sysid, compid) == self._src:
             return False
+        if self.vehicle is None:
+            return False  # before the autopilot is known its own barometer looks alike
         if self.vehicle is not None and sysid == self.vehicle.sysid:
             return False  # the autopilot's own second barometer is not a ground reference
         if sysid in self.other_autopilots:

@@ -24,7 +24,8 @@ Selection (all online, so replay does exactly what live would have done):
   ``failover_s`` while another vehicle IMU stream is alive, the pipeline switches (counted).
 * **Barometer**: the vehicle's SCALED_PRESSURE (> 2 > 3 by the same rule). A message
   repeating the previous pressure *and* temperature is no new measurement (ArduPilot
-  streams its 10 Hz barometer at 20 Hz): skipped and counted.
+  streams its 10 Hz barometer at 20 Hz): skipped and counted — except from PX4, which
+  sends each reading once (``[baro] repeat_is_stale`` turns the check off).
 * **Attitude**: ATTITUDE, or ATTITUDE_QUATERNION when that is all there is.
 * **Reference barometer**: SCALED_PRESSURE* from another system (``reference_sysid`` if
   configured; the first one heard otherwise; ``use_reference=False`` ignores it). Its time
@@ -87,6 +88,7 @@ class Counters:
     reference_ignored: int = 0  # other reference systems, or the reference disabled
     reference_before_clock: int = 0  # arrived before the clock map existed
     reference_rejected: int = 0
+    reference_revoked: int = 0  # a reference system that turned out to be a vehicle
     time_dropped: int = 0  # samples held/dropped by the timeline (jumps, non-finite)
     imu_switches: int = 0
     baro_switches: int = 0
@@ -203,6 +205,7 @@ class Pipeline:
         self._last_baro: tuple[float, float] | None = None
         self._last_ref: tuple[float, float] | None = None
         self._last_ref_t = -math.inf
+        self._other_vehicles: set[int] = set()  # systems that look like autopilots
         self._ref_covered_s = 0.0
         self._ref_timeout_s = self._reference_timeout(config)
         self._imu_decoder: Callable[[Any], Any] | None = None
@@ -275,6 +278,13 @@ class Pipeline:
             self._decide()
 
     # ------------------------------------------------------------------ selection
+
+    def _repeats_are_stale(self) -> bool:
+        """ArduPilot streams its 10 Hz barometer at 20 Hz, repeating each reading; PX4 sends
+        each reading once, so a repeated value there is a real (quantised) reading."""
+        if self.config is not None and not self.config.baro.repeat_is_stale:
+            return False
+        return self.sel.autopilot != decode.MAV_AUTOPILOT_PX4
 
     def _stream(self, key: Key, recv_t: float | None) -> StreamInfo:
         """Count one arrival (``recv_t``: receive time, or vehicle time without one)."""
@@ -384,6 +394,8 @@ class Pipeline:
                 sel.vehicle = (key[1], key[2])
             if sel.vehicle is None or key[1] != sel.vehicle[0] or key[2] != sel.vehicle[1]:
                 self.counters.other_system_imu += 1
+                if sel.vehicle is not None and key[1] != sel.vehicle[0]:
+                    self._vehicle_like(key[1])
                 return False
             if sel.imu is None or self._imu_fo.candidate(key, recv_t):
                 self._select_imu(key, self.last_t)
@@ -453,7 +465,7 @@ class Pipeline:
             else:
                 self._baro_fo.heard_current(recv_t)
             t_raw, p, temp = decode.baro_scaled_pressure(msg)
-            if self._last_baro == (p, temp):
+            if self._last_baro == (p, temp) and self._repeats_are_stale():
                 self.counters.baro_repeats += 1
                 return False
             self._last_baro = (p, temp)
@@ -475,6 +487,10 @@ class Pipeline:
             self.counters.reference_ignored += 1
             return False
         sel = self.sel
+        if key[1] in self._other_vehicles and self.reference_sysid is None:
+            # another autopilot's barometer flies too: not a ground reference
+            self.counters.reference_ignored += 1
+            return False
         if sel.reference is None:
             if self.sel.vehicle is None and self.vehicle_sysid is None:
                 # no vehicle yet: cannot tell a reference from the vehicle's own barometer
@@ -498,6 +514,19 @@ class Pipeline:
             self.counters.reference_before_clock += 1
             return False
         return self.reference_sample(t, p, temp, stream)
+
+    def _vehicle_like(self, sysid: int) -> None:
+        """Another system shows itself as a vehicle (IMU data, an autopilot HEARTBEAT): its
+        barometer is no ground reference; one already taken from it is dropped."""
+        if sysid in self._other_vehicles:
+            return
+        self._other_vehicles.add(sysid)
+        ref = self.sel.reference
+        if ref is not None and ref[1] == sysid and self.reference_sysid is None:
+            log.warning("system %d sends IMU/autopilot data: not a ground reference", sysid)
+            self.sel.reference = None
+            self._last_ref = None
+            self.counters.reference_revoked += 1
 
     def _on_attitude_msg(self, recv_t: float | None, msg: Any) -> bool:
         name = msg.get_type()
@@ -549,8 +578,10 @@ class Pipeline:
             return False
         if self.sel.vehicle is None:
             if self.vehicle_sysid is not None and sysid != self.vehicle_sysid:
+                self._vehicle_like(sysid)
                 return False
         elif sysid != self.sel.vehicle[0]:
+            self._vehicle_like(sysid)
             return False
         armed, autopilot, vtype = decode.heartbeat(msg)
         stream.used += 1
@@ -609,13 +640,12 @@ class Pipeline:
 
     def baro_sample(self, t_raw: float, pressure_pa: float, temperature_c: float | None,
                     source: str = "BARO") -> bool:
+        """A barometer sample from a DataFlash log (one record per new reading: a repeated
+        value there is a real, quantised reading)."""
         key = (source, 0, 0)
         if self.sel.baro is None:
             self.sel.baro = key
         stream = self._stream(key, t_raw)
-        if self._last_baro == (pressure_pa, temperature_c):
-            self.counters.baro_repeats += 1
-            return False
         self._last_baro = (pressure_pa, temperature_c)
         t = self.timeline.map(t_raw, None, drive=False)
         if t is None:

@@ -47,8 +47,9 @@ def plot_replay(cols: dict[str, Any], out: str | Path, title: str = "",
     fig, axes = plt.subplots(4, 1, figsize=(11, 10), sharex=True,
                              gridspec_kw={"height_ratios": [3, 2, 1.5, 1.5]})
     ax = axes[0]
+    has_ref = bool(np.any(corr[np.isfinite(corr)] != 0.0))
     ax.plot(t[change], baro[change] + corr[change], ".", ms=2, color="0.6",
-            label="barometer (raw)")
+            label="barometer (reference-corrected)" if has_ref else "barometer (raw)")
     ax.fill_between(t[sl], (h - std)[sl], (h + std)[sl], color="C0", alpha=0.2, lw=0,
                     label="±1σ")
     ax.plot(t[sl], h[sl], color="C0", lw=1.2, label="fused height")

@@ -7,9 +7,11 @@ and plot — per log into the ``--out`` directory, and a fleet summary table).
 
 CSV contract (other tools read it): the header starts ``time_s,height_m,vz_mps,
 height_std_m`` followed by ``baro_height_m, reference_correction_m, accel_bias_mps2,
-baro_bias_m, health``. ``time_s`` is the vehicle's own clock (continuous over reboots),
-one row per IMU sample the filter used, ascending; heights up-positive relative to the
-start; causal (what the live companion would have sent) unless ``--smooth``.
+baro_bias_m, innovation_m`` (the last barometer innovation) and ``health`` (the
+:class:`fusion.samples.Health` flags as an integer). ``time_s`` is the vehicle's own
+clock (continuous over reboots), one row per IMU sample the filter used, ascending;
+heights up-positive relative to the start; causal (what the live companion would have
+sent) unless ``--smooth``.
 """
 
 from __future__ import annotations
@@ -30,9 +32,9 @@ log = logging.getLogger(__name__)
 
 CSV_COLUMNS = (
     "time_s", "height_m", "vz_mps", "height_std_m", "baro_height_m",
-    "reference_correction_m", "accel_bias_mps2", "baro_bias_m", "health",
+    "reference_correction_m", "accel_bias_mps2", "baro_bias_m", "innovation_m", "health",
 )
-_ROW_FMT = "%.6f,%.4f,%.4f,%.4f,%.4f,%.4f,%.5f,%.4f,%d"
+_ROW_FMT = "%.6f,%.4f,%.4f,%.4f,%.4f,%.4f,%.5f,%.4f,%.4f,%d"
 LOG_SUFFIXES = {".tlog", ".bin", ".BIN"}
 DATAFLASH_MAGIC = b"\xa3\x95"
 
@@ -83,7 +85,7 @@ class TrackRecorder:
         tr.accel_bias.append(flt.ba)
         tr.baro_bias.append(flt.bb)
         tr.health.append(int(est.health))
-        tr.innovation.append(est._innovation)
+        tr.innovation.append(est.innovation)
         tr.recv.append(self.recv_t)
 
 
@@ -297,6 +299,7 @@ def replay_file(
         "baro_bias_m": float(cols["baro_bias_m"][-1]),
         "max_abs_height_m": float(abs(cols["height_m"]).max()),
         "before_init": float(track.before_init),
+        "temperature_c": _temperature_c(pipe.est),
     }
     plot_path = None
     if plot is not None:
@@ -311,6 +314,14 @@ def replay_file(
     if keep_track:
         res.info["_cols"] = cols  # type: ignore[assignment]
     return res
+
+
+def _temperature_c(est: Any) -> float:
+    """The air temperature the estimator scaled barometric heights with (NaN: unknown)."""
+    try:
+        return float(est.temperature.value_c)
+    except (AttributeError, TypeError, ValueError):
+        return math.nan
 
 
 def _replay_job(args: tuple[str, str, dict[str, Any]]) -> ReplayResult:
@@ -378,7 +389,7 @@ def _progress(it: Any, total: int) -> Any:
     except ImportError:  # pragma: no cover
         return it
     return tqdm(it, total=total, desc="logs", file=sys.stderr, leave=False,
-                disable=total < 2)
+                disable=total < 2 or not sys.stderr.isatty())
 
 
 def _run_dask(address: str, tasks: list[tuple[str, str, dict[str, Any]]]) -> list[ReplayResult]:

@@ -8,6 +8,7 @@ used. A fleet: one line per log.
 
 from __future__ import annotations
 
+import os
 from typing import Any
 
 
@@ -87,7 +88,7 @@ def format_report(res: Any) -> str:
     lines.append("skipped       " + _fmt_counts(c, [
         "other_system_imu", "other_imu_stream", "imu_not_updated", "imu_rejected",
         "other_baro_stream", "other_attitude_stream", "reference_repeats",
-        "reference_ignored", "reference_before_clock", "reference_rejected",
+        "reference_ignored", "reference_before_clock", "reference_rejected", "reference_revoked",
         "time_dropped", "undecodable"]))
     lines.append("estimator     " + _fmt_counts(est, [
         "imu_nonfinite", "imu_backwards", "imu_no_attitude", "attitude_invalid",
@@ -111,8 +112,14 @@ def fleet_table(results: list[Any], wall_s: float | None = None) -> str:
     lines = [head, "-" * len(head)]
     ok = 0
     total_dur = 0.0
+    paths = [r.path for r in results]
+    try:
+        root = os.path.commonpath(paths) if len(paths) > 1 else os.path.dirname(paths[0])
+    except (ValueError, IndexError):
+        root = ""
     for r in results:
-        name = r.path if len(r.path) <= 32 else "…" + r.path[-31:]
+        name = os.path.relpath(r.path, root) if root else r.path
+        name = name if len(name) <= 32 else "…" + name[-31:]
         if r.error:
             lines.append(f"{name:<32} {'':<9} {'':>7} {'':>7} {'':<12} {'':<16} {'':>5} "
                          f"{'':>5} {'':>7} {'':>6} {'':>7} {'':>6}  ERROR {r.error}")

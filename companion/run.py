@@ -69,21 +69,25 @@ HEALTH_CHECK_PERIOD_S = 0.05  # while sending, health is re-checked this often w
 
 
 def make_backend(name: str, url: str, sysid: int = 1, compid: int = 197) -> Backend:
-    """The transport by name ("pymavlink" or "mavsdk")."""
+    """The transport for ``url``: ``can:INTERFACE:CHANNEL[:NODEID]`` is a DroneCAN
+    reference barometer (receive only); otherwise the backend named ("pymavlink" or
+    "mavsdk")."""
+    if url.lower().startswith("can:"):
+        try:
+            from companion.can_reference import CanReferenceBackend
+        except ImportError as exc:
+            raise ConfigError(f"a CAN reference needs the 'can' extra: {exc}") from exc
+        return CanReferenceBackend(url, sysid, compid)
     if name == "pymavlink":
         from companion.backends.pymavlink_backend import PymavlinkBackend
 
         return PymavlinkBackend(url, sysid, compid)
     if name == "mavsdk":
         try:
-            from companion.backends import mavsdk_backend
+            from companion.backends.mavsdk_backend import MavsdkBackend
         except ImportError as exc:
             raise ConfigError(f"the mavsdk backend is not available: {exc}") from exc
-        for attr in ("MavsdkBackend", "MAVSDKBackend", "MavSdkBackend"):
-            cls = getattr(mavsdk_backend, attr, None)
-            if cls is not None:
-                return cls(url, sysid, compid)
-        raise ConfigError("companion.backends.mavsdk_backend has no backend class")
+        return MavsdkBackend(url, source_system=sysid, source_component=compid)
     raise ConfigError(f"unknown backend {name!r} (one of {', '.join(BACKENDS)})")
 
 
@@ -448,7 +452,7 @@ class Companion:
             "sigma_m": est.height_std if math.isfinite(est.t) else math.nan,
             "ref_age_s": now - self._last_ref_rx,
             "sending": self.sending,
-            "reason": self.reason,
+            "reason": "" if self.sending else (self.why_silent(now) or self.reason),
             "sent": self.sent,
             "autopilot": self.autopilot,
             "output": self.output,
@@ -532,8 +536,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="pymavlink connection string (default udpin:0.0.0.0:14540; "
                         "/dev/ttyAMA0,921600; udpout:HOST:PORT; tcp:HOST:PORT)")
     p.add_argument("--reference", default=None, metavar="URL",
-                   help="a separate link to the reference barometer (default: any other "
-                        "system's SCALED_PRESSURE on the main link)")
+                   help="a separate link to the reference barometer: a MAVLink URL, or "
+                        "can:INTERFACE:CHANNEL[:NODEID] for DroneCAN StaticPressure "
+                        "(default: any other system's SCALED_PRESSURE on the main link)")
     p.add_argument("--output", choices=OUTPUTS, default=None,
                    help="message to send (default per autopilot: odometry)")
     p.add_argument("--rate", type=float, default=None, metavar="HZ",

@@ -267,11 +267,12 @@ class AcceptanceChecker:
 class _Out:
     """File-like sink for pymavlink's MAVLink.send: sends datagrams, records them."""
 
-    def __init__(self, sim: SimAutopilot) -> None:
+    def __init__(self, sim: SimAutopilot, target: tuple[str, int] | None = None) -> None:
         self.sim = sim
+        self.target = target  # None: the main link
 
     def write(self, buf: bytes) -> None:
-        self.sim._write(bytes(buf))
+        self.sim._write(bytes(buf), self.target)
 
 
 @dataclass(slots=True)
@@ -292,6 +293,8 @@ class SimAutopilot:
 
     Call :meth:`run` (blocking; :meth:`stop` from another thread ends it) or
     :meth:`start` for a background thread. ``speed`` > 1 compresses time.
+    ``reference_target``: send the reference barometer there instead (a link of its own,
+    the companion's ``--reference``); ``sink(t, frame)``: frames go to it, not the socket.
     """
 
     def __init__(
@@ -306,6 +309,8 @@ class SimAutopilot:
         highres: bool = False,
         seed: int = 1,
         bind: tuple[str, int] = ("127.0.0.1", 0),
+        sink: Any = None,
+        reference_target: tuple[str, int] | None = None,
     ) -> None:
         if flavour not in ("px4", "ardupilot"):
             raise ValueError(f"flavour must be px4 or ardupilot, not {flavour!r}")
@@ -328,12 +333,13 @@ class SimAutopilot:
         self._lock = threading.Lock()
         self._tlog_path = Path(tlog) if tlog else None
         self._tlog: BinaryIO | None = None
+        self._sink = sink  # sink(t, frame): frames go there instead of the socket
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.bind(bind)
         self._sock.setblocking(False)
         out = _Out(self)
         self.mav = mavlink2.MAVLink(out, srcSystem=VEHICLE_SYSID, srcComponent=VEHICLE_COMPID)
-        self.mav_ref = mavlink2.MAVLink(out, srcSystem=REFERENCE_SYSID,
+        self.mav_ref = mavlink2.MAVLink(_Out(self, reference_target), srcSystem=REFERENCE_SYSID,
                                         srcComponent=REFERENCE_COMPID)
         self.mav_str = mavlink2.MAVLink(out, srcSystem=STRANGER_SYSID, srcComponent=1)
         self.parser = mavlink2.MAVLink(None)
@@ -376,17 +382,20 @@ class SimAutopilot:
         return None
 
     # -- wire -------------------------------------------------------------------------------
-    def _write(self, buf: bytes) -> None:
+    def _write(self, buf: bytes, target: tuple[str, int] | None = None) -> None:
         t = self.t_sim
-        if self._faulty("link_drop", t) or self._reboot_silent(t):
+        if self._faulty("link_drop", t):
             return
         if self._faulty("malformed", t) and self.rng.random() < 0.2:
             b = bytearray(buf)
             b[min(len(b) - 3, 12)] ^= 0x5A  # payload byte: the CRC no longer matches
             buf = bytes(b)
         self._record(buf, t)
+        if self._sink is not None:
+            self._sink(t, buf)
+            return
         with contextlib.suppress(OSError):
-            self._sock.sendto(buf, self.target)
+            self._sock.sendto(buf, target or self.target)
 
     def _record(self, buf: bytes, t: float) -> None:
         if self._tlog is not None:
@@ -404,7 +413,7 @@ class SimAutopilot:
         if rate <= 0:
             return False
         last = self._last_sent.get(name, -math.inf)
-        if t - last >= 1.0 / rate - 0.25e-3:
+        if t - last >= 0.9 / rate:  # a tenth of slack: timestamps jitter
             self._last_sent[name] = t
             return True
         return False
@@ -420,7 +429,8 @@ class SimAutopilot:
         if self.flavour == "px4":
             ev.append((np.arange(self._t0, self._t_end, 1.0 / TIMESYNC_REQUEST_HZ), "ts"))
         else:
-            ev.append((np.arange(self._t0, self._t_end, 1.0 / 50.0), "apbaro"))
+            ev.append((np.arange(self._t0, self._t_end, 1.0 / ARDUPILOT_MAX_PRESSURE_HZ),
+                       "apbaro"))
         if any(f.kind == "stranger" for f in self.faults):
             ev.append((np.arange(self._t0, self._t_end, 1.0 / 20.0), "stranger"))
         return ev
@@ -494,9 +504,8 @@ class SimAutopilot:
     def _emit(self, kind: str, i: int, t: float) -> None:
         if self._faulty("link_drop", t):
             return
-        rb = self._reboot_check(t)
-        if rb:
-            return
+        if self._reboot_check(t) and kind != "ref":
+            return  # the autopilot is rebooting; the ground reference goes on
         if kind == "imu":
             self._emit_imu(i, t)
         elif kind == "att":
@@ -620,7 +629,7 @@ class SimAutopilot:
             return
         rate = min(self._rates.get("SCALED_PRESSURE", 0.0), ARDUPILOT_MAX_PRESSURE_HZ)
         last = self._last_sent.get("SCALED_PRESSURE", -math.inf)
-        if rate <= 0 or t - last < 1.0 / rate - 1e-3:
+        if rate <= 0 or t - last < 0.9 / rate:
             return
         self._last_sent["SCALED_PRESSURE"] = t
         self._send_pressure(self.mav, self.vclock(t), self._ap_baro[1], self._ap_baro[2])
@@ -637,15 +646,31 @@ class SimAutopilot:
         self._send_pressure(self.mav_ref, t + REFERENCE_CLOCK_OFFSET_S, p, temp)
 
     def _emit_lpn(self, t: float) -> None:
+        """The autopilot's own estimate: LOCAL_POSITION_NED (truth + a slow error), and on
+        PX4 its own ODOMETRY and SIH's DISTANCE_SENSOR at 10 Hz (never ours: a companion
+        must not mistake them for its own messages)."""
         if self.flavour == "ardupilot" and t - self._t0 < ARDUPILOT_ORIGIN_S:
-            return
-        if not self._due("LOCAL_POSITION_NED", t):
             return
         h = float(self.ds.truth_height_at(np.array([t]))[0])
         vz = float(np.interp(t, self.ds.truth[:, 0], self.ds.truth[:, 2]))
+        x, y = 0.3 * math.sin(0.05 * t), 0.2 * math.cos(0.05 * t)
+        ms = int(self.vclock(t) * 1000) & 0xFFFFFFFF
+        if self.flavour == "px4" and (round(t * 50) % 5) == 0:
+            nan = math.nan
+            self._send(self.mav, "ODOMETRY", time_usec=ms * 1000, frame_id=1, child_frame_id=1,
+                       x=x, y=y, z=-(h + self._lpn_err), q=[1.0, 0.0, 0.0, 0.0], vx=0.0,
+                       vy=0.0, vz=-vz, rollspeed=0.0, pitchspeed=0.0, yawspeed=0.0,
+                       pose_covariance=[0.04] + [nan] * 20,
+                       velocity_covariance=[0.01] + [nan] * 20, reset_counter=0,
+                       estimator_type=8, quality=0)
+            self._send(self.mav, "DISTANCE_SENSOR", time_boot_ms=ms, min_distance=10,
+                       max_distance=5000, current_distance=max(10, round(100 * h)), type=0,
+                       id=0, orientation=25, covariance=0, horizontal_fov=0.0,
+                       vertical_fov=0.0, quaternion=[0.0, 0.0, 0.0, 0.0], signal_quality=0)
+        if not self._due("LOCAL_POSITION_NED", t):
+            return
         self._lpn_err = 0.98 * self._lpn_err + 0.02 * self.np_rng.normal(0.0, LPN_NOISE_M * 5)
-        self._send(self.mav, "LOCAL_POSITION_NED", time_boot_ms=int(self.vclock(t) * 1000),
-                   x=0.3 * math.sin(0.05 * t), y=0.2 * math.cos(0.05 * t),
+        self._send(self.mav, "LOCAL_POSITION_NED", time_boot_ms=ms, x=x, y=y,
                    z=-(h + self._lpn_err), vx=0.0, vy=0.0, vz=-vz)
 
     def _emit_timesync(self, t: float) -> None:
@@ -797,16 +822,30 @@ def load_scenario(name: str, seed: int | None = None, duration: float | None = N
     return make(**kwargs)
 
 
-def write_truth_csv(dataset: Any, path: str | Path, rate_hz: float = 50.0) -> None:
-    """``time_s`` (vehicle boot clock, as in the messages) and ``height_m`` (up)."""
+def write_truth_csv(dataset: Any, path: str | Path, rate_hz: float = 50.0,
+                    faults: list[Fault] | None = None) -> None:
+    """``time_s`` (the autopilot's boot clock, as in its messages), ``height_m`` (up, from
+    the start height) and ``epoch`` (0; +1 after each simulated reboot, whose clock
+    restarts at 0.3 s after :data:`REBOOT_SILENCE_S` of silence)."""
     tr = dataset.truth
     t = np.arange(tr[0, 0], tr[-1, 0], 1.0 / rate_hz)
     h = np.interp(t, tr[:, 0], tr[:, 1])
+    reboots = sorted(f.start for f in faults or [] if f.kind == "reboot")
     with Path(path).open("w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["time_s", "height_m"])
+        w.writerow(["time_s", "height_m", "epoch"])
         for ti, hi in zip(t, h, strict=True):
-            w.writerow([f"{ti + BOOT_OFFSET_S:.3f}", f"{hi:.4f}"])
+            epoch, shift = 0, 0.0
+            silent = False
+            for r in reboots:
+                if ti >= r + REBOOT_SILENCE_S:
+                    epoch += 1
+                    shift = r + REBOOT_SILENCE_S + BOOT_OFFSET_S - 0.3
+                elif ti >= r:
+                    silent = True
+            if silent:
+                continue  # the autopilot is rebooting: no clock to put it on
+            w.writerow([f"{ti + BOOT_OFFSET_S - shift:.3f}", f"{hi:.4f}", epoch])
 
 
 def record(args: argparse.Namespace) -> int:
@@ -814,7 +853,9 @@ def record(args: argparse.Namespace) -> int:
     from companion.config import load_config
     from companion.run import Companion
 
-    ds = load_scenario(args.scenario, args.seed, _scenario_length(args.duration))
+    # the whole scenario is recorded: take-off to landing and rest
+    ds = load_scenario(args.scenario, args.seed,
+                       None if args.duration is None else max(60.0, args.duration))
     if not args.reference:
         ds.reference = None
     out = Path(args.out)
@@ -828,13 +869,13 @@ def record(args: argparse.Namespace) -> int:
     sim = SimAutopilot(ds, flavour=args.flavour, target=("127.0.0.1", port), speed=args.speed,
                        reference=args.reference, faults=faults, tlog=out.with_suffix(".tlog"),
                        seed=args.seed or 1)
-    sim.start(duration=args.duration)
+    sim.start()
     try:
         comp.run(stop=lambda: sim._thread is not None and not sim._thread.is_alive())
     finally:
         comp.close()
         sim.close()
-    write_truth_csv(ds, out.parent / f"{out.name}_truth.csv")
+    write_truth_csv(ds, out.parent / f"{out.name}_truth.csv", faults=faults)
     print(f"{out.with_suffix('.tlog')}: {out.with_suffix('.tlog').stat().st_size / 1e6:.2f} MB, "
           f"sent {sum(sim.stats.sent.values())} frames, heights accepted "
           f"{len(sim.checker.accepted)}, refused {sim.checker.violations}", file=sys.stderr)

@@ -30,7 +30,7 @@ import mmap
 import operator
 import struct
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -280,10 +280,9 @@ class ReadStats:
     unknown_ids: int = 0  # ids the dialect does not know (skipped by length)
     truncated_tail: int = 0  # bytes of an incomplete last record
     bad_timestamps: int = 0  # receive times outside 1990..2100 (kept but counted)
-    by_id: dict[int, int] = field(default_factory=dict)  # good frames per message id
 
     def as_dict(self) -> dict[str, Any]:
-        d = {k: getattr(self, k) for k in self.__slots__ if k != "by_id"}  # type: ignore[attr-defined]
+        d = {k: getattr(self, k) for k in self.__slots__}  # type: ignore[attr-defined]
         return d
 
 
@@ -380,7 +379,6 @@ class TlogReader:
         wanted = self.wanted
         headers = self.headers_only
         extras = self.extras
-        by_id = st.by_id
         crcf = _crc_fn()
         ts_unpack = _TS.unpack_from
         crc_unpack = _CRC.unpack_from
@@ -497,7 +495,6 @@ class TlogReader:
             if ok:
                 tail_start = -1
                 frames += 1
-                by_id[msgid] = by_id.get(msgid, 0) + 1
                 pos = floor = end
                 if progress is not None and pos >= next_progress:
                     progress(pos)

@@ -33,6 +33,7 @@ class FilterConfig:
     init_vz_std_mps: float = 0.3
     converged_height_std_m: float = 0.6  # healthy only below this σ ...
     converged_min_time_s: float = 3.0  # ... and after this long since start
+    converged_lost_std_m: float = 3.0  # latched until σ exceeds this (divergence)
     imu_timeout_s: float = 0.2
     max_imu_gap_s: float = 0.5  # a larger gap reopens the velocity uncertainty ...
     gap_accel_mps2: float = 2.0  # ... by what this acceleration could do over the gap
@@ -50,7 +51,7 @@ class BaroConfig:
     ground_effect_height_m: float = 1.0  # armed below this height: ground effect zone
     ground_effect_noise_m: float = 1.0  # extra σ in the zone
     ground_effect_gate_sigma: float = 8.0
-    repeat_is_stale: bool = True  # identical pressure repeated: not a new measurement
+    repeat_is_stale: bool = True  # (driver) an ArduPilot repeat is not a new reading
     stuck_after_s: float = 2.0  # the same value this long: stuck sensor
     min_pressure_pa: float = 10000.0
     max_pressure_pa: float = 120000.0

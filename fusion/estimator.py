@@ -53,6 +53,18 @@ from fusion.sources.reference.fusion import WeatherTrend, trend_process_noise
 from fusion.sources.zero_velocity.control import RestDetector
 from fusion.sources.zero_velocity.fusion import ZUPT_HVEC, zupt_noise
 
+_INITIALISED = int(Health.INITIALISED)
+_CONVERGED = int(Health.CONVERGED)
+_IMU_TIMEOUT = int(Health.IMU_TIMEOUT)
+_BARO_TIMEOUT = int(Health.BARO_TIMEOUT)
+_BARO_REJECTING = int(Health.BARO_REJECTING)
+_BARO_REJECTED_TOO_LONG = int(Health.BARO_REJECTED_TOO_LONG)
+_REFERENCE_ACTIVE = int(Health.REFERENCE_ACTIVE)
+_REFERENCE_LOST = int(Health.REFERENCE_LOST)
+_AT_REST = int(Health.AT_REST)
+_GROUND_EFFECT = int(Health.GROUND_EFFECT)
+_BARO_RESET = int(Health.BARO_RESET)
+
 _ACC_LIMIT = 2000.0  # m/s²: beyond any MEMS range; also rejects NaN/inf by comparison
 _GYRO_LIMIT = 100.0  # rad/s
 _HUBER_K = 3.0
@@ -153,6 +165,7 @@ class Estimator:
         self._reset_flag_until = -math.inf
         self._accel_up = 0.0
         self._baro_trend: WeatherTrend | None = None
+        self._converged_latch = False
 
     # ================================================================ inputs
     def add(self, sample: object) -> bool:
@@ -520,6 +533,11 @@ class Estimator:
         return -self._ref_corr
 
     @property
+    def innovation(self) -> float:
+        """The last barometer innovation (m): measured minus predicted."""
+        return self._innovation
+
+    @property
     def accel_up(self) -> float:
         return self._accel_up
 
@@ -533,39 +551,48 @@ class Estimator:
 
     def health_at(self, t: float) -> Health:
         """Health flags as of vehicle time t (t later than the newest sample shows
-        time-outs)."""
-        h = Health.NONE
+        time-outs). Built as a plain int and wrapped once: IntFlag arithmetic is slow."""
         flt = self.filter
         if flt is None:
-            return h
-        h |= Health.INITIALISED
+            return Health.NONE
+        h = _INITIALISED
         fc = self.config.filter
         if t - self._last_imu_t > fc.imu_timeout_s:
-            h |= Health.IMU_TIMEOUT
+            h |= _IMU_TIMEOUT
         ctl = self.baro_ctl
         if ctl.timed_out(t) or ctl.stuck:
-            h |= Health.BARO_TIMEOUT
+            h |= _BARO_TIMEOUT
         if ctl.rejecting_since is not None:
-            h |= Health.BARO_REJECTING
-        if ctl.rejected_too_long(t):
-            h |= Health.BARO_REJECTED_TOO_LONG
+            h |= _BARO_REJECTING
+            if ctl.rejected_too_long(t):
+                h |= _BARO_REJECTED_TOO_LONG
         state = self.ref_ctl.state(t)
         if state == ReferenceState.ACTIVE:
-            h |= Health.REFERENCE_ACTIVE
-        elif state in (ReferenceState.LOST, ReferenceState.DROPPED):
-            h |= Health.REFERENCE_LOST
+            h |= _REFERENCE_ACTIVE
+        elif state != ReferenceState.NONE:
+            h |= _REFERENCE_LOST
         if self.rest.at_rest(t):
-            h |= Health.AT_REST
+            h |= _AT_REST
         if self._armed and (flt.h - self._ground_h) < self.config.baro.ground_effect_height_m:
-            h |= Health.GROUND_EFFECT
+            h |= _GROUND_EFFECT
         if t < self._reset_flag_until:
-            h |= Health.BARO_RESET
-        if (
-            t - self._t_init >= fc.converged_min_time_s
-            and self.height_std < fc.converged_height_std_m
-        ):
-            h |= Health.CONVERGED
-        return h
+            h |= _BARO_RESET
+        if self._converged(t):
+            h |= _CONVERGED
+        return Health(h)
+
+    def _converged(self, t: float) -> bool:
+        """Converged once σ fell below ``converged_height_std_m`` after the minimum time;
+        latched, so that the slow, honest growth of σ without a reference does not silence
+        the output — lost only when σ exceeds ``converged_lost_std_m`` (divergence)."""
+        fc = self.config.filter
+        std = self.height_std
+        if self._converged_latch:
+            if std > fc.converged_lost_std_m:
+                self._converged_latch = False
+        elif t - self._t_init >= fc.converged_min_time_s and std < fc.converged_height_std_m:
+            self._converged_latch = True
+        return self._converged_latch
 
     def estimate(self) -> Estimate:
         return Estimate(

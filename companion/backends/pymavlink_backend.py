@@ -18,7 +18,6 @@ import contextlib
 import logging
 import os
 import select
-import struct
 import time
 from typing import Any
 
@@ -88,6 +87,9 @@ class PymavlinkBackend(Backend):
             self._conn = mavutil.mavlink_connection(self._device, **kwargs)
         except (OSError, ValueError) as exc:
             raise OSError(f"cannot open {self.url}: {exc}") from exc
+        except ImportError as exc:  # pymavlink imports pyserial only for serial ports
+            raise OSError(f"cannot open {self.url}: {exc.name or exc} is not installed "
+                          "(serial ports need pyserial: pip install pyserial)") from exc
         self._conn.mav.robust_parsing = True
         log.debug("opened %s", self.url)
 

@@ -56,6 +56,7 @@ def run_session(
     reference: bool = True,
     overrides: dict[str, Any] | None = None,
     timeout_s: float = 40.0,
+    separate_reference: bool = False,
 ) -> Session:
     """Stream ``duration`` dataset seconds to a companion on a free port; both stop after."""
     import copy
@@ -71,10 +72,16 @@ def run_session(
     port = free_udp_port()
     cfg = load_config([], {"output.status_period_s": 3600.0, **(overrides or {})})
     cfg.link.connect = f"udpin:127.0.0.1:{port}"
+    ref_target = None
+    if separate_reference:
+        ref_port = free_udp_port()
+        cfg.link.reference = f"udpin:127.0.0.1:{ref_port}"
+        ref_target = ("127.0.0.1", ref_port)
     comp = Companion(cfg, backend_name=backend, status_stream=None)
     comp.open()
     sim = SimAutopilot(ds, flavour=flavour, target=("127.0.0.1", port), speed=speed,
-                       reference=reference, faults=faults or [], seed=5)
+                       reference=reference, faults=faults or [], seed=5,
+                       reference_target=ref_target)
     t0 = time.monotonic()
     done = threading.Event()
 

@@ -98,6 +98,7 @@ def test_px4_heights_frames_covariance_and_bounds(px4):
     assert c.violations == {}
     assert not c.poisoned
     assert set(c.counts) == {"ODOMETRY"}
+    assert px4.comp.pipeline.est.stats.reference_used > 20  # the ground barometer, sysid 2
     check_heights(px4.sim)
 
 
@@ -128,6 +129,7 @@ def test_ardupilot_fallback_frames_and_heights(ardupilot):
     c = ardupilot.sim.checker
     assert c.violations == {}
     assert set(c.counts) == {"ODOMETRY"}
+    assert ardupilot.comp.pipeline.est.stats.reference_used > 20
     check_heights(ardupilot.sim)
     assert ardupilot.comp.pipeline.counters.baro_repeats > 10  # the 20 Hz repeats skipped
 
@@ -158,6 +160,16 @@ def test_link_drop_reboot_and_faults():
     assert s.comp.backend.bad_frames > 0  # the malformed frames were seen and dropped
     names = [n for n, _ in s.sim.stats.requests]
     assert names.count("HIGHRES_IMU") >= 2  # asked again after the reboot
+
+
+def test_reference_on_its_own_link():
+    """``--reference URL``: the ground barometer on a separate connection."""
+    s = run_session("pymavlink", "px4", duration=14.0, separate_reference=True,
+                    overrides={"output.rate_hz": RATE_HZ})
+    assert s.comp.pipeline.est.stats.reference_used > 20
+    assert s.comp.pipeline.sel.reference is not None
+    assert s.sim.checker.violations == {}
+    check_heights(s.sim)
 
 
 def test_checker_flags_the_wrong_clock():

@@ -15,7 +15,7 @@ from typing import Any
 
 import pytest
 
-from companion.api import HeightFuse
+from companion.api import DirectMessage, HeightFuse, fields_to_json, message_from_json
 from companion.config import AppConfig
 from fusion.samples import Health
 
@@ -87,7 +87,8 @@ def test_estimates_health_and_px4_output() -> None:
     assert len(ests) > 3000  # one per IMU sample used
     now = 500.0 + 20.0
     assert hf.autopilot == "px4" and hf.output_type == "odometry"
-    assert hf.health(now) & Health.CONVERGED and hf.healthy is False  # wall clock: timed out
+    assert hf.health(now).healthy and hf.health(now) & Health.CONVERGED
+    assert hf.health(now + 5.0) & Health.IMU_TIMEOUT  # no IMU for 5 s: timed out
     assert hf.why_silent(now) is None
     out = hf.output(now=now)
     assert out is not None and out.name == "ODOMETRY"
@@ -177,6 +178,44 @@ def test_reference_on_the_link_is_used() -> None:
     assert hf.pipeline.sel.reference == ("SCALED_PRESSURE", 2, 1)
     assert hf.estimator.stats.reference_used > 20
     assert hf.summary()["api"]["messages"] > 0
+
+
+# --- MAVLink as JSON (MavlinkDirect) <-> pymavlink objects ----------------------------------
+def test_message_from_json_is_a_pymavlink_message() -> None:
+    js = ('{"message_id":31,"message_name":"ATTITUDE_QUATERNION","pitchspeed":0.0,"q1":1.0,'
+          '"q2":0.0,"q3":0.0,"q4":0.0,"repr_offset_q":[null,null,null,null],"rollspeed":0.0,'
+          '"time_boot_ms":54,"yawspeed":null}')
+    m = message_from_json("ATTITUDE_QUATERNION", 3, 1, js)
+    assert isinstance(m, mav.MAVLink_attitude_quaternion_message)
+    assert (m.get_type(), m.get_srcSystem(), m.get_srcComponent()) == ("ATTITUDE_QUATERNION", 3, 1)
+    assert m.time_boot_ms == 54 and m.q1 == 1.0 and math.isnan(m.yawspeed)
+    assert len(m.repr_offset_q) == 4 and all(math.isnan(v) for v in m.repr_offset_q)
+    unknown = message_from_json("SOMETHING_NEW", 1, 1, '{"message_id":60000,"a":1,"b":null}')
+    assert isinstance(unknown, DirectMessage) and unknown.a == 1 and math.isnan(unknown.b)
+    assert unknown.get_type() == "SOMETHING_NEW" and unknown.get_msgId() == 60000
+    with pytest.raises(ValueError):
+        message_from_json("ATTITUDE", 1, 1, "{not json")
+    with pytest.raises(ValueError):
+        message_from_json("ATTITUDE", 1, 1, '{"roll": "abc"}')
+
+
+def test_fields_checked_before_sending() -> None:
+    ok = fields_to_json("STATUSTEXT", {"severity": 6, "text": b"hi\0\0"})
+    assert ok == '{"severity": 6, "text": "hi"}'
+    assert '"x": null' in fields_to_json("LOCAL_POSITION_NED", dict(
+        time_boot_ms=1, x=math.nan, y=0.0, z=0.0, vx=0.0, vy=0.0, vz=0.0))
+    with pytest.raises(ValueError, match="unknown MAVLink message"):
+        fields_to_json("NOT_A_MESSAGE", {})
+    with pytest.raises(ValueError, match="unknown field"):
+        fields_to_json("STATUSTEXT", {"severity": 6, "text": "x", "bogus": 1})
+    with pytest.raises(ValueError, match="missing field"):
+        fields_to_json("STATUSTEXT", {"text": "x"})
+    with pytest.raises(ValueError, match="integer"):
+        fields_to_json("STATUSTEXT", {"severity": 6.5, "text": "x"})
+    with pytest.raises(ValueError, match="at most 4"):
+        fields_to_json("ATTITUDE_QUATERNION", dict(time_boot_ms=0, q1=1.0, q2=0.0, q3=0.0,
+                                                   q4=0.0, rollspeed=0.0, pitchspeed=0.0,
+                                                   yawspeed=0.0, repr_offset_q=[0.0] * 5))
 
 
 @pytest.mark.e2e

@@ -124,3 +124,15 @@ def test_local_gravity_fallbacks() -> None:
     assert local_gravity(48.0, math.nan) == normal_gravity(48.0, 0.0)
     assert local_gravity(48.0, 420.0) == normal_gravity(48.0, 420.0)
     assert local_gravity(48.0, 420.0) < local_gravity(48.0, 0.0)
+
+
+def test_standard_temperature_at_the_pressure_altitude() -> None:
+    """With no air temperature known, the estimator takes the standard atmosphere's at the
+    pressure altitude (ArduPilot SITL's ground at 584 m: 11.2 °C)."""
+    from fusion.atmosphere import isa_pressure, isa_temperature_c, pressure_altitude
+
+    assert isa_temperature_c(101325.0) == pytest.approx(15.0)
+    for alt in (0.0, 584.0, 1500.0, 4000.0):
+        p = isa_pressure(alt)
+        assert pressure_altitude(p) == pytest.approx(alt, abs=1e-6)
+        assert isa_temperature_c(p) == pytest.approx(15.0 - 0.0065 * alt, abs=1e-9)

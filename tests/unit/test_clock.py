@@ -126,3 +126,14 @@ def test_clockmap_resets_on_a_lasting_step_and_ignores_outliers() -> None:
     assert cm.stats.resets == 1
     assert cm.to_vehicle(124.0 + 103.0) == pytest.approx(124.0, abs=0.005)
     assert ClockMap().to_vehicle(5.0) is None
+
+
+def test_timeline_ignores_a_receive_clock_step() -> None:
+    """The logging host's clock steps (NTP) while the vehicle clock runs on: no epoch."""
+    tl = Timeline()
+    tv = np.arange(0.0, 20.0, 0.01)
+    tr = tv + 1000.0
+    tr[1000:] += 30.0  # the host clock jumps forward ...
+    tr[1500:] -= 60.0  # ... and back
+    out = _feed(tl, tv, tr)
+    assert out == pytest.approx(list(tv)) and tl.stats.epochs == 0

@@ -255,6 +255,16 @@ def test_unexpected_systems_ignored_reference_accepted(setup):
     assert link.ignored >= 3
 
 
+def test_no_reference_locked_before_the_autopilot_is_known(setup):
+    """Joining mid-stream: the autopilot's SCALED_PRESSURE before its first HEARTBEAT must
+    not be taken for the ground reference."""
+    _, clk, link = setup
+    assert feed(link, clk, pressure(1)) is None
+    feed(link, clk, heartbeat())
+    assert feed(link, clk, pressure(2)) == "reference"
+    assert feed(link, clk, pressure(1)) == "vehicle"
+
+
 def test_statustext_fits_50_bytes(setup):
     be, _, link = setup
     link.send_statustext("x" * 80)

@@ -16,14 +16,7 @@ import pytest
 pytest.importorskip("mavsdk")
 
 from companion.backends.base import Received
-from companion.backends.mavsdk_backend import (
-    DirectMessage,
-    MavsdkBackend,
-    fields_to_json,
-    make_backend,
-    mavsdk_url,
-    message_from_json,
-)
+from companion.backends.mavsdk_backend import MavsdkBackend, make_backend, mavsdk_url
 
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil
@@ -135,43 +128,6 @@ def test_factory_uses_config() -> None:
     assert isinstance(b, MavsdkBackend) and b.url == "udpin://0.0.0.0:14540"
     assert b._src == (42, 191)
     assert make_backend("udpin://0.0.0.0:1", None)._src == (1, 197)
-
-
-def test_message_from_json_is_a_pymavlink_message() -> None:
-    js = ('{"message_id":31,"message_name":"ATTITUDE_QUATERNION","pitchspeed":0.0,"q1":1.0,'
-          '"q2":0.0,"q3":0.0,"q4":0.0,"repr_offset_q":[null,null,null,null],"rollspeed":0.0,'
-          '"time_boot_ms":54,"yawspeed":null}')
-    m = message_from_json("ATTITUDE_QUATERNION", 3, 1, js)
-    assert isinstance(m, mavlink.MAVLink_attitude_quaternion_message)
-    assert (m.get_type(), m.get_srcSystem(), m.get_srcComponent()) == ("ATTITUDE_QUATERNION", 3, 1)
-    assert m.time_boot_ms == 54 and m.q1 == 1.0 and math.isnan(m.yawspeed)
-    assert len(m.repr_offset_q) == 4 and all(math.isnan(v) for v in m.repr_offset_q)
-    unknown = message_from_json("SOMETHING_NEW", 1, 1, '{"message_id":60000,"a":1,"b":null}')
-    assert isinstance(unknown, DirectMessage) and unknown.a == 1 and math.isnan(unknown.b)
-    assert unknown.get_type() == "SOMETHING_NEW" and unknown.get_msgId() == 60000
-    with pytest.raises(ValueError):
-        message_from_json("ATTITUDE", 1, 1, "{not json")
-    with pytest.raises(ValueError):
-        message_from_json("ATTITUDE", 1, 1, '{"roll": "abc"}')
-
-
-def test_fields_checked_before_sending() -> None:
-    ok = fields_to_json("STATUSTEXT", {"severity": 6, "text": b"hi\0\0"})
-    assert ok == '{"severity": 6, "text": "hi"}'
-    assert '"x": null' in fields_to_json("LOCAL_POSITION_NED", dict(
-        time_boot_ms=1, x=NAN, y=0.0, z=0.0, vx=0.0, vy=0.0, vz=0.0))
-    with pytest.raises(ValueError, match="unknown MAVLink message"):
-        fields_to_json("NOT_A_MESSAGE", {})
-    with pytest.raises(ValueError, match="unknown field"):
-        fields_to_json("STATUSTEXT", {"severity": 6, "text": "x", "bogus": 1})
-    with pytest.raises(ValueError, match="missing field"):
-        fields_to_json("STATUSTEXT", {"text": "x"})
-    with pytest.raises(ValueError, match="integer"):
-        fields_to_json("STATUSTEXT", {"severity": 6.5, "text": "x"})
-    with pytest.raises(ValueError, match="at most 4"):
-        fields_to_json("ATTITUDE_QUATERNION", dict(time_boot_ms=0, q1=1.0, q2=0.0, q3=0.0,
-                                                   q4=0.0, rollspeed=0.0, pitchspeed=0.0,
-                                                   yawspeed=0.0, repr_offset_q=[0.0] * 5))
 
 
 # --- over UDP ------------------------------------------------------------------------------

@@ -26,7 +26,7 @@ class Msg:
 
 def flight(pipe: Pipeline, seconds: float = 3.0, *, imu: tuple[str, ...] = ("HIGHRES_IMU",),
            imu_sysid: int = 1, extra: list | None = None, t0: float = 100.0,
-           recv0: float = 5000.0, baro_repeat: bool = False) -> None:
+           recv0: float = 5000.0, baro_repeat: bool = False, autopilot: int = 12) -> None:
     """A vehicle at rest: IMU 100 Hz, attitude 50 Hz, barometer 10 Hz, heartbeat 1 Hz."""
     n = int(seconds * 100)
     for i in range(n):
@@ -50,7 +50,7 @@ def flight(pipe: Pipeline, seconds: float = 3.0, *, imu: tuple[str, ...] = ("HIG
                                            time_boot_ms=round((t0 + tv + 0.05) * 1e3),
                                            press_abs=p, temperature=2000)())
         if i % 100 == 0:
-            pipe.feed(recv, Msg("HEARTBEAT", type=2, autopilot=12, base_mode=81)())
+            pipe.feed(recv, Msg("HEARTBEAT", type=2, autopilot=autopilot, base_mode=81)())
         for when, msg in extra or []:
             if when == i:
                 pipe.feed(recv, msg)
@@ -86,11 +86,20 @@ def test_vehicle_is_the_system_sending_imu() -> None:
     assert pipe.sel.vehicle == (9, 1) and pipe.counters.other_system_imu > 250
 
 
-def test_baro_repeats_are_skipped_and_counted() -> None:
+def test_baro_repeats_are_skipped_and_counted_from_ardupilot() -> None:
+    """ArduPilot streams its 10 Hz barometer at 20 Hz: a repeat is no new reading."""
     pipe = Pipeline()
-    flight(pipe, baro_repeat=True)
+    flight(pipe, baro_repeat=True, autopilot=3)
     assert pipe.counters.baro_repeats == 30
     assert pipe.est.stats.baro_used + pipe.est.stats.baro_rejected <= 30
+
+
+def test_baro_repeats_from_px4_are_real_readings() -> None:
+    """PX4 sends each reading once: an equal value is a quantised reading, fused."""
+    pipe = Pipeline()
+    flight(pipe, baro_repeat=True, autopilot=12)
+    assert pipe.counters.baro_repeats <= 1  # before the first HEARTBEAT names the autopilot
+    assert pipe.est.stats.baro_used > 40
 
 
 def _ref(i: int, own_ms: int, p: float = 1000.0, sysid: int = 2) -> tuple[int, object]:
@@ -144,3 +153,16 @@ def test_a_log_shorter_than_the_selection_window() -> None:
     flight(pipe, seconds=0.3)
     assert pipe.sel.imu == ("HIGHRES_IMU", 1, 1)
     assert pipe.est.stats.imu_used > 20
+
+
+def test_another_autopilot_is_no_reference() -> None:
+    """A second vehicle (IMU data, autopilot HEARTBEAT) sending SCALED_PRESSURE is not a
+    ground reference — even when its barometer was heard first."""
+    stranger = [_ref(i, 0, p=1001.0 + 0.01 * i, sysid=7) for i in range(60, 300, 10)]
+    stranger += [(i, Msg("HIGHRES_IMU", 7, time_usec=i, zacc=-G)()) for i in range(100, 110)]
+    pipe = Pipeline()
+    flight(pipe, extra=stranger)
+    assert pipe.sel.reference is None and pipe.counters.reference_revoked == 1
+    pipe = Pipeline()
+    flight(pipe, extra=stranger + [_ref(i, 0, p=1000.0 + 0.01 * i) for i in range(62, 300, 10)])
+    assert pipe.sel.reference == ("SCALED_PRESSURE", 2, 1)

@@ -276,3 +276,31 @@ def test_set_plan_switches_to_header_only_records_mid_stream() -> None:
     reader = tlog.TlogReader(b"".join(recs), {"SCALED_PRESSURE"})
     reader.set_plan(full=(), header_only=())
     assert list(reader) == [] and reader.stats.frames == 10
+
+
+def _fixture_tlogs() -> list[Path]:
+    d = Path(__file__).resolve().parents[2] / "sitl_fixtures"
+    return sorted(d.glob("*.tlog")) if d.is_dir() else []
+
+
+@pytest.mark.parametrize("path", _fixture_tlogs() or [None],
+                         ids=lambda p: p.name if p else "none")
+def test_equal_to_pymavlink_on_fixtures(path: Path | None) -> None:
+    """Every recorded fixture, whole (each is under 3 MB)."""
+    if path is None:
+        pytest.skip("sitl_fixtures not recorded yet")
+    probe = tlog.TlogReader(path, ())
+    list(probe)
+    if probe.stats.crc_errors == 0 and probe.stats.bad_bytes == 0:
+        assert assert_same_as_pymavlink(path) > 0
+        return
+    # a damaged log: pymavlink loses sync differently; everything it decodes we decode
+    # identically, and we lose nothing it keeps
+    ours = {(m.get_type(), m.get_srcSystem(), m.get_seq(), m._timestamp): m
+            for m in tlog.TlogReader(path, TYPES)}
+    theirs = pymavlink_messages(path, TYPES)
+    assert len(ours) >= len(theirs) > 0
+    for a in theirs:
+        b = ours[(a.get_type(), a.get_srcSystem(), a.get_seq(), a._timestamp)]
+        for f in a.get_fieldnames():
+            assert _same(getattr(a, f), getattr(b, f)), (a.get_type(), f)
