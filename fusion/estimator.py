@@ -69,7 +69,8 @@ _ACC_LIMIT = 2000.0  # m/s²: beyond any MEMS range; also rejects NaN/inf by com
 _GYRO_LIMIT = 100.0  # rad/s
 _HUBER_K = 3.0
 _CLOCK_RESET_S = 1.0
-_ZUPT_GATE2 = 9.0  # 3σ χ² gate on the zero-velocity innovation
+_ZUPT_GATE2 = 9.0  # 3σ χ² gate on the zero-velocity innovation ...
+_ZUPT_MIN_SPEED = 0.05  # m/s: ... that rejects only a real speed
 _BARO_RATE_TAU_S = 2.0  # time constant of the barometer's climb-rate estimate
 _BARO_RATE_TOL = 0.05  # m/s: a climb rate the rest test tolerates beyond 3σ
 _MIN_NOISE = 1e-3  # m: configured noises below this are taken as this (no zero variances)
@@ -302,8 +303,9 @@ class Estimator:
             self._propagate_noise()
             r = zupt_noise(self.config.zero_velocity.noise_mps)
             nu, hph = flt.innovation(ZUPT_HVEC, 0.0)
-            if nu * nu > _ZUPT_GATE2 * (hph + r):
-                # still, but the filter sees it moving (a steady climb): not at rest
+            if nu * nu > _ZUPT_GATE2 * (hph + r) and abs(nu) > _ZUPT_MIN_SPEED:
+                # still, but the filter sees it moving (a steady climb): not at rest. A few
+                # cm/s of disagreement is the filter's own velocity error: fused.
                 self.stats.zupt_rejected += 1
                 self.rest.still_since = math.inf
             else:

@@ -105,8 +105,12 @@ def _events(ds, with_reference: bool) -> tuple[np.ndarray, np.ndarray, np.ndarra
 
 
 def run_default(ds, config: EstimatorConfig | None = None, with_reference: bool = True,
-                use_armed: bool = True) -> tuple[Track, Estimator]:
-    """Run the default estimator over a dataset; one output per IMU sample."""
+                use_armed: bool | None = None) -> tuple[Track, Estimator]:
+    """Run the default estimator over a dataset; one output per IMU sample. Arming is fed
+    when the dataset has any (``use_armed=None``): a hand-held sensor that never arms has
+    no arming information, not a "disarmed on the ground" one."""
+    if use_armed is None:
+        use_armed = bool(np.any(ds.armed[:, 1] > 0))
     est = Estimator(config or default_config(ds))
     _, kind, idx = _events(ds, with_reference)
     imu = ds.imu.tolist()
