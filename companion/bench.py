@@ -244,6 +244,51 @@ def _speed(args: argparse.Namespace) -> int:
     return 0
 
 
+def calibration_recovery(seeds: int = 20) -> str:
+    """Bias and gain recovered by the static calibration (issue 6) from simulated bench
+    sessions with known errors, over seeds: six faces + three tilted poses, and the six
+    faces alone."""
+    from fusion.calibration import SIX_FACES, assess, simulate_static_session
+    from fusion.static_detect import StillConfig, clean_imu, find_still_segments
+
+    bias = np.array([0.12, -0.08, 0.20])
+    gain = np.array([1.002, 0.997, 1.004])
+    lines = [
+        f"Static calibration, {seeds} seeds: true bias {bias.tolist()} m/s², gain "
+        f"{gain.tolist()}, white noise 0.02 m/s², 200 Hz, 4 s per pose. Goal: 1 mg, 0.05 %.",
+        "",
+        "| poses | bias error median / max (mg) | gain error median / max (%) | verdicts |",
+        "|---|---|---|---|",
+    ]
+    cfg = StillConfig()
+    for label, poses in (("6 faces + 3 tilted", None), ("6 faces", list(SIX_FACES.values()))):
+        b_err, g_err, verdicts = [], [], []
+        for seed in range(seeds):
+            sess = simulate_static_session(poses=poses, bias=tuple(bias), gain=tuple(gain),
+                                           seed=seed)
+            t, a, g, _ = clean_imu(sess.t, sess.accel, sess.gyro)
+            det = find_still_segments(t, a, g, cfg)
+            rep = assess(det.segments, None, det.longest_still_s, cfg.min_duration_s)
+            verdicts.append(rep.verdict)
+            if rep.fit is not None:
+                b_err.append(np.abs(rep.fit.bias - bias).max() / 9.80665e-3)
+                g_err.append(np.abs(rep.fit.gain / gain - 1.0).max() * 100.0)
+        counts = ", ".join(f"{v} {verdicts.count(v)}" for v in sorted(set(verdicts)))
+        lines.append(
+            f"| {label} | {np.median(b_err):.3f} / {np.max(b_err):.3f} | "
+            f"{np.median(g_err):.4f} / {np.max(g_err):.4f} | {counts} |"
+        )
+    return "\n".join(lines)
+
+
+def _calibration(args: argparse.Namespace) -> int:
+    text = calibration_recovery(args.seeds)
+    print(text)
+    if args.write:
+        write_section(Path(args.write), "calibration", text)
+    return 0
+
+
 def _delegate(module: str):
     def run(args: argparse.Namespace) -> int:
         try:
@@ -273,6 +318,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     s = bsub.add_parser("speed", help="the default filter's cost per IMU sample")
     s.add_argument("--duration", type=float, default=1200.0)
     s.set_defaults(func=_speed)
+    c = bsub.add_parser("calibration", help="static calibration recovery on simulated poses")
+    c.add_argument("--seeds", type=int, default=20)
+    c.add_argument("--write", metavar="FILE")
+    c.set_defaults(func=_calibration)
     for name, module, text in (
         ("replay", "companion.bench_replay", "replay speed against pymavlink"),
         ("live", "companion.bench_live", "live companion CPU share and latency"),

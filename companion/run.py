@@ -462,9 +462,12 @@ class Companion:
         s = self.status(now)
         ref = f"{s['ref_age_s']:.1f} s" if math.isfinite(s["ref_age_s"]) else "none"
         state = "SENDING" if s["sending"] else f"silent ({s['reason']})"
+        h, sig = s["height_m"], s["sigma_m"]
+        height = (f"h {h:+.2f} m sigma {sig:.2f}" if math.isfinite(h) and math.isfinite(sig)
+                  else "h - (no estimate yet)")
         return (f"in: imu {s['imu_hz']:.0f} Hz att {s['att_hz']:.0f} baro {s['baro_hz']:.0f} "
                 f"ref {s['ref_hz']:.0f} | out {s['out_hz']:.1f} Hz {s['output'] or '-'} | "
-                f"h {s['height_m']:+.2f} m sigma {s['sigma_m']:.2f} | ref age {ref} | {state}")
+                f"{height} | ref age {ref} | {state}")
 
     def _status_line(self, now: float) -> None:
         if self.status_stream is not None:
