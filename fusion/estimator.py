@@ -464,7 +464,6 @@ class Estimator:
                 self.config.baro.noise_m**2 + fc.init_baro_bias_std_m**2,
             ),
         )
-        self._datum = self._datum  # a datum set before start-up stays
         self._t_init = t
         self.baro_ctl.last_fused_t = t
         return True

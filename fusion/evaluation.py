@@ -17,7 +17,7 @@ Heights are relative: each track and the truth are referred to their mean over t
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -26,7 +26,6 @@ from fusion.config import EstimatorConfig, FilterConfig
 from fusion.estimator import Estimator
 from fusion.filters.height import HeightFilter, HeightNoise
 from fusion.filters.paper import PaperFilter
-from fusion.frames import down_row_from_euler, vertical_accel_up
 from fusion.imu_model import AccelCalibration
 from fusion.sources.baro.fusion import baro_hvec
 from fusion.sources.zero_velocity.fusion import ZUPT_HVEC
@@ -146,7 +145,8 @@ def run_default(ds, config: EstimatorConfig | None = None, with_reference: bool 
 
 def _accel_up_series(ds, calibration: AccelCalibration | None, gravity: float) -> np.ndarray:
     """Vertical acceleration at the IMU samples from the AHRS attitude (held) and the
-    (calibrated) accelerometer — eq. 1."""
+    (calibrated) accelerometer — eq. 1, the vectorised form of
+    :func:`fusion.frames.down_row_from_euler` and :func:`fusion.frames.vertical_accel_up`."""
     imu = ds.imu
     f = imu[:, 1:4]
     if calibration is not None:
@@ -161,46 +161,27 @@ def _accel_up_series(ds, calibration: AccelCalibration | None, gravity: float) -
 
 
 def _run_two_state(t: np.ndarray, acc: np.ndarray, tb: np.ndarray, zb: np.ndarray,
-                   accel_std: float, baro_std: float, v0_std: float = 0.1,
-                   rest: np.ndarray | None = None, zupt_std: float = 0.005) -> Track:
-    """The 2-state filter over IMU inputs and baro heights (merged by time); ``rest``
-    marks IMU samples with a zero-velocity update (every 10th sample of the mask)."""
+                   accel_std: float, baro_std: float) -> Track:
+    """The paper's 2-state filter over IMU inputs and baro heights (merged by time)."""
     flt = PaperFilter(accel_std=accel_std, baro_std=baro_std,
-                      h0=float(zb[0]) if zb.size else 0.0, p0=(baro_std**2, v0_std**2))
+                      h0=float(zb[0]) if zb.size else 0.0, p0=(baro_std**2, 0.1**2))
     n = t.size
     h = np.empty(n)
     s = np.empty(n)
     j = 0
     nb = tb.size
     tl, al, tbl, zbl = t.tolist(), acc.tolist(), tb.tolist(), zb.tolist()
-    zupt = rest.tolist() if rest is not None else [False] * n
-    rz = zupt_std * zupt_std
     t_prev = tl[0]
     for i in range(n):
         ti = tl[i]
         flt.predict(ti - t_prev, al[i])
         t_prev = ti
-        if zupt[i] and i % 10 == 0:
-            _zero_velocity(flt, rz)
         while j < nb and tbl[j] <= ti:
             flt.update(zbl[j])
             j += 1
         h[i] = flt.h
         s[i] = math.sqrt(flt.p00)
     return Track(t.copy(), h, s)
-
-
-def _zero_velocity(flt: PaperFilter, r: float) -> None:
-    """v = 0 measurement on the 2-state filter (H = [0, 1])."""
-    s = flt.p11 + r
-    k0, k1 = flt.p01 / s, flt.p11 / s
-    nu = -flt.v
-    flt.h += k0 * nu
-    flt.v += k1 * nu
-    p00, p01, p11 = flt.p00, flt.p01, flt.p11
-    flt.p00 = p00 - k0 * p01
-    flt.p01 = p01 - k0 * p11
-    flt.p11 = p11 - k1 * p11
 
 
 def true_rest_mask(ds, settle_s: float = 0.5) -> np.ndarray:
@@ -323,13 +304,6 @@ def plateau_heights(ds, track: Track) -> list[float]:
     return out
 
 
-def with_errors(cfg: EstimatorConfig, **changes) -> EstimatorConfig:
-    """A copy of a config with filter fields changed (for tuning and the budget)."""
-    new = replace(cfg)
-    new.filter = replace(cfg.filter, **changes)
-    return new
-
-
 __all__ = [
     "Metrics",
     "Track",
@@ -342,5 +316,3 @@ __all__ = [
     "run_paper",
     "static_calibration",
 ]
-
-_ = (down_row_from_euler, vertical_accel_up)  # the scalar forms of _accel_up_series

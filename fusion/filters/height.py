@@ -209,32 +209,36 @@ class HeightFilter:
         return np.array([self.h, self.v, self.ba, self.bb * phi])
 
     # ---------------------------------------------------------------- measurements
+    def _ph(self, hvec: tuple[float, float, float, float]) -> list[float]:
+        """P Hᵀ (the covariance flushed)."""
+        self.flush()
+        p = self.p
+        h0, h1, h2, h3 = hvec
+        return [
+            p[4 * i] * h0 + p[4 * i + 1] * h1 + p[4 * i + 2] * h2 + p[4 * i + 3] * h3
+            for i in range(4)
+        ]
+
+    def _predicted(self, hvec: tuple[float, float, float, float]) -> float:
+        return hvec[0] * self.h + hvec[1] * self.v + hvec[2] * self.ba + hvec[3] * self.bb
+
     def innovation(self, hvec: tuple[float, float, float, float], z: float) -> tuple[float, float]:
         """(ν, S − r): innovation and predicted measurement variance without r. Flushes."""
-        self.flush()
-        p = self.p
-        h0, h1, h2, h3 = hvec
-        ph = [p[4 * i] * h0 + p[4 * i + 1] * h1 + p[4 * i + 2] * h2 + p[4 * i + 3] * h3
-              for i in range(4)]
-        hph = h0 * ph[0] + h1 * ph[1] + h2 * ph[2] + h3 * ph[3]
-        nu = z - (h0 * self.h + h1 * self.v + h2 * self.ba + h3 * self.bb)
-        return nu, hph
+        ph = self._ph(hvec)
+        hph = hvec[0] * ph[0] + hvec[1] * ph[1] + hvec[2] * ph[2] + hvec[3] * ph[3]
+        return z - self._predicted(hvec), hph
 
     def update(self, hvec: tuple[float, float, float, float], z: float, r: float) -> float:
-        """Scalar Kalman update with the Joseph-equivalent symmetric form; returns ν."""
-        self.flush()
-        p = self.p
-        h0, h1, h2, h3 = hvec
-        ph = [p[4 * i] * h0 + p[4 * i + 1] * h1 + p[4 * i + 2] * h2 + p[4 * i + 3] * h3
-              for i in range(4)]
-        s = h0 * ph[0] + h1 * ph[1] + h2 * ph[2] + h3 * ph[3] + r
-        nu = z - (h0 * self.h + h1 * self.v + h2 * self.ba + h3 * self.bb)
+        """Scalar Kalman update, ``P ← P − (P Hᵀ)(P Hᵀ)ᵀ / S``; returns ν."""
+        ph = self._ph(hvec)
+        s = hvec[0] * ph[0] + hvec[1] * ph[1] + hvec[2] * ph[2] + hvec[3] * ph[3] + r
+        nu = z - self._predicted(hvec)
         k = [v / s for v in ph]
         self.h += k[0] * nu
         self.v += k[1] * nu
         self.ba += k[2] * nu
         self.bb += k[3] * nu
-        # P ← P − K S Kᵀ = P − (P Hᵀ)(P Hᵀ)ᵀ / S
+        p = self.p
         self.p = [p[4 * i + j] - k[i] * ph[j] for i in range(4) for j in range(4)]
         return nu
 
