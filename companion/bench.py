@@ -281,7 +281,7 @@ def calibration_recovery(seeds: int = 20) -> str:
     return "\n".join(lines)
 
 
-def _calibration(args: argparse.Namespace) -> int:
+def _calibration_cmd(args: argparse.Namespace) -> int:
     text = calibration_recovery(args.seeds)
     print(text)
     if args.write:
@@ -321,7 +321,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     c = bsub.add_parser("calibration", help="static calibration recovery on simulated poses")
     c.add_argument("--seeds", type=int, default=20)
     c.add_argument("--write", metavar="FILE")
-    c.set_defaults(func=_calibration)
+    c.set_defaults(func=_calibration_cmd)
     for name, module, text in (
         ("replay", "companion.bench_replay", "replay speed against pymavlink"),
         ("live", "companion.bench_live", "live companion CPU share and latency"),

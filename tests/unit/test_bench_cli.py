@@ -30,3 +30,9 @@ def test_write_section_appends_and_replaces(tmp_path: Path) -> None:
     write_section(p, "x", "two")
     text = p.read_text()
     assert "two" in text and "one" not in text
+
+
+def test_bench_calibration_prints_recovery(capsys) -> None:
+    assert main(["bench", "calibration", "--seeds", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "| 6 faces + 3 tilted |" in out and "good 2" in out
