@@ -85,7 +85,12 @@ class PymavlinkBackend(Backend):
             kwargs["baud"] = self._baud
         try:
             self._conn = mavutil.mavlink_connection(self._device, **kwargs)
-        except (OSError, ValueError) as exc:
+        except ValueError as exc:  # pymavlink parses HOST:PORT with int()
+            raise OSError(
+                f"cannot open {self.url}: not a connection string pymavlink understands "
+                "(udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, /dev/ttyX,BAUD)"
+            ) from exc
+        except OSError as exc:
             raise OSError(f"cannot open {self.url}: {exc}") from exc
         except ImportError as exc:  # pymavlink imports pyserial only for serial ports
             raise OSError(f"cannot open {self.url}: {exc.name or exc} is not installed "
