@@ -226,11 +226,7 @@ class HeightFuse:
 
     def health(self, now: float | None = None) -> Health:
         """Health flags as of ``now`` on your clock (time-outs included)."""
-        est = self.pipeline.est
-        if not math.isfinite(est.t):
-            return Health.NONE
-        v = self.pipeline.clock.to_vehicle(time.monotonic() if now is None else now)
-        return est.health_at(est.t if v is None else max(est.t, v))
+        return self.pipeline.health_at_receive(time.monotonic() if now is None else now)
 
     @property
     def healthy(self) -> bool:
@@ -259,24 +255,7 @@ class HeightFuse:
         if self._last_imu_t is None or \
                 now - self._last_imu_t > self.config.estimator.filter.imu_timeout_s:
             return "no IMU data"
-        h = self.health(now)
-        if not h & Health.INITIALISED:
-            return "not initialised"
-        for flag, text in ((Health.IMU_TIMEOUT, "IMU timeout"),
-                           (Health.BARO_TIMEOUT, "barometer timeout"),
-                           (Health.BARO_REJECTED_TOO_LONG, "barometer rejected too long")):
-            if h & flag:
-                return text
-        est = self.pipeline.est
-        if not h & Health.CONVERGED:
-            return f"not converged (sigma {est.height_std:.2f} m)"
-        if not h.healthy:
-            return "unhealthy"
-        if not (math.isfinite(est.height) and math.isfinite(est.height_std)):
-            return "estimate not finite"
-        if self.pipeline.clock.to_receive(est.t) is None:
-            return "no clock map yet"
-        return None
+        return self.pipeline.why_silent(now)
 
     def output(self, time_usec: int | None = None, now: float | None = None) -> Encoded | None:
         """The message for the autopilot (``Encoded.name`` and ``.fields`` in pymavlink's

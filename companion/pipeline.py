@@ -48,6 +48,7 @@ from typing import Any
 
 from companion import decode
 from companion.clock import ClockMap, Timeline
+from fusion.samples import Health
 
 log = logging.getLogger(__name__)
 
@@ -702,6 +703,38 @@ class Pipeline:
         """Share of the IMU time span during which a fresh reference was in use."""
         d = self.duration_s
         return min(1.0, self._ref_covered_s / d) if d > 0 else 0.0
+
+    def health_at_receive(self, now: float) -> Health:
+        """The estimator's health as of ``now`` on the receive clock: time-outs count from
+        the newest sample or from ``now`` mapped onto the vehicle clock, whichever is later."""
+        est = self.est
+        v = self.clock.to_vehicle(now)
+        t = est.t if v is None else max(est.t, v)
+        return est.health_at(t) if math.isfinite(t) else Health.NONE
+
+    def why_silent(self, now: float) -> str | None:
+        """None when the estimate may go to an autopilot at ``now`` (receive clock), else
+        why not: the one rule the live companion and the library API share — never an
+        uninitialised, unconverged, timed-out or non-finite height, never one without a
+        clock to stamp it with."""
+        h = self.health_at_receive(now)
+        if not h & Health.INITIALISED:
+            return "not initialised (no barometer yet)"
+        for flag, text in ((Health.IMU_TIMEOUT, "IMU timeout"),
+                           (Health.BARO_TIMEOUT, "barometer timeout"),
+                           (Health.BARO_REJECTED_TOO_LONG, "barometer rejected too long")):
+            if h & flag:
+                return text
+        est = self.est
+        if not h & Health.CONVERGED:
+            return f"not converged (sigma {est.height_std:.2f} m)"
+        if not h.healthy:
+            return "unhealthy"
+        if not (math.isfinite(est.height) and math.isfinite(est.height_std)):
+            return "estimate not finite"
+        if self.clock.to_receive(est.t) is None:
+            return "no clock map yet"
+        return None
 
     def summary(self) -> dict[str, Any]:
         """Everything the report prints (plain data, JSON-friendly)."""

@@ -284,14 +284,8 @@ class Companion:
             self.say(f"{text}; output {self.output}", MAV_SEVERITY_INFO)
 
     # -- health and output -------------------------------------------------------------------
-    def _vehicle_now(self, now: float) -> float | None:
-        return self.pipeline.clock.to_vehicle(now)
-
     def health(self, now: float) -> Health:
-        est = self.pipeline.est
-        v_now = self._vehicle_now(now)
-        t = est.t if v_now is None else max(est.t, v_now)
-        return est.health_at(t) if math.isfinite(t) else Health.NONE
+        return self.pipeline.health_at_receive(now)
 
     def why_silent(self, now: float) -> str | None:
         """None when it is safe to send, else the reason."""
@@ -299,27 +293,9 @@ class Companion:
             return "no autopilot link"
         if self.output is None:
             return "autopilot type unknown"
-        est = self.pipeline.est
         if now - self._last_imu_rx > self.cfg.estimator.filter.imu_timeout_s:
             return "no IMU data"
-        h = self.health(now)
-        if not h & Health.INITIALISED:
-            return "not initialised (no barometer yet)"
-        if h & Health.IMU_TIMEOUT:
-            return "IMU timeout"
-        if h & Health.BARO_TIMEOUT:
-            return "barometer timeout"
-        if h & Health.BARO_REJECTED_TOO_LONG:
-            return "barometer rejected too long"
-        if not h & Health.CONVERGED:
-            return f"not converged (sigma {est.height_std:.2f} m)"
-        if not h.healthy:
-            return "unhealthy"
-        if not math.isfinite(est.height) or not math.isfinite(est.height_std):
-            return "estimate not finite"
-        if self.pipeline.clock.to_receive(est.t) is None:
-            return "no clock map yet"
-        return None
+        return self.pipeline.why_silent(now)
 
     def _set_silent(self, reason: str) -> None:
         self._healthy_since = None
