@@ -427,6 +427,11 @@ class Pipeline:
         if not self.est.imu(t, s[1], s[2], s[3], s[4], s[5], s[6]):
             self.counters.imu_rejected += 1
             return False
+        self._imu_used(stream, t)
+        return True
+
+    def _imu_used(self, stream: StreamInfo, t: float) -> None:
+        """Bookkeeping after an IMU sample was fed: gaps, reference coverage, the hook."""
         stream.used += 1
         last_t = self.last_t
         if last_t is None:
@@ -442,7 +447,6 @@ class Pipeline:
         self.last_t = t
         if self.on_imu is not None:
             self.on_imu(self)
-        return True
 
     def _on_baro_msg(self, recv_t: float | None, msg: Any) -> bool:
         name = msg.get_type()
@@ -627,16 +631,7 @@ class Pipeline:
         if not self.est.imu(t, ax, ay, az, gx, gy, gz):
             self.counters.imu_rejected += 1
             return False
-        stream.used += 1
-        last_t = self.last_t
-        if last_t is None:
-            self.first_t = t
-        elif t - last_t > self.gap_s:
-            self.counters.imu_gaps += 1
-            self.counters.max_imu_gap_s = max(self.counters.max_imu_gap_s, t - last_t)
-        self.last_t = t
-        if self.on_imu is not None:
-            self.on_imu(self)
+        self._imu_used(stream, t)
         return True
 
     def baro_sample(self, t_raw: float, pressure_pa: float, temperature_c: float | None,
