@@ -43,6 +43,8 @@ class Dataset:
         ``baro_ground_effect_m``, ``baro_weather_m``). For the reference:
         ``reference_measure_t`` (measurement time before the radio latency).
     meta : grade, seed, true parameters, noise σs, rates, site, weather, rest intervals.
+    gnss : (G, 3) or None — t, GNSS altitude above mean sea level (m), its reported
+        vertical accuracy (m).
     """
 
     name: str
@@ -57,6 +59,7 @@ class Dataset:
     oracle_accel_up: np.ndarray
     oracle_baro_height: np.ndarray
     extras: dict[str, np.ndarray] = field(default_factory=dict)
+    gnss: np.ndarray | None = None
 
     @property
     def duration(self) -> float:
@@ -92,6 +95,8 @@ class Dataset:
         arrays["reference"] = (self.reference if self.reference is not None
                                else np.zeros((0, 3)))
         arrays["has_reference"] = np.array(self.reference is not None)
+        arrays["gnss"] = self.gnss if self.gnss is not None else np.zeros((0, 3))
+        arrays["has_gnss"] = np.array(self.gnss is not None)
         for k, v in self.extras.items():
             arrays[f"extra__{k}"] = v
         arrays["meta_json"] = np.array(json.dumps({"name": self.name, "meta": self.meta}))
@@ -104,5 +109,7 @@ class Dataset:
             head = json.loads(str(z["meta_json"]))
             kw = {k: z[k] for k in _ARRAYS}
             ref = z["reference"] if bool(z["has_reference"]) else None
+            gnss = z["gnss"] if "has_gnss" in z.files and bool(z["has_gnss"]) else None
             extras = {k[len("extra__"):]: z[k] for k in z.files if k.startswith("extra__")}
-        return cls(name=head["name"], meta=head["meta"], reference=ref, extras=extras, **kw)
+        return cls(name=head["name"], meta=head["meta"], reference=ref, extras=extras,
+                   gnss=gnss, **kw)

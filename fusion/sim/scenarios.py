@@ -88,12 +88,12 @@ def paper_exp1(seed: int = 0, errors: ErrorSources | None = None, grade: SensorG
                     Weather(drift_pa_per_h=190.0), None, reference_height_m, meta)
 
 
-def _stair_flight(b: MotionBuilder, n_steps: int, rise: float, run: float, heading: float,
-                  lean: float) -> None:
+def stair_flight(b: MotionBuilder, n_steps: int, rise: float, run: float, heading: float,
+                 lean: float, step_rate_hz: float = STEP_RATE_HZ) -> None:
     """``n_steps`` steps of ``rise`` up (negative: down) and ``run`` along ``heading``
-    (north/east), one septic step per 1/1.5 s; lean forward on the first step, upright on
-    the last."""
-    t_step = 1.0 / STEP_RATE_HZ
+    (north/east), one septic step per 1/``step_rate_hz`` s; lean forward on the first step,
+    upright on the last."""
+    t_step = 1.0 / step_rate_hz
     for i in range(n_steps):
         tgt = {
             "up": b.value("up") + rise,
@@ -107,12 +107,13 @@ def _stair_flight(b: MotionBuilder, n_steps: int, rise: float, run: float, headi
         b.move(t_step, **tgt)
 
 
-def _walking_sway(b: MotionBuilder, t0: float, t1: float) -> None:
-    """Body bounce (±1 cm at the step rate), roll sway (±2° at half the step rate) and pitch
-    bob (±1° at the step rate), faded in and out over 0.5 s."""
-    b.sine("up", 0.01, STEP_RATE_HZ, t0, t1, ramp=0.5)
-    b.sine("roll", 2 * _DEG, STEP_RATE_HZ / 2, t0, t1, ramp=0.5)
-    b.sine("pitch", 1 * _DEG, STEP_RATE_HZ, t0, t1, ramp=0.5, phase=0.5)
+def walking_sway(b: MotionBuilder, t0: float, t1: float, step_rate_hz: float = STEP_RATE_HZ,
+                 bounce_m: float = 0.01) -> None:
+    """Body bounce (±``bounce_m`` at the step rate), roll sway (±2° at half the step rate)
+    and pitch bob (±1° at the step rate), faded in and out over 0.5 s."""
+    b.sine("up", bounce_m, step_rate_hz, t0, t1, ramp=0.5)
+    b.sine("roll", 2 * _DEG, step_rate_hz / 2, t0, t1, ramp=0.5)
+    b.sine("pitch", 1 * _DEG, step_rate_hz, t0, t1, ramp=0.5, phase=0.5)
 
 
 def paper_exp2(seed: int = 0, errors: ErrorSources | None = None, grade: SensorGrade = PAPER,
@@ -131,12 +132,12 @@ def paper_exp2(seed: int = 0, errors: ErrorSources | None = None, grade: SensorG
     b = MotionBuilder()
     b.rest(12.0)
     walk0 = b.t
-    _stair_flight(b, 10, rise, run, 0.0, lean)
+    stair_flight(b, 10, rise, run, 0.0, lean)
     b.move(2.0, east=1.2, yaw=math.pi / 2)  # the landing: turn left twice
     b.move(1.2, yaw=math.pi)
-    _stair_flight(b, 10, rise, run, math.pi, lean)
+    stair_flight(b, 10, rise, run, math.pi, lean)
     b.move(1.2, north=b.value("north") - 0.5)
-    _walking_sway(b, walk0, b.t)
+    walking_sway(b, walk0, b.t)
     b.mark("top")
     b.rest(12.0)
     top = b.value("up")
@@ -148,12 +149,12 @@ def paper_exp2(seed: int = 0, errors: ErrorSources | None = None, grade: SensorG
     b.rest(12.0)
     walk1 = b.t
     b.move(1.5, yaw=2 * math.pi)  # turn round, back down
-    _stair_flight(b, 10, -rise, run, 0.0, 0.5 * lean)
+    stair_flight(b, 10, -rise, run, 0.0, 0.5 * lean)
     b.move(2.0, east=0.0, yaw=2.5 * math.pi)
     b.move(1.2, yaw=3 * math.pi)
-    _stair_flight(b, 10, -rise, run, math.pi, 0.5 * lean)
+    stair_flight(b, 10, -rise, run, math.pi, 0.5 * lean)
     b.move(1.2, north=0.0)
-    _walking_sway(b, walk1, b.t)
+    walking_sway(b, walk1, b.t)
     b.rest(12.0)
     traj = b.build()
     top_rests = [r for r in traj.rest_intervals if r[0] >= b.marks["top"] - 1e-9][:2]
@@ -174,7 +175,7 @@ def _osc(b: MotionBuilder) -> None:
         b.move(1.8 if abs(target - b.value("up")) > 1.5 else 1.3, up=target)
 
 
-def _climb_to(b: MotionBuilder, h: float, speed: float = 2.0) -> None:
+def climb_to(b: MotionBuilder, h: float, speed: float = 2.0) -> None:
     """Vertical move at a peak speed ``speed`` (septic peak = 2.1875·Δ/T)."""
     b.move(max(2.0, 2.1875 * abs(h - b.value("up")) / speed), up=h)
 
@@ -185,26 +186,26 @@ def _steps(b: MotionBuilder, dh: float, n: int = 3) -> None:
         b.hold(4.0)
 
 
-_FLIGHT_BLOCKS: tuple[Callable[[MotionBuilder], None], ...] = (
-    lambda b: (_climb_to(b, 10.0), b.hold(4.0)),
+FLIGHT_BLOCKS: tuple[Callable[[MotionBuilder], None], ...] = (
+    lambda b: (climb_to(b, 10.0), b.hold(4.0)),
     lambda b: (_osc(b), b.hold(2.0)),
     lambda b: (b.move(10.0, north=b.value("north") + 40.0), b.hold(3.0),
                b.move(4.0, yaw=b.value("yaw") + math.pi / 2)),
     lambda b: _steps(b, 2.0),
-    lambda b: (_climb_to(b, 30.0), b.hold(10.0)),
+    lambda b: (climb_to(b, 30.0), b.hold(10.0)),
     lambda b: (b.move(10.0, east=b.value("east") + 30.0), b.hold(2.0),
                b.move(12.0, north=0.0), b.hold(2.0),
                b.move(10.0, east=0.0, yaw=b.value("yaw") - math.pi / 2), b.hold(3.0)),
-    lambda b: (_climb_to(b, 15.0, 1.5), b.hold(5.0)),
+    lambda b: (climb_to(b, 15.0, 1.5), b.hold(5.0)),
     lambda b: (_osc(b), b.hold(2.0)),
-    lambda b: (_climb_to(b, 4.0, 1.5), b.hold(5.0),
+    lambda b: (climb_to(b, 4.0, 1.5), b.hold(5.0),
                b.move(8.0, north=20.0, east=20.0), b.hold(2.0)),
     lambda b: (b.move(15.0, up=20.0, north=0.0, east=0.0), b.hold(5.0)),
     lambda b: _steps(b, -2.0),
 )
 
 
-def _landing_time(h: float, rest_end: float) -> float:
+def landing_time(h: float, rest_end: float) -> float:
     descend = max(3.0, 2.1875 * (h - 1.0) / 1.5) if h > 1.0 else 0.0
     return descend + 3.0 + 2.0 + rest_end
 
@@ -240,11 +241,11 @@ def multicopter_flight(seed: int = 0, errors: ErrorSources | None = None,
     b.hold(4.0)
     for i in range(1000):
         trial = b.copy()
-        _FLIGHT_BLOCKS[i % len(_FLIGHT_BLOCKS)](trial)
-        if trial.t + _landing_time(trial.value("up"), rest_end) > duration_s:
+        FLIGHT_BLOCKS[i % len(FLIGHT_BLOCKS)](trial)
+        if trial.t + landing_time(trial.value("up"), rest_end) > duration_s:
             break
         b = trial
-    b.hold(max(0.0, duration_s - b.t - _landing_time(b.value("up"), rest_end)))
+    b.hold(max(0.0, duration_s - b.t - landing_time(b.value("up"), rest_end)))
     if b.value("up") > 1.0:
         b.move(max(3.0, 2.1875 * (b.value("up") - 1.0) / 1.5), up=1.0)
     b.move(3.0, up=0.0)

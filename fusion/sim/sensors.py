@@ -55,6 +55,24 @@ class VibrationModel:
 
 
 @dataclass(frozen=True)
+class GnssModel:
+    """GNSS altitude (GPS_RAW_INT ``alt``/``v_acc``): the true altitude above mean sea level
+    plus a Gauss-Markov error (1σ ``correlated_m``, time constant ``tau_s``: multipath,
+    satellite geometry) plus white noise ``white_m``; the receiver reports a vertical accuracy
+    of ``vacc_factor × √(correlated² + white²)`` (receivers are seldom exact about it)."""
+
+    rate_hz: float = 5.0
+    correlated_m: float = 1.0
+    tau_s: float = 100.0
+    white_m: float = 0.3
+    vacc_factor: float = 1.0
+
+    @property
+    def std_m(self) -> float:
+        return float(np.hypot(self.correlated_m, self.white_m))
+
+
+@dataclass(frozen=True)
 class SensorGrade:
     """All sensor parameters of one hardware class. Ranges are (min, max) of a magnitude
     drawn uniformly with a random sign per axis."""
@@ -94,6 +112,9 @@ class SensorGrade:
     reference_resolution_m: float = 0.02
     reference_latency_s: tuple[float, float] = (0.05, 0.15)
     reference_temp_noise_c: float = 0.05
+    reference_die_offset_c: float = 0.0  # the ground barometer's die above the air (sun, board)
+    # GNSS altitude (None: no receiver)
+    gnss: GnssModel | None = None
 
 
 PAPER = SensorGrade(
@@ -350,6 +371,21 @@ def ground_effect_m(height_above_ground: np.ndarray, thrust: np.ndarray, armed: 
     ``at_ground_m``·thrust, decaying as exp(−h/scale) (≈ nothing above ~1 m)."""
     hag = np.clip(height_above_ground, 0.0, None)
     return np.where(armed, -at_ground_m * np.minimum(thrust, 1.5) * np.exp(-hag / scale_m), 0.0)
+
+
+def gauss_markov(rng: np.random.Generator, t: np.ndarray, std: float,
+                 tau_s: float) -> np.ndarray:
+    """First-order Gauss-Markov process of stationary 1σ ``std`` and time constant
+    ``tau_s`` at the times ``t`` (exact discretisation; starts in its stationary law)."""
+    x = np.empty(t.size)
+    if t.size == 0:
+        return x
+    x[0] = rng.normal(0.0, std)
+    phi = np.exp(-np.diff(t) / tau_s)
+    w = rng.standard_normal(t.size - 1) * std * np.sqrt(1.0 - phi * phi)
+    for i in range(1, t.size):
+        x[i] = phi[i - 1] * x[i - 1] + w[i - 1]
+    return x
 
 
 def quantise(x: np.ndarray, step: float) -> np.ndarray:

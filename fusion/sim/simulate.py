@@ -117,7 +117,7 @@ class Weather:
 _STREAMS = {
     "imu_times": 0, "accel_params": 1, "accel_noise": 2, "bias_walk": 3, "vibration": 4,
     "gyro": 5, "ahrs": 6, "baro_times": 7, "baro_noise": 8, "thermal": 9,
-    "reference_times": 10, "reference_noise": 11,
+    "reference_times": 10, "reference_noise": 11, "gnss": 12,
 }
 
 
@@ -273,6 +273,10 @@ def simulate(
         reference, ref_extra = _reference(seed, grade, errors, site, weather, dur,
                                           float(reference_height_m), scale_h)
 
+    gnss = None
+    if grade.gnss is not None:
+        gnss = _gnss(seed, grade.gnss, traj, site, dur)
+
     extras = {
         "truth_accel_up": kin.az_up,
         "accel_bias": bias,
@@ -316,6 +320,8 @@ def simulate(
         "reference_noise_std_m": grade.reference_noise_std_m if errors.baro_noise else 0.0,
         "reference_latency_s": list(grade.reference_latency_s),
         "reference_height_m": reference_height_m,
+        "reference_die_offset_c": grade.reference_die_offset_c,
+        "gnss": asdict(grade.gnss) if grade.gnss is not None else None,
         "latitude_deg": site.latitude_deg,
         "altitude_m": site.altitude_m,
         "gravity_mps2": g_site,
@@ -344,6 +350,7 @@ def simulate(
         oracle_accel_up=oracle_up,
         oracle_baro_height=oracle_baro,
         extras=extras,
+        gnss=gnss,
     )
 
 
@@ -381,5 +388,17 @@ def _reference(seed: int, grade: SensorGrade, errors: ErrorSources, site: Site, 
     p = p0 * np.exp(-(ref_h + noise_m) / scale_h)
     if errors.baro_noise:
         p = sn.quantise(p, site.p_start * grade.reference_resolution_m / scale_h)
-    temp = np.round(site.air_temperature_c + temp_noise, 2)
+    temp = np.round(site.air_temperature_c + grade.reference_die_offset_c + temp_noise, 2)
     return np.column_stack([arrival, p, temp]), {"reference_measure_t": t_meas}
+
+
+def _gnss(seed: int, model: sn.GnssModel, traj: Trajectory, site: Site,
+          dur: float) -> np.ndarray:
+    """GNSS altitude rows (t, altitude above MSL, reported vertical accuracy)."""
+    rg = _rng(seed, "gnss")
+    t = sn.sample_times(rg, dur, model.rate_hz, 0.0, t0=0.1)
+    h = traj.kinematics(t).height
+    err = sn.gauss_markov(rg, t, model.correlated_m, model.tau_s) \
+        + rg.normal(0.0, model.white_m, t.size)
+    vacc = np.full(t.size, model.vacc_factor * model.std_m)
+    return np.column_stack([t, site.altitude_m + h + err, vacc])

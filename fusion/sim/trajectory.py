@@ -60,6 +60,36 @@ def _shape(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return s, ds, dds
 
 
+def _shape_integral(tau: np.ndarray) -> np.ndarray:
+    """∫₀^τ s(u) du = 7τ⁵ − 14τ⁶ + 10τ⁷ − 2.5τ⁸ (½ at τ = 1)."""
+    t5 = tau**5
+    return t5 * (7.0 - 14.0 * tau + 10.0 * tau * tau - 2.5 * tau**3)
+
+
+def window(t: np.ndarray, t0: float, t1: float,
+           ramp: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The C³ window w(t) (0 outside [t0, t1], septic ramps of ``ramp`` s, 1 between) and
+    its first two time derivatives. The ramps must not overlap (ramp ≤ (t1 − t0)/2)."""
+    up = np.clip((t - t0) / ramp, 0.0, 1.0)
+    down = np.clip((t1 - t) / ramp, 0.0, 1.0)
+    su, dsu, ddsu = _shape(up)
+    sd, dsd, ddsd = _shape(down)
+    r = ramp
+    w = su * sd
+    dw = dsu / r * sd - su * dsd / r
+    ddw = ddsu / (r * r) * sd - 2.0 * dsu * dsd / (r * r) + su * ddsd / (r * r)
+    return w, dw, ddw
+
+
+def window_integral(t: np.ndarray, t0: float, t1: float, ramp: float) -> np.ndarray:
+    """∫_{−∞}^t w: ``r·S(τ_up) + (time on the plateau) + r·(½ − S(τ_down))`` with S the
+    integral of the septic shape; ``t1 − t0 − ramp`` after the window."""
+    up = np.clip((t - t0) / ramp, 0.0, 1.0)
+    down = np.clip((t1 - t) / ramp, 0.0, 1.0)
+    mid = np.clip(t - t0 - ramp, 0.0, t1 - t0 - 2.0 * ramp)
+    return ramp * _shape_integral(up) + mid + ramp * (0.5 - _shape_integral(down))
+
+
 class MinJerkPath:
     """Piecewise septic interpolation through knots with zero velocity, acceleration and
     jerk at every knot (C³). Constant before the first and after the last knot."""
@@ -103,34 +133,48 @@ class WindowedSine:
         if not self.t1 > self.t0 or not 0.0 < self.ramp <= 0.5 * (self.t1 - self.t0):
             raise ValueError("WindowedSine needs t1 > t0 and 0 < ramp <= (t1 - t0)/2")
 
-    def _window(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        up = np.clip((t - self.t0) / self.ramp, 0.0, 1.0)
-        down = np.clip((self.t1 - t) / self.ramp, 0.0, 1.0)
-        su, dsu, ddsu = _shape(up)
-        sd, dsd, ddsd = _shape(down)
-        r = self.ramp
-        # the two ramps never overlap (ramp <= half the window), so w = su·sd
-        w = su * sd
-        dw = dsu / r * sd - su * dsd / r
-        ddw = ddsu / (r * r) * sd - 2.0 * dsu * dsd / (r * r) + su * ddsd / (r * r)
-        return w, dw, ddw
-
     def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         t = np.asarray(t, dtype=float)
         om = 2.0 * np.pi * self.freq_hz
         arg = om * (t - self.t0) + self.phase
         s, c = np.sin(arg), np.cos(arg)
-        w, dw, ddw = self._window(t)
+        w, dw, ddw = window(t, self.t0, self.t1, self.ramp)
         a = self.amplitude
         acc = a * (-om * om * s * w + 2 * om * c * dw + s * ddw)
         return a * s * w, a * (om * c * w + s * dw), acc
+
+
+@dataclass(frozen=True)
+class ConstantVelocity:
+    """A cruise: speed ``speed·w(t)`` with the C³ window of :func:`window` — constant on the
+    plateau (invisible to an accelerometer), septic ramps in and out. Displacement
+    ``speed·(t1 − t0 − ramp)`` once it is over."""
+
+    speed: float
+    t0: float
+    t1: float
+    ramp: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not self.t1 > self.t0 or not 0.0 < self.ramp <= 0.5 * (self.t1 - self.t0):
+            raise ValueError("ConstantVelocity needs t1 > t0 and 0 < ramp <= (t1 - t0)/2")
+
+    @property
+    def displacement(self) -> float:
+        return self.speed * (self.t1 - self.t0 - self.ramp)
+
+    def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        t = np.asarray(t, dtype=float)
+        w, dw, _ = window(t, self.t0, self.t1, self.ramp)
+        x = window_integral(t, self.t0, self.t1, self.ramp)
+        return self.speed * x, self.speed * w, self.speed * dw
 
 
 @dataclass
 class Profile:
     """A scalar motion: a sum of :class:`MinJerkPath` and :class:`WindowedSine` parts."""
 
-    parts: list[MinJerkPath | WindowedSine] = field(default_factory=list)
+    parts: list[MinJerkPath | WindowedSine | ConstantVelocity] = field(default_factory=list)
 
     def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         t = np.asarray(t, dtype=float)
@@ -265,12 +309,14 @@ class MotionBuilder:
             ax: [(self.t, float(initial.get(ax, 0.0)))] for ax in AXES
         }
         self.sines: dict[str, list[WindowedSine]] = {ax: [] for ax in AXES}
+        self.cruises: dict[str, list[ConstantVelocity]] = {ax: [] for ax in AXES}
+        self.offsets: dict[str, float] = dict.fromkeys(AXES, 0.0)  # cruise displacements
         self.rests: list[tuple[float, float]] = []
         self.marks: dict[str, float] = {}
 
     def value(self, axis: str) -> float:
         """The axis' value at the end of the script so far (without sines)."""
-        return self.knots[axis][-1][1]
+        return self.knots[axis][-1][1] + self.offsets[axis]
 
     def copy(self) -> MotionBuilder:
         return copy.deepcopy(self)
@@ -296,13 +342,23 @@ class MotionBuilder:
             kn = self.knots[ax]
             if kn[-1][0] < self.t:
                 kn.append((self.t, kn[-1][1]))
-            kn.append((self.t + duration, float(target)))
+            kn.append((self.t + duration, float(target) - self.offsets[ax]))
         self.t += duration
         return self
 
     def move_by(self, duration: float, **deltas: float) -> MotionBuilder:
         """Like :meth:`move` with targets relative to the current values."""
         return self.move(duration, **{ax: self.value(ax) + d for ax, d in deltas.items()})
+
+    def cruise(self, duration: float, ramp: float = 1.0, **speeds: float) -> MotionBuilder:
+        """Move the named axes at constant speeds (units/s) for ``duration``, with C³ ramps
+        of ``ramp`` s in and out (:class:`ConstantVelocity`); other axes hold."""
+        for ax, speed in speeds.items():
+            part = ConstantVelocity(float(speed), self.t, self.t + duration, ramp)
+            self.cruises[ax].append(part)
+            self.offsets[ax] += part.displacement
+        self.t += duration
+        return self
 
     def sine(self, axis: str, amplitude: float, freq_hz: float, t0: float, t1: float,
              ramp: float = 0.5, phase: float = 0.0) -> MotionBuilder:
@@ -315,8 +371,10 @@ class MotionBuilder:
         profiles = {}
         for ax in AXES:
             kt, kv = zip(*self.knots[ax], strict=True)
-            parts: list[MinJerkPath | WindowedSine] = [MinJerkPath(list(kt), list(kv))]
+            parts: list[MinJerkPath | WindowedSine | ConstantVelocity] = [
+                MinJerkPath(list(kt), list(kv))]
             parts.extend(self.sines[ax])
+            parts.extend(self.cruises[ax])
             profiles[ax] = Profile(parts)
         return Trajectory(
             **profiles, duration=dur, thrust_tilt=thrust_tilt, gravity=gravity,
