@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import importlib
 import math
-import re
 import sys
 import time
 from dataclasses import dataclass
@@ -25,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from fusion import evaluation as ev
+from fusion.benchmark import population_report, write_section
 from fusion.sim import SCENARIOS, ErrorSources
 
 BUDGET_SOURCES = (
@@ -195,21 +195,14 @@ def per_sample_cost(duration: float = 1200.0) -> dict[str, float]:
     }
 
 
-def write_section(path: Path, key: str, body: str) -> None:
-    """Replace (or append) the section between ``<!-- key:begin -->`` and ``<!-- key:end -->``."""
-    begin, end = f"<!-- {key}:begin -->", f"<!-- {key}:end -->"
-    text = path.read_text(encoding="utf-8") if path.exists() else "# Benchmarks\n"
-    block = f"{begin}\n{body}\n{end}"
-    pattern = re.compile(re.escape(begin) + r".*?" + re.escape(end), re.S)
-    if pattern.search(text):
-        text = pattern.sub(lambda _m: block, text)
-    else:
-        text = text + "\n" + block + "\n"
-    path.write_text(text, encoding="utf-8")
-
-
 # ---------------------------------------------------------------------------------- CLI
 def _accuracy(args: argparse.Namespace) -> int:
+    if args.population:  # the randomised population (fusion.benchmark)
+        text = population_report(args.population, args.processes, not args.quiet_progress)
+        print(text)
+        if args.write:
+            write_section(Path(args.write), "population", text)
+        return 0
     names = args.scenario or list(SCENARIOS)
     print("Accuracy benchmark (simulated; `heightfuse bench accuracy`)", file=sys.stderr)
     table, ok = accuracy_table(names, args.seeds, args.duration, not args.quiet_progress)
@@ -314,6 +307,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--write", metavar="FILE", help="write the tables into FILE (BENCHMARKS.md)")
     a.add_argument("--strict", action="store_true", help="exit 1 when a goal is not met")
     a.add_argument("--quiet-progress", action="store_true")
+    a.add_argument("--population", type=int, metavar="N", default=0,
+                   help="the randomised population of N members instead (200: the benchmark)")
+    a.add_argument("--processes", type=int, default=2, help="worker processes (population)")
     a.set_defaults(func=_accuracy)
     s = bsub.add_parser("speed", help="the default filter's cost per IMU sample")
     s.add_argument("--duration", type=float, default=1200.0)

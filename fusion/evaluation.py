@@ -90,12 +90,17 @@ def default_config(ds, calibration: AccelCalibration | None = None) -> Estimator
 
 
 # ------------------------------------------------------------------ runners
-def _events(ds, with_reference: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _events(ds, with_reference: bool,
+            with_gnss: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Merged (time, kind, index) of all streams, in arrival order; at equal times the
-    attitude comes before the IMU sample, the IMU before the barometers."""
+    attitude comes before the IMU sample, the IMU before the barometers (kinds: 0 attitude,
+    1 IMU, 2 barometer, 3 reference, 4 arming, 5 GNSS)."""
     parts = [(ds.attitude[:, 0], 0), (ds.imu[:, 0], 1), (ds.baro[:, 0], 2), (ds.armed[:, 0], 4)]
     if with_reference and ds.reference is not None:
         parts.append((ds.reference[:, 0], 3))
+    gnss = getattr(ds, "gnss", None)
+    if with_gnss and gnss is not None:
+        parts.append((gnss[:, 0], 5))
     t = np.concatenate([p[0] for p in parts])
     kind = np.concatenate([np.full(p[0].size, p[1], dtype=np.int8) for p in parts])
     idx = np.concatenate([np.arange(p[0].size) for p in parts])
@@ -107,15 +112,20 @@ def run_default(ds, config: EstimatorConfig | None = None, with_reference: bool 
                 use_armed: bool | None = None) -> tuple[Track, Estimator]:
     """Run the default estimator over a dataset; one output per IMU sample. Arming is fed
     when the dataset has any (``use_armed=None``): a hand-held sensor that never arms has
-    no arming information, not a "disarmed on the ground" one."""
+    no arming information, not a "disarmed on the ground" one. GNSS altitude rows (t,
+    altitude, vertical accuracy) are fed when the dataset has them and the estimator has a
+    ``gnss(t, alt_m, vacc_m)`` method (an estimator without one never sees them)."""
     if use_armed is None:
         use_armed = bool(np.any(ds.armed[:, 1] > 0))
     est = Estimator(config or default_config(ds))
-    _, kind, idx = _events(ds, with_reference)
+    e_gnss = getattr(est, "gnss", None)
+    gnss_rows = getattr(ds, "gnss", None)
+    _, kind, idx = _events(ds, with_reference, with_gnss=callable(e_gnss))
     imu = ds.imu.tolist()
     att = ds.attitude.tolist()
     baro = ds.baro.tolist()
     ref = ds.reference.tolist() if ds.reference is not None else []
+    gnss = gnss_rows.tolist() if gnss_rows is not None else []
     armed = ds.armed.tolist()
     n = len(imu)
     h = np.full(n, np.nan)
@@ -137,6 +147,9 @@ def run_default(ds, config: EstimatorConfig | None = None, with_reference: bool 
         elif k == 3:
             r = ref[i]
             e_ref(r[0], r[1], r[2])
+        elif k == 5:
+            r = gnss[i]
+            e_gnss(r[0], r[1], r[2])
         elif use_armed:
             r = armed[i]
             est.set_armed(r[0], bool(r[1]))
@@ -271,11 +284,11 @@ def relative_error(ds, track: Track, window: tuple[float, float] | None = None) 
     return err
 
 
-def metrics(ds, track: Track) -> Metrics:
-    """RMS, max, p95 and NEES (mean (error/σ)²) of the relative error. The default filter's
-    σ is that of the height change since its datum (the start), which is what the
-    relative error measures."""
-    err = relative_error(ds, track)
+def metrics(ds, track: Track, window: tuple[float, float] | None = None) -> Metrics:
+    """RMS, max, p95 and NEES (mean (error/σ)²) of the relative error (referred to
+    ``window``, default :func:`reference_window`). The default filter's σ is that of the
+    height change since its datum (the start), which is what the relative error measures."""
+    err = relative_error(ds, track, window)
     ok = np.isfinite(err)
     e = err[ok]
     if e.size == 0:

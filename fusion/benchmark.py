@@ -1,0 +1,392 @@
+"""The population accuracy benchmark: every member of the randomised population
+(:mod:`fusion.sim.population`) run through four filters, the metrics per member, and the
+report per family.
+
+Per member (:func:`run_member`):
+
+* **default** — :class:`fusion.estimator.Estimator` with the default configuration (only a
+  static calibration, when the member had one: the sensors' noises are not configured —
+  the estimator is meant to be right on sensors it was not tuned for), fed every stream in
+  arrival order by :func:`fusion.evaluation.run_default` (GNSS too, once the estimator has
+  a ``gnss`` method);
+* **no reference** — the same with the reference barometer ignored (members with one);
+* **PaperFilter** — :func:`fusion.evaluation.run_paper` with the same calibration;
+* **oracle** — :func:`fusion.sim.oracle.run_oracle`, the bound.
+
+Metrics: RMS of the relative height error of each (track and truth referred to their means
+over a window at the start: the last 5 s of the first rest when the record starts at rest,
+else its first 5 s — a start in motion is measured from its first seconds); NEES of the
+default filter (mean (error/σ)² over the same rows); after a logging gap, the largest
+|height − barometric height| over the rows after it, the barometric height being the
+vehicle barometer through the true scale, averaged over ±1 s, with the weather removed
+when the run has a reference (a reference-corrected barometer) and left in when not.
+
+Report (:func:`report`): per family the median and worst RMS / oracle, the share of members
+worse than PaperFilter, the share worse with the reference than without it, the NEES range
+and the members outside [0.5, 2], the after-gap worst, and the members where the default
+filter beats the oracle (there should be none); then the worst members with their
+parameters, to reproduce with ``--member family:seed``.
+
+    python -m fusion.benchmark --members 200 --processes 2 --write BENCHMARKS.md
+    python -m fusion.benchmark --member multicopter:17
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import multiprocessing
+import re
+import sys
+import time
+import traceback
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fusion import evaluation as ev
+from fusion.config import EstimatorConfig
+from fusion.sim.dataset import Dataset
+from fusion.sim.oracle import oracle_baro_height, run_oracle
+from fusion.sim.population import FAMILIES, draw, member, parse_member, population
+
+try:  # tqdm is a dependency of the package, not of fusion/: without it, no bar
+    from tqdm import tqdm
+except ImportError:  # pragma: no cover
+    tqdm = None
+
+WINDOW_S = 5.0
+AFTER_GAP_BARO_MEAN_S = 1.0
+NEES_RANGE = (0.5, 2.0)
+GOALS = {"median_ratio": 1.1, "worst_ratio": 1.5, "after_gap_m": 3.0}
+SECTION_KEY = "population"
+
+
+@dataclass
+class MemberResult:
+    """The figures of one member (NaN where a figure does not apply)."""
+
+    name: str
+    family: str
+    seed: int
+    case: str
+    summary: str
+    rows: int = 0
+    has_reference: bool = False
+    rms_default: float = math.nan
+    rms_noref: float = math.nan
+    rms_paper: float = math.nan
+    rms_oracle: float = math.nan
+    nees: float = math.nan
+    after_gap_m: float = math.nan
+    nonfinite_rows: int = 0  # rows where the default filter's height or σ is not finite
+    seconds: float = 0.0
+    error: str = ""
+
+    @property
+    def ratio(self) -> float:
+        return self.rms_default / self.rms_oracle if self.rms_oracle > 0 else math.nan
+
+    @property
+    def worse_than_paper(self) -> bool:
+        return self.rms_default > self.rms_paper
+
+    @property
+    def worse_with_reference(self) -> bool:
+        return self.has_reference and self.rms_default > self.rms_noref
+
+    @property
+    def beats_oracle(self) -> bool:
+        return self.rms_default < self.rms_oracle
+
+
+# ------------------------------------------------------------------------ metrics
+def member_window(ds: Dataset, window_s: float = WINDOW_S) -> tuple[float, float]:
+    """The datum window: the last ``window_s`` of the first rest when the record starts
+    at rest, else the record's first ``window_s``."""
+    t0 = float(ds.t[0])
+    rests = ds.rest_intervals
+    if rests and rests[0][0] <= t0 + 0.5:
+        a, b = rests[0]
+        return max(a, b - window_s), b
+    return t0, t0 + window_s
+
+
+def _centred_mean(t: np.ndarray, x: np.ndarray, half_s: float) -> np.ndarray:
+    lo = np.searchsorted(t, t - half_s, side="left")
+    hi = np.searchsorted(t, t + half_s, side="right")
+    cs = np.concatenate([[0.0], np.cumsum(x)])
+    return (cs[hi] - cs[lo]) / (hi - lo)
+
+
+def barometric_height(ds: Dataset, with_reference: bool) -> np.ndarray:
+    """The barometer's height at its sample times in the truth's frame (module docstring),
+    averaged over ±``AFTER_GAP_BARO_MEAN_S``."""
+    z = oracle_baro_height(ds)
+    if not (with_reference and ds.reference is not None):
+        z = z + ds.extras["baro_weather_m"]
+    return _centred_mean(ds.baro[:, 0], z, AFTER_GAP_BARO_MEAN_S)
+
+
+def after_gap_error(ds: Dataset, track: ev.Track, window: tuple[float, float],
+                    with_reference: bool = True) -> float:
+    """The largest |height − barometric height| over the rows after each logging gap
+    (NaN without a gap)."""
+    gaps = ds.meta.get("gaps", [])
+    if not gaps:
+        return math.nan
+    t = ds.t
+    ok = np.isfinite(track.height)
+    m = (t >= window[0]) & (t <= window[1]) & ok
+    if not m.any():
+        return math.inf
+    offset = float(track.height[m].mean() - ds.truth[m, 1].mean())
+    zb = barometric_height(ds, with_reference)
+    worst = 0.0
+    for _, g1 in gaps:
+        rows = t >= g1
+        if not rows.any():
+            continue
+        if not ok[rows].all():
+            return math.inf
+        d = track.height[rows] - offset - np.interp(t[rows], ds.baro[:, 0], zb)
+        worst = max(worst, float(np.abs(d).max()))
+    return worst
+
+
+def member_config(ds: Dataset, calibration) -> EstimatorConfig:
+    """The default configuration, with the member's static calibration if it had one."""
+    cfg = EstimatorConfig()
+    cfg.calibration = calibration
+    return cfg
+
+
+# ------------------------------------------------------------------------ runner
+def evaluate_member(ds: Dataset, params) -> MemberResult:
+    """Run the four filters on a built member and measure them."""
+    res = MemberResult(params.name, params.family, params.seed, params.case, params.summary(),
+                       rows=len(ds.imu), has_reference=ds.reference is not None)
+    cal = ev.static_calibration(ds, params.seed) if params.calibrated else None
+    window = member_window(ds)
+    track, _ = ev.run_default(ds, member_config(ds, cal))
+    m = ev.metrics(ds, track, window)
+    res.rms_default, res.nees = m.rms, m.nees
+    started = np.isfinite(track.height) | np.isfinite(track.std)
+    if started.any():
+        first = int(np.argmax(started))
+        bad = ~(np.isfinite(track.height[first:]) & np.isfinite(track.std[first:]))
+        res.nonfinite_rows = int(bad.sum())
+    else:
+        res.nonfinite_rows = len(track.height)
+    res.after_gap_m = after_gap_error(ds, track, window, with_reference=True)
+    if ds.reference is not None:
+        noref, _ = ev.run_default(ds, member_config(ds, cal), with_reference=False)
+        res.rms_noref = ev.metrics(ds, noref, window).rms
+    res.rms_paper = ev.metrics(ds, ev.run_paper(ds, cal), window).rms
+    h, s = run_oracle(ds)
+    res.rms_oracle = ev.metrics(ds, ev.Track(ds.t.copy(), h, s), window).rms
+    return res
+
+
+def run_member(name: tuple[str, int]) -> MemberResult:
+    """Build and run member ``(family, seed)``; an exception becomes ``error`` (the
+    benchmark reports it rather than dying)."""
+    family, seed = name
+    t0 = time.perf_counter()
+    try:
+        mb = member(family, seed)
+        res = evaluate_member(mb.dataset, mb.params)
+    except Exception as exc:  # a broken member is reported, the others still run
+        p = draw(family, seed)
+        res = MemberResult(p.name, family, seed, p.case, p.summary(),
+                           error=f"{type(exc).__name__}: {exc}")
+        res.error += " | " + traceback.format_exc(limit=3).replace("\n", " ")
+    res.seconds = time.perf_counter() - t0
+    return res
+
+
+def run_population(names: Iterable[tuple[str, int]], processes: int = 2,
+                   progress: bool = True) -> list[MemberResult]:
+    """Run the members on a pool of ``processes`` (1: in this process), with a progress
+    bar on stderr; results in (family, seed) order."""
+    names = list(names)
+    bar: Callable[[Iterable], Iterable]
+    if progress and tqdm is not None:
+        def bar(it: Iterable) -> Iterable:
+            return tqdm(it, total=len(names), desc="population", unit="member",
+                        file=sys.stderr, smoothing=0.05)
+    else:
+        def bar(it: Iterable) -> Iterable:
+            return it
+    if processes <= 1 or len(names) <= 1:
+        results = [r for r in bar(map(run_member, names))]
+    else:
+        with multiprocessing.get_context("spawn").Pool(processes) as pool:
+            results = list(bar(pool.imap_unordered(run_member, names, chunksize=1)))
+    order = {n: i for i, n in enumerate(names)}
+    return sorted(results, key=lambda r: order[(r.family, r.seed)])
+
+
+# ------------------------------------------------------------------------ report
+def _fmt(x: float, digits: int = 2) -> str:
+    return "–" if not math.isfinite(x) else f"{x:.{digits}f}"
+
+
+def _share(flags: list[bool]) -> str:
+    return "–" if not flags else f"{sum(flags)}/{len(flags)} ({sum(flags) / len(flags):.0%})"
+
+
+def _names(rs: list[MemberResult], limit: int = 40) -> str:
+    names = [r.name for r in rs]
+    more = f" … and {len(names) - limit} more" if len(names) > limit else ""
+    return ", ".join(names[:limit]) + more if names else "none"
+
+
+def family_row(label: str, rs: list[MemberResult]) -> str:
+    ok = [r for r in rs if not r.error]
+    ratios = np.array([r.ratio for r in ok if math.isfinite(r.ratio)])
+    nees = np.array([r.nees for r in ok if math.isfinite(r.nees)])
+    lo, hi = NEES_RANGE
+    outside = [r for r in ok if not (lo <= r.nees <= hi)]
+    gaps = [r.after_gap_m for r in ok if not math.isnan(r.after_gap_m)]
+    goal = GOALS["after_gap_m"]
+    gap_text = (f"{_fmt(max(gaps))} ({sum(g > goal for g in gaps)}/{len(gaps)} > {goal:g} m)"
+                if gaps else "–")
+    nees_text = f"{_fmt(nees.min())} – {_fmt(nees.max())}" if nees.size else "–"
+    return (
+        f"| {label} | {len(rs)} | {_fmt(np.median(ratios)) if ratios.size else '–'} | "
+        f"{_fmt(ratios.max()) if ratios.size else '–'} | "
+        f"{_share([r.worse_than_paper for r in ok])} | "
+        f"{_share([r.worse_with_reference for r in ok if r.has_reference])} | "
+        f"{nees_text} | {len(outside)} | {gap_text} | "
+        f"{sum(r.beats_oracle for r in ok)} | {len(rs) - len(ok)} |"
+    )
+
+
+def report(results: list[MemberResult], worst: int = 10, seconds: float | None = None,
+           processes: int | None = None) -> str:
+    """The Markdown report of a population run (module docstring)."""
+    fams = [f for f in FAMILIES if any(r.family == f for r in results)]
+    run = (f" in {seconds:.0f} s on {processes} process{'es' if processes != 1 else ''}"
+           if seconds is not None else "")
+    lines = [
+        f"Population of {len(results)} members ({', '.join(fams)}){run}. RMS of the relative "
+        f"height error (datum: the last {WINDOW_S:g} s of the first rest, or the first "
+        f"{WINDOW_S:g} s of a record that starts moving); ratio = default / oracle. Goals: "
+        f"median ≤ {GOALS['median_ratio']}×, worst ≤ {GOALS['worst_ratio']}×, none worse than "
+        f"PaperFilter, none worse with the reference, NEES in [{NEES_RANGE[0]}, "
+        f"{NEES_RANGE[1]}] everywhere, after a gap no row more than "
+        f"{GOALS['after_gap_m']:g} m from the barometer; the default filter should never "
+        "beat the oracle.",
+        "",
+        "| family | members | median RMS/oracle | worst RMS/oracle | worse than PaperFilter | "
+        "worse with reference | NEES range | NEES outside | after-gap worst (m) | "
+        "beats oracle | failed |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for f in fams:
+        lines.append(family_row(f, [r for r in results if r.family == f]))
+    lines.append(family_row("all", results))
+    ok = [r for r in results if not r.error]
+    lines += ["", "| family | median RMS default (m) | median RMS oracle (m) | "
+              "median RMS PaperFilter (m) | median RMS without reference (m) |",
+              "|---|---|---|---|---|"]
+    for f in fams:
+        rs = [r for r in ok if r.family == f]
+        med = [float(np.nanmedian([getattr(r, k) for r in rs])) if rs else math.nan
+               for k in ("rms_default", "rms_oracle", "rms_paper", "rms_noref")]
+        lines.append(f"| {f} | " + " | ".join(_fmt(v, 3) for v in med) + " |")
+    lines += ["", "NEES outside [0.5, 2]:"]
+    for f in fams:
+        rs = [r for r in ok if r.family == f and not (NEES_RANGE[0] <= r.nees <= NEES_RANGE[1])]
+        lines.append(f"- {f}: {_names(rs)}")
+    beaten = [r for r in ok if r.beats_oracle]
+    lines.append(f"\nDefault filter below the oracle: {_names(beaten)}")
+    cases = sorted({r.case for r in ok})
+    lines += ["", "Median RMS / oracle by special case: " + "; ".join(
+        f"{c} {_fmt(float(np.nanmedian([r.ratio for r in ok if r.case == c])))}"
+        for c in cases)]
+    failed = [r for r in results if r.error]
+    if failed:
+        lines += ["", "Failed members:"] + [f"- {r.name}: {r.error[:300]}" for r in failed]
+    lines += ["", f"Worst {worst} by RMS / oracle (reproduce: `python -m fusion.benchmark "
+              "--member FAMILY:SEED`):", "",
+              "| member | RMS default (m) | oracle (m) | ratio | PaperFilter (m) | "
+              "no reference (m) | NEES | after gap (m) | parameters |",
+              "|---|---|---|---|---|---|---|---|---|"]
+    for r in sorted(ok, key=lambda r: -r.ratio if math.isfinite(r.ratio) else -math.inf)[:worst]:
+        lines.append(
+            f"| {r.name} | {_fmt(r.rms_default, 3)} | {_fmt(r.rms_oracle, 3)} | "
+            f"{_fmt(r.ratio)} | {_fmt(r.rms_paper, 3)} | {_fmt(r.rms_noref, 3)} | "
+            f"{_fmt(r.nees)} | {_fmt(r.after_gap_m)} | {r.summary} |")
+    return "\n".join(lines)
+
+
+def member_report(r: MemberResult) -> str:
+    """All figures of one member."""
+    return "\n".join([
+        f"{r.name} ({r.case}): {r.summary}",
+        f"  rows {r.rows}, reference {'yes' if r.has_reference else 'no'}, {r.seconds:.1f} s",
+        f"  RMS default {_fmt(r.rms_default, 4)} m, without reference {_fmt(r.rms_noref, 4)} m, "
+        f"PaperFilter {_fmt(r.rms_paper, 4)} m, oracle {_fmt(r.rms_oracle, 4)} m, "
+        f"ratio {_fmt(r.ratio, 3)}",
+        f"  NEES {_fmt(r.nees, 3)}, after gap {_fmt(r.after_gap_m, 3)} m, "
+        f"non-finite rows {r.nonfinite_rows}" + (f"\n  ERROR {r.error}" if r.error else ""),
+    ])
+
+
+def population_report(n: int = 200, processes: int = 2, progress: bool = True,
+                      worst: int = 10) -> str:
+    """Run the first ``n`` members and return the report (the function the CLIs call)."""
+    t0 = time.perf_counter()
+    results = run_population(population(n), processes, progress)
+    return report(results, worst, time.perf_counter() - t0, processes)
+
+
+def write_section(path: Path, key: str, body: str) -> None:
+    """Replace (or append) the section between ``<!-- key:begin -->`` and ``<!-- key:end -->``."""
+    begin, end = f"<!-- {key}:begin -->", f"<!-- {key}:end -->"
+    text = path.read_text(encoding="utf-8") if path.exists() else "# Benchmarks\n"
+    block = f"{begin}\n{body}\n{end}"
+    pattern = re.compile(re.escape(begin) + r".*?" + re.escape(end), re.S)
+    if pattern.search(text):
+        text = pattern.sub(lambda _m: block, text)
+    else:
+        text = text + "\n" + block + "\n"
+    path.write_text(text, encoding="utf-8")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m fusion.benchmark",
+                                 description="the randomised population accuracy benchmark")
+    ap.add_argument("--members", type=int, default=200, help="population size (default 200)")
+    ap.add_argument("--member", action="append", metavar="FAMILY:SEED",
+                    help="run only this member and print all its figures (repeatable)")
+    ap.add_argument("--processes", type=int, default=2)
+    ap.add_argument("--worst", type=int, default=10)
+    ap.add_argument("--write", metavar="FILE", help="write the report into FILE (BENCHMARKS.md)")
+    ap.add_argument("--quiet-progress", action="store_true")
+    args = ap.parse_args(argv)
+    if args.member:
+        try:
+            names = [parse_member(m) for m in args.member]
+        except ValueError as exc:
+            ap.error(str(exc))
+        for r in run_population(names, args.processes, not args.quiet_progress):
+            print(member_report(r))
+        return 0
+    if args.members < 1:
+        ap.error("--members must be >= 1")
+    text = population_report(args.members, args.processes, not args.quiet_progress, args.worst)
+    print(text)
+    if args.write:
+        cmd = f"`python -m fusion.benchmark --members {args.members}`"
+        write_section(Path(args.write), SECTION_KEY, f"Command: {cmd}\n\n{text}")
+        print(f"written to {args.write}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
