@@ -21,6 +21,11 @@ default filter (mean (error/σ)² over the same rows); after a logging gap, the 
 vehicle barometer through the true scale, averaged over ±1 s, with the weather removed
 when the run has a reference (a reference-corrected barometer) and left in when not.
 
+The RMS of the default filter and of the oracle is also measured against the barometer's
+frame (true height + the offsets no sensor observes: thermal drift, prop wash, ground
+effect; :func:`barometer_frame`), where the oracle bounds every member: against the true
+height a filter whose own errors happen to cancel those offsets can come out below it.
+
 Report (:func:`report`): per family the median and worst RMS / oracle, the share of members
 worse than PaperFilter, the share worse with the reference than without it, the NEES range
 and the members outside [0.5, 2], the after-gap worst, and the members where the default
@@ -34,6 +39,7 @@ parameters, to reproduce with ``--member family:seed``.
 from __future__ import annotations
 
 import argparse
+import copy
 import math
 import multiprocessing
 import re
@@ -79,6 +85,9 @@ class MemberResult:
     rms_noref: float = math.nan
     rms_paper: float = math.nan
     rms_oracle: float = math.nan
+    # the same against the barometer's frame: truth + the offsets no sensor observes
+    rms_default_baro_frame: float = math.nan
+    rms_oracle_baro_frame: float = math.nan
     nees: float = math.nan
     after_gap_m: float = math.nan
     nonfinite_rows: int = 0  # rows where the default filter's height or σ is not finite
@@ -100,6 +109,15 @@ class MemberResult:
     @property
     def beats_oracle(self) -> bool:
         return self.rms_default < self.rms_oracle
+
+    @property
+    def ratio_baro_frame(self) -> float:
+        o = self.rms_oracle_baro_frame
+        return self.rms_default_baro_frame / o if o > 0 else math.nan
+
+    @property
+    def beats_oracle_baro_frame(self) -> bool:
+        return self.rms_default_baro_frame < self.rms_oracle_baro_frame
 
 
 # ------------------------------------------------------------------------ metrics
@@ -156,6 +174,18 @@ def after_gap_error(ds: Dataset, track: ev.Track, window: tuple[float, float],
     return worst
 
 
+def barometer_frame(ds: Dataset) -> Dataset:
+    """``ds`` with the truth moved to the barometer's frame: true height + thermal drift
+    + prop wash + ground effect (the offsets no sensor of the vehicle observes)."""
+    x = ds.extras
+    d = x["baro_thermal_m"] + x["baro_prop_wash_m"] + x["baro_ground_effect_m"]
+    out = copy.copy(ds)
+    out.truth = ds.truth.copy()
+    if len(ds.baro):
+        out.truth[:, 1] += np.interp(ds.t, ds.baro[:, 0], d)
+    return out
+
+
 def member_config(ds: Dataset, calibration) -> EstimatorConfig:
     """The default configuration, with the member's static calibration if it had one."""
     cfg = EstimatorConfig()
@@ -185,8 +215,12 @@ def evaluate_member(ds: Dataset, params) -> MemberResult:
         noref, _ = ev.run_default(ds, member_config(ds, cal), with_reference=False)
         res.rms_noref = ev.metrics(ds, noref, window).rms
     res.rms_paper = ev.metrics(ds, ev.run_paper(ds, cal), window).rms
-    h, s = run_oracle(ds)
-    res.rms_oracle = ev.metrics(ds, ev.Track(ds.t.copy(), h, s), window).rms
+    h, s = run_oracle(ds, window)
+    oracle = ev.Track(ds.t.copy(), h, s)
+    res.rms_oracle = ev.metrics(ds, oracle, window).rms
+    framed = barometer_frame(ds)
+    res.rms_default_baro_frame = ev.metrics(framed, track, window).rms
+    res.rms_oracle_baro_frame = ev.metrics(framed, oracle, window).rms
     return res
 
 
@@ -247,6 +281,7 @@ def _names(rs: list[MemberResult], limit: int = 40) -> str:
 def family_row(label: str, rs: list[MemberResult]) -> str:
     ok = [r for r in rs if not r.error]
     ratios = np.array([r.ratio for r in ok if math.isfinite(r.ratio)])
+    framed = np.array([r.ratio_baro_frame for r in ok if math.isfinite(r.ratio_baro_frame)])
     nees = np.array([r.nees for r in ok if math.isfinite(r.nees)])
     lo, hi = NEES_RANGE
     outside = [r for r in ok if not (lo <= r.nees <= hi)]
@@ -261,7 +296,9 @@ def family_row(label: str, rs: list[MemberResult]) -> str:
         f"{_share([r.worse_than_paper for r in ok])} | "
         f"{_share([r.worse_with_reference for r in ok if r.has_reference])} | "
         f"{nees_text} | {len(outside)} | {gap_text} | "
-        f"{sum(r.beats_oracle for r in ok)} | {len(rs) - len(ok)} |"
+        f"{sum(r.beats_oracle for r in ok)} / {sum(r.beats_oracle_baro_frame for r in ok)} | "
+        f"{_fmt(np.median(framed)) if framed.size else '–'} / "
+        f"{_fmt(framed.max()) if framed.size else '–'} | {len(rs) - len(ok)} |"
     )
 
 
@@ -278,13 +315,16 @@ def report(results: list[MemberResult], worst: int = 10, seconds: float | None =
         f"median ≤ {GOALS['median_ratio']}×, worst ≤ {GOALS['worst_ratio']}×, none worse than "
         f"PaperFilter, none worse with the reference, NEES in [{NEES_RANGE[0]}, "
         f"{NEES_RANGE[1]}] everywhere, after a gap no row more than "
-        f"{GOALS['after_gap_m']:g} m from the barometer; the default filter should never "
-        "beat the oracle.",
+        f"{GOALS['after_gap_m']:g} m from the barometer. \"Baro frame\": the same errors "
+        "against the true height plus the barometer offsets no sensor observes (thermal "
+        "drift, prop wash, ground effect), where the oracle is a bound on every member; "
+        "against the true height a filter whose own errors (a wrong scale, the weather) "
+        "happen to cancel those offsets can come out below it (see fusion/sim/oracle.py).",
         "",
         "| family | members | median RMS/oracle | worst RMS/oracle | worse than PaperFilter | "
         "worse with reference | NEES range | NEES outside | after-gap worst (m) | "
-        "beats oracle | failed |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "beats oracle (truth / baro frame) | baro frame median / worst ratio | failed |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for f in fams:
         lines.append(family_row(f, [r for r in results if r.family == f]))
@@ -303,7 +343,8 @@ def report(results: list[MemberResult], worst: int = 10, seconds: float | None =
         rs = [r for r in ok if r.family == f and not (NEES_RANGE[0] <= r.nees <= NEES_RANGE[1])]
         lines.append(f"- {f}: {_names(rs)}")
     beaten = [r for r in ok if r.beats_oracle]
-    lines.append(f"\nDefault filter below the oracle: {_names(beaten)}")
+    lines.append(f"\nDefault filter below the oracle: {_names(beaten)}; in the barometer's "
+                 f"frame: {_names([r for r in ok if r.beats_oracle_baro_frame])}")
     cases = sorted({r.case for r in ok})
     lines += ["", "Median RMS / oracle by special case: " + "; ".join(
         f"{c} {_fmt(float(np.nanmedian([r.ratio for r in ok if r.case == c])))}"
@@ -331,7 +372,8 @@ def member_report(r: MemberResult) -> str:
         f"  rows {r.rows}, reference {'yes' if r.has_reference else 'no'}, {r.seconds:.1f} s",
         f"  RMS default {_fmt(r.rms_default, 4)} m, without reference {_fmt(r.rms_noref, 4)} m, "
         f"PaperFilter {_fmt(r.rms_paper, 4)} m, oracle {_fmt(r.rms_oracle, 4)} m, "
-        f"ratio {_fmt(r.ratio, 3)}",
+        f"ratio {_fmt(r.ratio, 3)}; barometer frame: default "
+        f"{_fmt(r.rms_default_baro_frame, 4)} m, oracle {_fmt(r.rms_oracle_baro_frame, 4)} m",
         f"  NEES {_fmt(r.nees, 3)}, after gap {_fmt(r.after_gap_m, 3)} m, "
         f"non-finite rows {r.nonfinite_rows}" + (f"\n  ERROR {r.error}" if r.error else ""),
     ])

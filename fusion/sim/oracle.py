@@ -37,10 +37,12 @@ state does the same with a worse accelerometer). Between IMU samples ``t_{k−1}
     P ← F·P·Fᵀ + q_k·[[Δ³/3, Δ²/2], [Δ²/2, Δ]] (on h, v) + σ_ε²(1 − φ²) (on ε)
         + q_d,k·Δ (on d),       F = [[1, Δ, 0, 0], [0, 1, 0, 0], [0, 0, φ, 0], [0, 0, 0, 1]]
 
-``q_k`` is the true local power (m²/s³) of the velocity-increment error
-``e_k = (v_true(t_k) − v_true(t_{k−1})) − ā·Δ`` (white noise, vibration, and at low rates
-the motion the samples miss): ``q_k = mean(e²/Δ)`` over ±1 s (at least ±2 samples). For
-white accelerometer noise of σ per sample this is σ²Δ/2, the PSD of the trapezoid input.
+``q_k`` is the true local power (m²/s³) of the acceleration error at the time scale that
+integration sees: with ``E(t)`` the velocity error accumulated by the trapezoid input,
+``E(t_k) = Σ (v_true(t_i) − v_true(t_{i−1})) − ā_i·Δ_i``, and T = max(1 s, 2 samples),
+``q = (E(t + T/2) − E(t − T/2))²/T`` averaged over ±2 s. White noise of σ per sample
+gives σ²Δ/2 (the PSD of the trapezoid input); motor vibration, a sum of tones whose
+integral stays bounded, gives little; at low rates the motion the samples miss shows.
 ``q_d,k`` is the local power (m²/s) of the change of the offsets d_true = thermal drift +
 prop wash + ground effect at the time scale T = 5 s: ``(d(t + T/2) − d(t − T/2))²/T``
 averaged over ±T (0 for a hand-held sensor). ``d₀ = 0``, ``P_dd = 0``: the offset at the
@@ -86,7 +88,8 @@ GAP_SPEED_STD = 0.05  # m/s: and after a gap
 UNKNOWN_HEIGHT_STD = 100.0  # m: after a gap the height is not told
 OFFSET_SCALE_S = 5.0
 ZUPT_VAR = 1e-10
-Q_WINDOW_S = 1.0
+Q_SCALE_S = 1.0
+Q_WINDOW_S = 2.0
 
 
 def oracle_baro_height(ds: Dataset) -> np.ndarray:
@@ -107,30 +110,38 @@ def _gap_threshold(t: np.ndarray) -> float:
     return max(GAP_MIN_S, GAP_MEDIAN_FACTOR * med)
 
 
+def _increment_power(t: np.ndarray, x: np.ndarray, scale: float,
+                     window: float) -> np.ndarray:
+    """Local power of the increments of ``x`` at the time scale ``scale``:
+    ``(x(t + scale/2) − x(t − scale/2))²/scale``, averaged over ±``window``."""
+    half = 0.5 * scale
+    inc = np.interp(t + half, t, x) - np.interp(t - half, t, x)
+    val = inc * inc / scale
+    lo = np.searchsorted(t, t - window, side="left")
+    hi = np.searchsorted(t, t + window, side="right")
+    cs = np.concatenate([[0.0], np.cumsum(val)])
+    return (cs[hi] - cs[lo]) / (hi - lo)
+
+
 def accel_error_power(ds: Dataset) -> np.ndarray:
-    """q_k (m²/s³) for each interval (t_{k−1}, t_k], index k (q_0 = 0): the local mean of
-    e²/Δ over ±``Q_WINDOW_S`` (module docstring); gap intervals are left out of the means
-    and get 0 (the gap reset handles them)."""
+    """q_k (m²/s³) for each interval (t_{k−1}, t_k], index k (q_0 = 0): the local power
+    of the velocity error at the integration time scale T = max(``Q_SCALE_S``, 2 samples)
+    (module docstring); gap intervals are left out (the gap reset handles them)."""
     t = ds.t
     n = t.size
     q = np.zeros(n)
-    if n < 2:
+    if n < 3:
         return q
     dt = np.diff(t)
     a = ds.oracle_accel_up
     abar = 0.5 * (a[1:] + a[:-1])
-    vz = ds.truth[:, 2]
-    e = np.diff(vz) - abar * dt
     ok = dt <= _gap_threshold(t)
-    val = np.where(ok, e * e / np.where(dt > 0, dt, 1.0), 0.0)
-    w = max(2, round(Q_WINDOW_S / float(np.median(dt))))
-    cs = np.concatenate([[0.0], np.cumsum(val)])
-    cn = np.concatenate([[0.0], np.cumsum(ok.astype(float))])
-    idx = np.arange(dt.size)
-    lo = np.clip(idx - w, 0, dt.size)
-    hi = np.clip(idx + w + 1, 0, dt.size)
-    cnt = np.maximum(cn[hi] - cn[lo], 1.0)
-    q[1:] = np.where(ok, (cs[hi] - cs[lo]) / cnt, 0.0)
+    e = np.where(ok, np.diff(ds.truth[:, 2]) - abar * dt, 0.0)
+    big_e = np.concatenate([[0.0], np.cumsum(e)])  # velocity error accumulated, at t
+    tau = np.concatenate([[0.0], np.cumsum(np.where(ok, dt, 0.0))])  # time without gaps
+    scale = max(Q_SCALE_S, 2.0 * float(np.median(dt)))
+    qn = _increment_power(tau, big_e, scale, Q_WINDOW_S)
+    q[1:] = np.where(ok, 0.5 * (qn[1:] + qn[:-1]), 0.0)
     return q
 
 
@@ -138,8 +149,8 @@ class OracleFilter:
     """The 4-state filter of the module docstring, ``x = [h, v, ε, d]``, in plain floats
     (P as its ten distinct entries ``pij``, i ≤ j)."""
 
-    __slots__ = ("d", "eps", "gm_tau", "gm_var", "h", "p00", "p01", "p02", "p03", "p11",
-                 "p12", "p13", "p22", "p23", "p33", "v")
+    __slots__ = ("c", "d", "eps", "gm_tau", "gm_var", "h", "p00", "p01", "p02", "p03", "p11",
+                 "p12", "p13", "p22", "p23", "p33", "pc0", "pc1", "pc2", "pc3", "pcc", "v")
 
     def __init__(self, h0: float, p_h0: float, v0: float, p_v0: float, gm_std: float = 0.0,
                  gm_tau: float = math.inf) -> None:
@@ -149,6 +160,10 @@ class OracleFilter:
         self.gm_var, self.gm_tau = gm_std * gm_std, gm_tau
         self.p22, self.p23 = self.gm_var, 0.0
         self.p33 = 0.0
+        # the datum c = mean of h over the window samples so far: its mean, its covariance
+        # with the state (pcj) and its variance
+        self.c = 0.0
+        self.pc0 = self.pc1 = self.pc2 = self.pc3 = self.pcc = 0.0
 
     def _gnss_and_offset(self, dt: float, q_offset: float) -> None:
         self.p33 += q_offset * dt
@@ -158,7 +173,18 @@ class OracleFilter:
             self.p02 *= phi
             self.p12 *= phi
             self.p23 *= phi
+            self.pc2 *= phi
             self.p22 = phi * phi * self.p22 + self.gm_var * (1.0 - phi * phi)
+
+    def accumulate_datum(self, weight: float) -> None:
+        """``c ← c + weight·h`` (a window sample of the datum, weight 1/N)."""
+        w = weight
+        self.pcc += 2.0 * w * self.pc0 + w * w * self.p00
+        self.pc0 += w * self.p00
+        self.pc1 += w * self.p01
+        self.pc2 += w * self.p02
+        self.pc3 += w * self.p03
+        self.c += w * self.h
 
     def predict(self, dt: float, abar: float, q: float, q_offset: float) -> None:
         self.h += (self.v + 0.5 * abar * dt) * dt
@@ -170,6 +196,7 @@ class OracleFilter:
         self.p11 = p11 + q * dt
         self.p02 += dt * self.p12
         self.p03 += dt * self.p13
+        self.pc0 += dt * self.pc1
         self._gnss_and_offset(dt, q_offset)
 
     def hold(self, dt: float, q_offset: float) -> None:
@@ -182,6 +209,7 @@ class OracleFilter:
         self.p00 = UNKNOWN_HEIGHT_STD**2
         self.p11 = GAP_SPEED_STD**2
         self.p01 = self.p02 = self.p03 = self.p12 = self.p13 = 0.0
+        self.pc0 = self.pc1 = 0.0
 
     def update(self, c0: float, c1: float, c2: float, c3: float, z: float, r: float) -> float:
         """Fuse ``z = c0·h + c1·v + c2·ε + c3·d + n``, ``n ~ N(0, r)``; returns the
@@ -210,6 +238,14 @@ class OracleFilter:
         self.p22 = max(p22 - k2 * g2, 0.0)
         self.p23 = p23 - k2 * g3
         self.p33 = max(p33 - k3 * g3, 0.0)
+        gc = c0 * self.pc0 + c1 * self.pc1 + c2 * self.pc2 + c3 * self.pc3
+        kc = gc / s
+        self.c += kc * nu
+        self.pc0 -= kc * g0
+        self.pc1 -= kc * g1
+        self.pc2 -= kc * g2
+        self.pc3 -= kc * g3
+        self.pcc = max(self.pcc - kc * gc, 0.0)
         return nu
 
 
@@ -223,18 +259,14 @@ def baro_offset_power(ds: Dataset) -> np.ndarray:
     if tb.size < 2:
         return np.zeros(t.size)
     d = x["baro_thermal_m"] + x["baro_prop_wash_m"] + x["baro_ground_effect_m"]
-    half = 0.5 * OFFSET_SCALE_S
-    inc = np.interp(tb + half, tb, d) - np.interp(tb - half, tb, d)
-    val = inc * inc / OFFSET_SCALE_S
-    lo = np.searchsorted(tb, tb - OFFSET_SCALE_S, side="left")
-    hi = np.searchsorted(tb, tb + OFFSET_SCALE_S, side="right")
-    cs = np.concatenate([[0.0], np.cumsum(val)])
-    qb = (cs[hi] - cs[lo]) / (hi - lo)
-    return np.interp(t, tb, qb)
+    return np.interp(t, tb, _increment_power(tb, d, OFFSET_SCALE_S, OFFSET_SCALE_S))
 
 
-def run_oracle(ds: Dataset) -> tuple[np.ndarray, np.ndarray]:
-    """Height and its σ at every IMU sample of ``ds`` (module docstring)."""
+def run_oracle(ds: Dataset,
+               window: tuple[float, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Height and its σ at every IMU sample of ``ds`` (module docstring). With the
+    benchmark's datum ``window``, the rows after it are the best estimate of the height
+    change since the window (module docstring, "Datum")."""
     t = ds.t
     n = t.size
     h_out = np.full(n, np.nan)
@@ -274,6 +306,18 @@ def run_oracle(ds: Dataset) -> tuple[np.ndarray, np.ndarray]:
     while j < nb and tb[j] <= tl[k0]:
         upd(1.0, tb[j] - tl[k0], 0.0, 1.0, zb[j], r)
         j += 1
+    in_w = np.zeros(n, dtype=bool)
+    if window is not None:
+        in_w = (t >= window[0]) & (t <= window[1])
+        in_w[:k0] = False
+    n_w = int(in_w.sum())
+    w_end = int(np.nonzero(in_w)[0][-1]) if n_w else n
+    wgt = 1.0 / n_w if n_w else 0.0
+    in_wl = in_w.tolist()
+    out_sum = 0.0
+    if in_wl[k0]:
+        flt.accumulate_datum(wgt)
+        out_sum += flt.h
     h_out[k0], s_out[k0] = flt.h, math.sqrt(flt.p00)
     for k in range(k0 + 1, n):
         tk = tl[k]
@@ -294,8 +338,15 @@ def run_oracle(ds: Dataset) -> tuple[np.ndarray, np.ndarray]:
         while m < ng and tg[m] <= tk:
             upd(1.0, tg[m] - tk, 1.0, 0.0, zg[m], rg)
             m += 1
-        h_out[k] = flt.h
-        s_out[k] = math.sqrt(flt.p00)
+        if k <= w_end:
+            if in_wl[k]:
+                flt.accumulate_datum(wgt)
+                out_sum += flt.h
+            h_out[k] = flt.h
+            s_out[k] = math.sqrt(flt.p00)
+        else:  # the change since the datum, put on the track's own window mean
+            h_out[k] = flt.h - flt.c + out_sum * wgt
+            s_out[k] = math.sqrt(max(flt.p00 - 2.0 * flt.pc0 + flt.pcc, 0.0))
     return h_out, s_out
 
 

@@ -330,6 +330,17 @@ def _gap(b: MotionBuilder, rng: np.random.Generator, gap_s: float, dh: float,
     return t0, b.t
 
 
+def _up_and_down(b: MotionBuilder, rng: np.random.Generator, speed: float,
+                 duration_s: tuple[float, float], ramp_max: float,
+                 hold_s: tuple[float, float]) -> None:
+    """A steady climb at ``speed``, a pause, the same steady descent."""
+    dur = float(rng.uniform(*duration_s))
+    ramp = min(ramp_max, dur / 4.0)
+    b.cruise(dur, ramp, up=speed)
+    b.hold(float(rng.uniform(*hold_s)))
+    b.cruise(dur, ramp, up=-speed)
+
+
 def _table(p: MemberParams, rng: np.random.Generator) -> _Script:
     b = MotionBuilder()
     out: dict = {}
@@ -343,11 +354,7 @@ def _table(p: MemberParams, rng: np.random.Generator) -> _Script:
     b.move(1.0, up=centre)
     b.hold(float(rng.uniform(0.5, 2.0)))
     if p.case == "slow_climb":
-        v, dur = p.special["speed_mps"], float(rng.uniform(4.0, 12.0))
-        ramp = min(1.0, dur / 4.0)
-        b.cruise(dur, ramp, up=v)
-        b.hold(float(rng.uniform(0.5, 2.0)))
-        b.cruise(dur, ramp, up=-v)
+        _up_and_down(b, rng, p.special["speed_mps"], (4.0, 12.0), 1.0, (0.5, 2.0))
     for axis in ("roll", "pitch"):
         b.move(float(rng.uniform(1.0, 2.0)),
                **{axis: float(rng.choice([-1, 1]) * rng.uniform(5, 20)) * _DEG})
@@ -452,7 +459,7 @@ def _blocks(b: MotionBuilder, order: list[int], k: int, until: float,
 
 
 def _multicopter(p: MemberParams, rng: np.random.Generator) -> _Script:
-    flight_s = float(rng.uniform(60.0, 240.0))
+    flight_s = float(rng.uniform(90.0, 480.0))
     rest_end = float(rng.uniform(8.0, 15.0))
     carry = p.special.get("carry_dh_m", 0.0)
     # heights relative to the launch point; a carried vehicle starts ``carry`` below it
@@ -475,11 +482,7 @@ def _multicopter(p: MemberParams, rng: np.random.Generator) -> _Script:
         b.cruise(8.0, 1.5, up=v)
         b.hold(2.0)
     elif p.case == "slow_climb":
-        v, dur = p.special["speed_mps"], float(rng.uniform(10.0, 40.0))
-        ramp = min(2.0, dur / 4.0)
-        b.cruise(dur, ramp, up=v)
-        b.hold(float(rng.uniform(2.0, 5.0)))
-        b.cruise(dur, ramp, up=-v)
+        _up_and_down(b, rng, p.special["speed_mps"], (10.0, 40.0), 2.0, (2.0, 5.0))
         b.hold(2.0)
     elif p.case == "fast_climb":
         h0 = b.value("up")

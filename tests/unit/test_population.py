@@ -252,6 +252,7 @@ def test_small_population_run_is_finite_and_reported() -> None:
         assert math.isfinite(r.rms_noref) == r.has_reference
         assert (r.case == "gap") == math.isfinite(r.after_gap_m)
         assert r.rms_oracle <= 1.05 * r.rms_default, r.name
+        assert r.rms_oracle_baro_frame <= 1.05 * r.rms_default_baro_frame, r.name
     text = bm.report(results, worst=3)
     for fam in pop.FAMILIES:
         assert f"| {fam} | " in text
