@@ -1,0 +1,1 @@
+"""Log readers for replay that treat every byte as hostile (DataFlash, ULog)."""
