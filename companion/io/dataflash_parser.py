@@ -84,6 +84,7 @@ FMT_COLUMNS = ("Type", "Length", "Name", "Format", "Columns")
 _FMT_BODY = struct.Struct("<BB4s16s64s")
 WINDOW = 8 << 20  # bytes searched for headers per numpy pass
 MAX_NOTES = 20
+FAULT_AROUND = 1 << 20  # bytes released beyond a gather's records, either side
 FIND_STRETCH = 8 << 20  # bytes searched per mmap.find before pages are released
 SLOW_GAP = 64  # candidates between FMT headers below which they are walked one by one
 
@@ -369,6 +370,36 @@ class _Chunk:
         return out
 
 
+@dataclass
+class _Plan:
+    """How to decode the records of one name: its versions and the columns they share."""
+
+    vids: list[int]
+    formats: dict[int, _Format]
+    columns: list[str]
+    shapes: dict[str, tuple[int, ...]]
+    dtypes: dict[str, np.dtype]
+
+    def fill(self, log: DataFlashLog, parts: list[tuple[int, _Chunk]]
+             ) -> dict[str, np.ndarray]:
+        total = sum(ch.size for _, ch in parts)
+        out = {"_offset": np.empty(total, np.int64)}
+        for c in self.columns:
+            out[c] = np.empty((total, *self.shapes[c]), self.dtypes[c])
+        i = 0
+        for v, ch in parts:
+            offs = ch.offsets()
+            j = i + offs.size
+            out["_offset"][i:j] = offs
+            for c, a in log._decode(self.formats[v], offs, self.columns).items():
+                out[c][i:j] = a
+            i = j
+        if len(self.vids) > 1:
+            order = np.argsort(out["_offset"], kind="stable")
+            out = {c: a[order] for c, a in out.items()}
+        return out
+
+
 ALWAYS_INDEXED = frozenset({"FMT", "FMTU", "UNIT", "MULT"})
 
 
@@ -582,10 +613,12 @@ class DataFlashLog:
             self._madvise(self._released, end - self._released)
             self._released = end
 
-    def _madvise(self, start: int, length: int) -> None:
+    def _madvise(self, start: int, length: int, margin: int = 0) -> None:
+        """Release [start, start + length) and ``margin`` bytes either side (a page fault
+        maps its neighbours too: the kernel's fault-around)."""
         page = mmap.PAGESIZE
-        start0 = (start // page) * page
-        length += start - start0
+        start0 = (max(0, start - margin) // page) * page
+        length += start - start0 + margin
         length = min(length, self._n - start0)
         if self._release and length > 0:
             try:
@@ -640,6 +673,26 @@ class DataFlashLog:
         strings as object arrays of str, ``a`` as (N, 32) int16. When a name has several
         versions, the columns all of them share are returned (the others are logged and
         left out)."""
+        plan = self._plan(name, fields)
+        return plan.fill(self, [(v, ch) for v in plan.vids for ch in self._chunks[v]])
+
+    def blocks(self, wanted: dict[str, Iterable[str] | None]
+               ) -> Iterator[dict[str, dict[str, np.ndarray]]]:
+        """The same columns as :meth:`columns`, a scan window at a time (a few MB of
+        records) in file order: for each window, ``{name: columns}`` of the ``wanted``
+        names (``{name: fields or None}``) that have records in it. Memory stays bounded
+        on logs of any length; merge the types of a block by their ``"_offset"``."""
+        plans = {name: self._plan(name, fields) for name, fields in wanted.items()}
+        by_window: dict[int, dict[str, list[tuple[int, _Chunk]]]] = {}
+        for name, plan in plans.items():
+            for v in plan.vids:
+                for ch in self._chunks[v]:
+                    by_window.setdefault(ch.window, {}).setdefault(name, []).append((v, ch))
+        for w in sorted(by_window):
+            yield {name: plans[name].fill(self, parts)
+                   for name, parts in by_window.pop(w).items()}
+
+    def _plan(self, name: str, fields: Iterable[str] | None) -> _Plan:
         vids = self._vids(name)
         used = [v for v in vids if self._counts[v]] or vids[-1:]
         fmts = [self._defs.versions[v] for v in used]
@@ -660,27 +713,12 @@ class DataFlashLog:
             if left:
                 log.warning("%s: %s versions differ; columns left out: %s", self.path, name,
                             ", ".join(sorted(left)))
-        total = sum(self._counts[v] for v in used)
         empty = np.empty(0, np.int64)
-        shapes = {c: a for c, a in self._decode(fmts[-1], empty, common).items()}
+        shapes = {c: a.shape[1:] for c, a in self._decode(fmts[-1], empty, common).items()}
         dtypes = {c: np.result_type(*(self._decode(f, empty, [c])[c] for f in fmts))
                   for c in common}
-        out = {"_offset": np.empty(total, np.int64)}
-        for c in common:
-            out[c] = np.empty((total, *shapes[c].shape[1:]), dtypes[c])
-        i = 0
-        for v, f in zip(used, fmts, strict=True):
-            for ch in self._chunks[v]:
-                offs = ch.offsets()
-                j = i + offs.size
-                out["_offset"][i:j] = offs
-                for c, a in self._decode(f, offs, common).items():
-                    out[c][i:j] = a
-                i = j
-        if len(used) > 1:
-            order = np.argsort(out["_offset"], kind="stable")
-            out = {c: a[order] for c, a in out.items()}
-        return out
+        return _Plan(used, {v: f for v, f in zip(used, fmts, strict=True)}, common, shapes,
+                     dtypes)
 
     def _decode(self, f: _Format, offs: np.ndarray, wanted: Iterable[str] | None = None
                 ) -> dict[str, np.ndarray]:
@@ -694,7 +732,8 @@ class DataFlashLog:
         else:
             starts = offs.astype(np.int64) + HEADER_LEN
             rows = sliding_window_view(self._buf, body)[starts]
-            self._madvise(int(starts[0]), int(starts[-1]) + body - int(starts[0]))
+            self._madvise(int(starts[0]), int(starts[-1]) + body - int(starts[0]),
+                          FAULT_AROUND)
         rec = rows.view(f.dtype).reshape(k)
         names = f.info.columns
         want = set(names if wanted is None else wanted)

@@ -276,6 +276,27 @@ def test_same_as_reference_any_window(log_file: Path, window: int | None) -> Non
     assert assert_same_as_reference(log_file, window) is not None
 
 
+@pytest.mark.parametrize("window", [64, 1000, None])
+def test_blocks_are_columns_a_window_at_a_time(log_file: Path, window: int | None) -> None:
+    kw = {} if window is None else {"window": window}
+    wanted = {"IMU": ["TimeUS", "AccZ"], "BARO": None, "MODE": ["Mode"]}
+    with DataFlashLog(log_file, **kw) as log:
+        pieces: dict[str, list[dict[str, np.ndarray]]] = {k: [] for k in wanted}
+        last = -1
+        for block in log.blocks(wanted):
+            first = min(int(c["_offset"][0]) for c in block.values())
+            assert first > last  # blocks come in file order
+            last = max(int(c["_offset"][-1]) for c in block.values())
+            for name, cols in block.items():
+                pieces[name].append(cols)
+        for name, fields in wanted.items():
+            whole = log.columns(name, fields)
+            for c, a in whole.items():
+                assert np.array_equal(np.concatenate([p[c] for p in pieces[name]]), a)
+        if window == 64:
+            assert len(pieces["IMU"]) > 10
+
+
 def test_types_filter_keeps_counts(log_file: Path) -> None:
     with DataFlashLog(log_file) as full, DataFlashLog(log_file, types=["IMU"]) as part:
         assert part.types() == full.types()
