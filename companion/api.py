@@ -57,14 +57,14 @@ from functools import cache
 from typing import Any
 
 from companion.config import AppConfig
-from companion.encode import AUTOPILOTS, OUTPUTS, Encoded, EncodeError, VehicleContext, encode
+from companion.encode import OUTPUTS, Encoded, EncodeError, VehicleContext, encode
 from companion.encode import default_output as _default_output
+from companion.mavlink import AUTOPILOTS, served_autopilot
 from fusion.config import EstimatorConfig
 from fusion.samples import Estimate, Health
 
 log = logging.getLogger(__name__)
 
-_AUTOPILOT_NAMES = {3: "ardupilot", 12: "px4"}
 DATUM_MAX_AGE_S = 1.0
 
 
@@ -238,7 +238,7 @@ class HeightFuse:
         """"px4" / "ardupilot": as configured, else from the vehicle's HEARTBEAT."""
         if self._autopilot is not None:
             return self._autopilot
-        return _AUTOPILOT_NAMES.get(self.pipeline.sel.autopilot)  # type: ignore[arg-type]
+        return served_autopilot(self.pipeline.sel.autopilot)
 
     @property
     def output_type(self) -> str | None:

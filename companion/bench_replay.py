@@ -26,6 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from companion.mavlink import message
+
 # ------------------------------------------------------------------ synthetic tlogs
 
 G0 = 9.80665
@@ -120,6 +122,10 @@ def write_synthetic_tlog(
     events = {k: v for k, v in ev.items() if k in faults}
     rng = np.random.default_rng(seed + 1000)
     mav, dialect = _mavlink(mavlink_version, vehicle_sysid, 1, signing_key)
+
+    def make(name: str, **fields: Any) -> Any:
+        return message(name, module=dialect, **fields)
+
     rmav, _ = _mavlink(mavlink_version, reference_sysid, 1, signing_key)
     gmav, _ = _mavlink(mavlink_version, 255, 190, signing_key)
     out: list[tuple[float, int, bytes]] = []  # (recv time, order, frame)
@@ -165,14 +171,14 @@ def write_synthetic_tlog(
             if k == 0 and t >= events.get("primary_imu_stops", math.inf):
                 continue
             if name == "HIGHRES_IMU":
-                m = _make(dialect, name, time_usec=round(tv * 1e6), xacc=ax, yacc=ay,
+                m = make(name, time_usec=round(tv * 1e6), xacc=ax, yacc=ay,
                           zacc=az, xgyro=gx, ygyro=gy, zgyro=gz, xmag=0.2, zmag=0.4,
                           fields_updated=0x3F)
             elif name == "RAW_IMU":
-                m = _make(dialect, name, time_usec=round(tv * 1e6),
+                m = make(name, time_usec=round(tv * 1e6),
                           **_imu_ints(ax, ay, az, gx, gy, gz))
             else:
-                m = _make(dialect, name, time_boot_ms=round(tv * 1e3),
+                m = make(name, time_boot_ms=round(tv * 1e3),
                           **_imu_ints(ax, ay, az, gx, gy, gz))
             emit(m, r)
     # attitude
@@ -180,13 +186,13 @@ def write_synthetic_tlog(
         t = float(t)
         r = recv(t)
         if attitude == "ATTITUDE":
-            m = _make(dialect, "ATTITUDE", time_boot_ms=round(vt(t) * 1e3),
+            m = make("ATTITUDE", time_boot_ms=round(vt(t) * 1e3),
                       roll=float(roll), pitch=float(pitch), yaw=float(yaw))
         else:
             from fusion.frames import quaternion_from_euler
 
             q = quaternion_from_euler(float(roll), float(pitch), float(yaw))
-            m = _make(dialect, "ATTITUDE_QUATERNION", time_boot_ms=round(vt(t) * 1e3),
+            m = make("ATTITUDE_QUATERNION", time_boot_ms=round(vt(t) * 1e3),
                       q1=q[0], q2=q[1], q3=q[2], q4=q[3])
         emit(m, r)
     # barometer
@@ -206,7 +212,7 @@ def write_synthetic_tlog(
         reps = ((0.0,), (0.0, 0.05))[baro_repeats]
         for k, name in enumerate(baros):
             for d in reps:
-                m = _make(dialect, name, time_boot_ms=round((vt(t) + d) * 1e3),
+                m = make(name, time_boot_ms=round((vt(t) + d) * 1e3),
                           press_abs=p / 100.0 + 0.01 * k, temperature=round(temp * 100))
                 emit(m, recv(t + d))
         del j
@@ -216,7 +222,7 @@ def write_synthetic_tlog(
             t = float(t)
             if "reference_silent" in events and t >= events["reference_silent"]:
                 break
-            m = _make(dialect, "SCALED_PRESSURE",
+            m = make("SCALED_PRESSURE",
                       time_boot_ms=round((t + 5000.0) * 1e3) & 0xFFFFFFFF,
                       press_abs=p / 100.0, temperature=round(temp * 100))
             emit(m, recv(t) - latency_s, rmav)
@@ -225,20 +231,20 @@ def write_synthetic_tlog(
     t = 0.0
     while t < dur:
         armed = int(arm[np.searchsorted(arm[:, 0], t, side="right") - 1, 1])
-        m = _make(dialect, "HEARTBEAT", type=2, autopilot=autopilot,
+        m = make("HEARTBEAT", type=2, autopilot=autopilot,
                   base_mode=81 | (128 if armed else 0), system_status=4, mavlink_version=3)
         emit(m, recv(t))
         if other_traffic:
-            emit(_make(dialect, "HEARTBEAT", type=6, autopilot=8, system_status=4,
+            emit(make("HEARTBEAT", type=6, autopilot=8, system_status=4,
                        mavlink_version=3), recv(t), gmav)
-            emit(_make(dialect, "SYS_STATUS", load=500, voltage_battery=12000,
+            emit(make("SYS_STATUS", load=500, voltage_battery=12000,
                        current_battery=-1, battery_remaining=-1), recv(t))
         t += 1.0
     if other_traffic:
         tr = truth_a
         for i in range(0, len(tr), 4):
             tt, h, vz = (float(x) for x in tr[i])
-            emit(_make(dialect, "LOCAL_POSITION_NED", time_boot_ms=round(vt(tt) * 1e3),
+            emit(make("LOCAL_POSITION_NED", time_boot_ms=round(vt(tt) * 1e3),
                        z=-h, vz=-vz), recv(tt))
     out.sort()
     p = Path(path)
@@ -249,20 +255,6 @@ def write_synthetic_tlog(
     after = truth_t >= reboot_t
     truth_t[after] += 3.0  # the continuous clock goes on by the receive-time gap
     return SynthResult(p, counts, truth_t, truth_a[:, 1].copy(), events)
-
-
-def _make(dialect: Any, name: str, **fields: Any) -> Any:
-    """A pymavlink message of ``name`` from the fields given (0 / zero arrays for the
-    rest, and only the fields this dialect version knows)."""
-    cls = getattr(dialect, f"MAVLink_{name.lower()}_message")
-    args = []
-    for fname, alen in zip(cls.fieldnames, cls.array_lengths, strict=True):
-        default: Any = [0] * alen if alen else 0
-        if fname in fields:
-            args.append(fields[fname])
-        else:
-            args.append(default)
-    return cls(*args)
 
 
 def _imu_ints(ax: float, ay: float, az: float, gx: float, gy: float, gz: float

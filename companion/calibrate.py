@@ -35,6 +35,19 @@ from typing import Any
 
 import numpy as np
 
+from companion.bounds import (
+    ALTITUDE_MAX_M,
+    ALTITUDE_MIN_M,
+    CLIP_MIN_G,
+    GRAVITY_MAX_MPS2,
+    GRAVITY_MIN_MPS2,
+    LATITUDE_MAX_DEG,
+    plausible_altitude,
+    plausible_gravity,
+    plausible_latitude,
+)
+from companion.errors import UsageError
+from companion.mavlink import MAV_CMD_SET_MESSAGE_INTERVAL, msg_id
 from fusion.atmosphere import G0, normal_gravity
 from fusion.calibration import (
     ORIENTATIONS,
@@ -57,15 +70,11 @@ from fusion.static_detect import (
 log = logging.getLogger(__name__)
 
 IMU_TYPES = ("HIGHRES_IMU", "SCALED_IMU", "SCALED_IMU2", "RAW_IMU")  # in order of preference
-MSG_ID = {"HIGHRES_IMU": 105, "RAW_IMU": 27, "SCALED_IMU": 26, "SCALED_IMU2": 116}
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MILLI_G = G0 / 1000.0
 DATAFLASH_SUFFIXES = (".bin", ".px4log", ".log")  # .log: DataFlash text
 
 
 def _usage_error(msg: str) -> Exception:
-    from companion.cli import UsageError  # deferred: cli imports this module
-
     return UsageError(msg)
 
 
@@ -207,15 +216,18 @@ def gravity_from_args(args: argparse.Namespace) -> tuple[float, str]:
     if args.gravity is not None:
         if args.latitude is not None or args.altitude is not None:
             raise _usage_error("give either --gravity or --latitude/--altitude, not both")
-        if not (math.isfinite(args.gravity) and 9.7 < args.gravity < 9.9):
-            raise _usage_error(f"--gravity {args.gravity}: expected 9.7–9.9 m/s²")
+        if not plausible_gravity(args.gravity):
+            raise _usage_error(f"--gravity {args.gravity}: expected {GRAVITY_MIN_MPS2:g}–"
+                               f"{GRAVITY_MAX_MPS2:g} m/s²")
         return float(args.gravity), "given with --gravity"
     if args.latitude is not None:
-        if not (math.isfinite(args.latitude) and -90.0 <= args.latitude <= 90.0):
-            raise _usage_error(f"--latitude {args.latitude}: expected −90 to 90 degrees")
+        if not plausible_latitude(args.latitude):
+            raise _usage_error(f"--latitude {args.latitude}: expected −{LATITUDE_MAX_DEG:g} to "
+                               f"{LATITUDE_MAX_DEG:g} degrees")
         alt = 0.0 if args.altitude is None else float(args.altitude)
-        if not (math.isfinite(alt) and -500.0 <= alt <= 10000.0):
-            raise _usage_error(f"--altitude {args.altitude}: expected −500 to 10000 m")
+        if not plausible_altitude(alt):
+            raise _usage_error(f"--altitude {args.altitude}: expected {ALTITUDE_MIN_M:g} to "
+                               f"{ALTITUDE_MAX_M:g} m")
         g = normal_gravity(args.latitude, alt)
         return g, (f"WGS-84 normal gravity at {args.latitude:g}°, {alt:g} m with free-air "
                    f"correction" + ("; no --altitude: 0 m" if args.altitude is None else ""))
@@ -232,8 +244,8 @@ def still_config_from_args(args: argparse.Namespace) -> StillConfig:
         raise _usage_error("--still-accel-std and --still-gyro-std must be positive")
     if args.repeat_run < 3:
         raise _usage_error(f"--repeat-run {args.repeat_run}: expected at least 3")
-    if not (args.clip_g > 0.5 and math.isfinite(args.clip_g)):
-        raise _usage_error(f"--clip-g {args.clip_g}: expected more than 0.5 g")
+    if not (args.clip_g > CLIP_MIN_G and math.isfinite(args.clip_g)):
+        raise _usage_error(f"--clip-g {args.clip_g}: expected more than {CLIP_MIN_G:g} g")
     return StillConfig(
         window_s=min(0.5, args.min_still / 2.0),
         min_duration_s=args.min_still,
@@ -427,7 +439,7 @@ def _request_streams(conn: Any, target: tuple[int, int], names: tuple[str, ...],
                      rate_hz: float) -> None:
     for name in names:
         conn.mav.command_long_send(target[0], target[1], MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                                   MSG_ID[name], 1e6 / rate_hz, 0, 0, 0, 0, 0)
+                                   msg_id(name), 1e6 / rate_hz, 0, 0, 0, 0, 0)
 
 
 def run_live(args: argparse.Namespace) -> int:

@@ -56,6 +56,7 @@ import dronecan
 from dronecan import transport
 
 from companion.backends.base import Backend, Received
+from companion.bounds import plausible_pressure, plausible_temperature_k
 
 log = logging.getLogger(__name__)
 
@@ -69,10 +70,6 @@ _WANTED = {DTID_STATIC_PRESSURE: STATIC_PRESSURE, DTID_STATIC_TEMPERATURE: STATI
 _PAYLOAD_BYTES = {dtid: (t.get_max_bitlen() + 7) // 8 for dtid, t in _WANTED.items()}
 
 KELVIN_0C = 273.15
-PRESSURE_MIN_PA = 20_000.0  # ~11.8 km ISA; lower is not a ground station
-PRESSURE_MAX_PA = 120_000.0
-TEMPERATURE_MIN_K = 150.0
-TEMPERATURE_MAX_K = 400.0
 _TID_MOD = 32  # the tail byte's 5-bit transfer id
 
 
@@ -378,10 +375,10 @@ class CanReference:
         payload = xfer.payload
         if dtid == DTID_STATIC_TEMPERATURE:
             value = float(payload.static_temperature)
-            ok = math.isfinite(value) and TEMPERATURE_MIN_K <= value <= TEMPERATURE_MAX_K
+            ok = plausible_temperature_k(value)
         else:
             value = float(payload.static_pressure)
-            ok = math.isfinite(value) and PRESSURE_MIN_PA <= value <= PRESSURE_MAX_PA
+            ok = plausible_pressure(value)
         if not ok:
             c.garbage += len(frames)
             return None

@@ -13,6 +13,8 @@ import logging
 import os
 import sys
 
+from companion.errors import UsageError
+
 # sub-command -> module implementing add_parser()
 COMMANDS = {
     "replay": "companion.replay",
@@ -21,10 +23,6 @@ COMMANDS = {
     "calibrate": "companion.calibrate",
     "bench": "companion.bench",
 }
-
-
-class UsageError(Exception):
-    """A user error worth one clear line and exit status 2."""
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -18,12 +18,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from companion.errors import ConfigError
 from fusion.config import EstimatorConfig
 from fusion.imu_model import AccelCalibration
-
-
-class ConfigError(ValueError):
-    """A config file that cannot be used (message says which key and why)."""
 
 
 @dataclass(slots=True)

@@ -29,7 +29,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from companion.cli import UsageError
+from companion.errors import UsageError
 
 log = logging.getLogger(__name__)
 

@@ -19,42 +19,23 @@ HEARTBEAT                     base_mode bit 7 (MAV_MODE_FLAG_SAFETY_ARMED): arme
 LOCAL_POSITION_NED            time_boot_ms; z, vz down-positive (→ up via fusion.frames).
 ============================  ========================================================
 
-Accelerations in milli-g are converted with 1 mg = 9.80665e-3 m/s² (standard gravity, as
-the autopilots scale them); the local-gravity difference is the estimator's business.
+The units and message families are :mod:`companion.mavlink`'s.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
+from companion.mavlink import (
+    CDEG_TO_DEG,
+    HIGHRES_IMU_UPDATED_ACCEL,
+    HPA_TO_PA,
+    MAV_MODE_FLAG_SAFETY_ARMED,
+    MG_TO_MPS2,
+    MRAD_TO_RAD,
+    is_autopilot,
+)
 from fusion.frames import down_to_up
-
-MG_TO_MPS2 = 9.80665e-3
-MRAD_TO_RAD = 1.0e-3
-HPA_TO_PA = 100.0
-CDEG_TO_DEG = 0.01
-
-MAV_MODE_FLAG_SAFETY_ARMED = 128
-MAV_AUTOPILOT_GENERIC = 0
-MAV_AUTOPILOT_ARDUPILOTMEGA = 3
-MAV_AUTOPILOT_INVALID = 8
-MAV_AUTOPILOT_PX4 = 12
-MAV_TYPE_GCS = 6
-MAV_TYPE_ONBOARD_CONTROLLER = 18
-
-HIGHRES_ACCEL_BITS = 0x07
-
-AUTOPILOT_NAMES = {
-    MAV_AUTOPILOT_GENERIC: "generic",
-    MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot",
-    MAV_AUTOPILOT_PX4: "px4",
-}
-
-IMU_TYPES = ("HIGHRES_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "RAW_IMU")
-BARO_TYPES = ("SCALED_PRESSURE", "SCALED_PRESSURE2", "SCALED_PRESSURE3")
-ATTITUDE_TYPES = ("ATTITUDE", "ATTITUDE_QUATERNION")
-OTHER_TYPES = ("HEARTBEAT", "LOCAL_POSITION_NED")
-ALL_TYPES = IMU_TYPES + BARO_TYPES + ATTITUDE_TYPES + OTHER_TYPES
 
 ImuTuple = tuple[float, float, float, float, float, float, float]
 
@@ -62,7 +43,7 @@ ImuTuple = tuple[float, float, float, float, float, float, float]
 def imu_highres(msg: Any) -> ImuTuple | None:
     """HIGHRES_IMU → (t, ax, ay, az, gx, gy, gz); None when accel was not updated."""
     fu = msg.fields_updated
-    if fu and not fu & HIGHRES_ACCEL_BITS:
+    if fu and not fu & HIGHRES_IMU_UPDATED_ACCEL:
         return None
     return (msg.time_usec * 1.0e-6, msg.xacc, msg.yacc, msg.zacc,
             msg.xgyro, msg.ygyro, msg.zgyro)
@@ -114,16 +95,9 @@ def heartbeat(msg: Any) -> tuple[bool, int, int]:
 
 def is_autopilot_heartbeat(msg: Any) -> bool:
     """A HEARTBEAT from a flight controller (not a GCS, a companion or a script)."""
-    return msg.autopilot != MAV_AUTOPILOT_INVALID and msg.type not in (
-        MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER)
+    return is_autopilot(msg.autopilot, msg.type)
 
 
 def local_position_up(msg: Any) -> tuple[float, float, float]:
     """LOCAL_POSITION_NED → (t, height up m, vertical speed up m/s)."""
     return (msg.time_boot_ms * 1.0e-3, down_to_up(msg.z), down_to_up(msg.vz))
-
-
-def autopilot_name(autopilot: int | None) -> str:
-    if autopilot is None:
-        return "unknown"
-    return AUTOPILOT_NAMES.get(autopilot, f"autopilot {autopilot}")

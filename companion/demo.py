@@ -20,6 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from companion.errors import UsageError
+
 VIEW_PERIOD_S = 0.5
 MIN_SCENARIO_S = 60.0
 
@@ -84,8 +86,7 @@ def plot(sim: Any, path: Path) -> Path | None:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from companion.cli import UsageError
-    from companion.config import ConfigError, load_config
+    from companion.config import load_config
     from companion.run import Companion
     from companion.sim_autopilot import Fault, SimAutopilot, load_scenario
 
@@ -100,11 +101,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     ds = load_scenario("multicopter", args.seed, max(MIN_SCENARIO_S, args.duration + 5.0))
     if args.no_reference:
         ds.reference = None
-    try:
-        cfg = load_config(args.config or [], {"output.message": args.output,
-                                              "output.rate_hz": args.rate})
-    except ConfigError as exc:
-        raise UsageError(str(exc)) from exc
+    cfg = load_config(args.config or [], {"output.message": args.output,
+                                          "output.rate_hz": args.rate})
     port = free_udp_port()
     cfg.link.connect = f"udpin:127.0.0.1:{port}"
     comp = Companion(cfg, backend_name=args.backend, status_stream=None)

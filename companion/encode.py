@@ -40,21 +40,21 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from companion.mavlink import (
+    ARDUPILOT,
+    AUTOPILOTS,
+    MAV_DISTANCE_SENSOR_UNKNOWN,
+    MAV_ESTIMATOR_TYPE_VIO,
+    MAV_ESTIMATOR_TYPE_VISION,
+    MAV_FRAME_BODY_FRD,
+    MAV_FRAME_LOCAL_FRD,
+    MAV_FRAME_LOCAL_NED,
+    MAV_SENSOR_ROTATION_PITCH_270,
+    PX4,
+)
 from fusion.frames import down_row_from_euler, quaternion_from_euler, tilt_cosine, up_to_down
 from fusion.samples import Estimate
 
-# MAVLink enums (common.xml)
-MAV_FRAME_LOCAL_NED = 1
-MAV_FRAME_BODY_FRD = 12
-MAV_FRAME_LOCAL_FRD = 20
-MAV_ESTIMATOR_TYPE_VISION = 2
-MAV_ESTIMATOR_TYPE_VIO = 3
-MAV_DISTANCE_SENSOR_UNKNOWN = 4
-MAV_SENSOR_ROTATION_PITCH_270 = 25
-
-PX4 = "px4"
-ARDUPILOT = "ardupilot"
-AUTOPILOTS = (PX4, ARDUPILOT)
 OUTPUTS = ("odometry", "vision", "distance")
 
 PX4_XY_VARIANCE = 100.0  # m²: finite as EKF2 needs, large because x, y are only echoed

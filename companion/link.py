@@ -48,36 +48,24 @@ from typing import Any
 
 from companion.backends.base import Backend, Received
 from companion.config import LinkConfig
+from companion.mavlink import (
+    MAV_AUTOPILOT_INVALID,
+    MAV_CMD_SET_MESSAGE_INTERVAL,
+    MAV_RESULT_ACCEPTED,
+    MAV_SEVERITY_INFO,
+    MAV_STATE_ACTIVE,
+    MAV_TYPE_ONBOARD_CONTROLLER,
+    msg_id,
+    served_autopilot,
+)
 
 log = logging.getLogger(__name__)
 
-# MAVLink constants (common.xml)
-MAV_TYPE_GCS = 6
-MAV_TYPE_ONBOARD_CONTROLLER = 18
-MAV_AUTOPILOT_GENERIC = 0
-MAV_AUTOPILOT_ARDUPILOTMEGA = 3
-MAV_AUTOPILOT_INVALID = 8
-MAV_AUTOPILOT_PX4 = 12
-MAV_STATE_ACTIVE = 4
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
-MAV_RESULT_ACCEPTED = 0
-MAV_SEVERITY_CRITICAL = 2
-MAV_SEVERITY_WARNING = 4
-MAV_SEVERITY_NOTICE = 5
-MAV_SEVERITY_INFO = 6
-
-MSG_ID = {
-    "SCALED_IMU": 26,
-    "RAW_IMU": 27,
-    "SCALED_PRESSURE": 29,
-    "ATTITUDE": 30,
-    "ATTITUDE_QUATERNION": 31,
-    "LOCAL_POSITION_NED": 32,
-    "HIGHRES_IMU": 105,
-}
-IMU_TYPES = ("HIGHRES_IMU", "RAW_IMU", "SCALED_IMU")
+IMU_TYPES = ("HIGHRES_IMU", "RAW_IMU", "SCALED_IMU")  # asked for in this order (ArduPilot)
 
 LOCAL_POSITION_RATE_HZ = 20.0
+_TIMED = frozenset(("SCALED_IMU", "RAW_IMU", "SCALED_PRESSURE", "ATTITUDE", "ATTITUDE_QUATERNION",
+                    "LOCAL_POSITION_NED", "HIGHRES_IMU"))
 REBOOT_BACKSTEP_S = 1.0  # an autopilot timestamp going back more than this: it rebooted
 ACK_TIMEOUT_S = 0.5
 MAX_TRIES = 4
@@ -87,15 +75,6 @@ TIMESYNC_PERIOD_S = 0.5
 RATE_WINDOW_S = 2.0
 LOW_IMU_RATE_HZ = 50.0
 LOW_BARO_RATE_HZ = 5.0
-
-
-def autopilot_name(autopilot: int) -> str | None:
-    """"px4", "ardupilot", or None for a HEARTBEAT that is not an autopilot we serve."""
-    if autopilot == MAV_AUTOPILOT_PX4:
-        return "px4"
-    if autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
-        return "ardupilot"
-    return None
 
 
 def vehicle_time_s(msg: Any) -> float | None:
@@ -280,7 +259,7 @@ class Link:
 
     def _heartbeat(self, t: float, msg: Any, sysid: int, compid: int) -> str | None:
         """The vehicle's HEARTBEAT goes on to the pipeline (armed state): "vehicle"."""
-        name = autopilot_name(getattr(msg, "autopilot", -1))
+        name = served_autopilot(getattr(msg, "autopilot", None))
         v = self.vehicle
         if v is not None and sysid == v.sysid and compid == v.compid:
             v.last_heartbeat = t
@@ -325,7 +304,7 @@ class Link:
             self._ack(msg)
             return None
         self.rates.tick(kind, rx.t)
-        tv = vehicle_time_s(msg) if kind in MSG_ID else None
+        tv = vehicle_time_s(msg) if kind in _TIMED else None
         if tv is not None and math.isfinite(tv):
             if tv < v.last_time_s - REBOOT_BACKSTEP_S:
                 self._reboot(rx.t, v.last_time_s, tv)
@@ -398,7 +377,7 @@ class Link:
             target_component=v.compid,
             command=MAV_CMD_SET_MESSAGE_INTERVAL,
             confirmation=min(req.tries - 1, 255),
-            param1=float(MSG_ID[req.name]),
+            param1=float(msg_id(req.name)),
             param2=float(interval_us),
             param3=0.0,
             param4=0.0,

@@ -46,14 +46,14 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from companion import decode
+from companion import decode, mavlink
 from companion.clock import ClockMap, Timeline
 from fusion.samples import Health
 
 log = logging.getLogger(__name__)
 
-IMU_PRIORITY = {name: i for i, name in enumerate(decode.IMU_TYPES)}
-BARO_PRIORITY = {name: i for i, name in enumerate(decode.BARO_TYPES)}
+IMU_PRIORITY = {name: i for i, name in enumerate(mavlink.IMU_TYPES)}
+BARO_PRIORITY = {name: i for i, name in enumerate(mavlink.BARO_TYPES)}
 ATT_PRIORITY = {"ATTITUDE": 0, "ATTITUDE_QUATERNION": 1}
 
 Key = tuple[str, int, int]  # (message type, sysid, compid)
@@ -211,11 +211,11 @@ class Pipeline:
         self._ref_timeout_s = self._reference_timeout(config)
         self._imu_decoder: Callable[[Any], Any] | None = None
         self._handlers: dict[str, Callable[[float | None, Any], bool]] = {}
-        for name in decode.IMU_TYPES:
+        for name in mavlink.IMU_TYPES:
             self._handlers[name] = self._on_imu_msg
-        for name in decode.BARO_TYPES:
+        for name in mavlink.BARO_TYPES:
             self._handlers[name] = self._on_baro_msg
-        for name in decode.ATTITUDE_TYPES:
+        for name in mavlink.ATTITUDE_TYPES:
             self._handlers[name] = self._on_attitude_msg
         self._handlers["HEARTBEAT"] = self._on_heartbeat
         self._handlers["LOCAL_POSITION_NED"] = self._on_local_position
@@ -232,7 +232,7 @@ class Pipeline:
     @staticmethod
     def wanted_types() -> set[str]:
         """The message types the pipeline reads (for a reader that decodes selectively)."""
-        return set(decode.ALL_TYPES)
+        return set(mavlink.READ_TYPES)
 
     def feed(self, recv_t: float | None, msg: Any) -> bool:
         """One message as it arrived. True when the estimator used a new IMU sample."""
@@ -263,9 +263,9 @@ class Pipeline:
         full = self.wanted_types()
         header: set[str] = set()
         if self.sel.imu is not None and not self._selecting:
-            header |= {n for n in decode.IMU_TYPES if n != self.sel.imu[0]}
+            header |= {n for n in mavlink.IMU_TYPES if n != self.sel.imu[0]}
             if self.sel.attitude is not None:
-                header |= {n for n in decode.ATTITUDE_TYPES if n != self.sel.attitude[0]}
+                header |= {n for n in mavlink.ATTITUDE_TYPES if n != self.sel.attitude[0]}
         return full - header, header
 
     def _update_plan(self) -> None:
@@ -285,7 +285,7 @@ class Pipeline:
         each reading once, so a repeated value there is a real (quantised) reading."""
         if self.config is not None and not self.config.baro.repeat_is_stale:
             return False
-        return self.sel.autopilot != decode.MAV_AUTOPILOT_PX4
+        return self.sel.autopilot != mavlink.MAV_AUTOPILOT_PX4
 
     def _stream(self, key: Key, recv_t: float | None) -> StreamInfo:
         """Count one arrival (``recv_t``: receive time, or vehicle time without one)."""
@@ -749,7 +749,7 @@ class Pipeline:
             "duration_s": self.duration_s,
             "receive_span_s": recv_span,
             "vehicle": sel.vehicle,
-            "autopilot": decode.autopilot_name(sel.autopilot),
+            "autopilot": mavlink.autopilot_label(sel.autopilot),
             "imu": sel.imu[0] if sel.imu else None,
             "imu_history": sel.imu_history,
             "baro": sel.baro[0] if sel.baro else None,

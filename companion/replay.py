@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from companion.cli import UsageError
+from companion.errors import UsageError
 
 log = logging.getLogger(__name__)
 
@@ -185,12 +185,9 @@ class ReplayResult:
 
 
 def _load_app_config(config_files: list[str] | None, use_reference: bool) -> Any:
-    from companion.config import ConfigError, load_config
+    from companion.config import load_config
 
-    try:
-        cfg = load_config(config_files or [])
-    except ConfigError as exc:
-        raise UsageError(str(exc)) from exc
+    cfg = load_config(config_files or [])
     if not use_reference:
         cfg.estimator.reference.enabled = False
     return cfg

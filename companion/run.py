@@ -38,22 +38,22 @@ from collections.abc import Callable
 from typing import Any, TextIO
 
 from companion.backends.base import Backend, Received
-from companion.config import AppConfig, ConfigError, load_config
+from companion.config import AppConfig, load_config
 from companion.encode import (
-    AUTOPILOTS,
     OUTPUTS,
     EncodeError,
     VehicleContext,
     default_output,
     encode,
 )
-from companion.link import (
+from companion.errors import ConfigError, UsageError
+from companion.link import Link, RateMeter
+from companion.mavlink import (
+    AUTOPILOTS,
     MAV_SEVERITY_CRITICAL,
     MAV_SEVERITY_INFO,
     MAV_SEVERITY_NOTICE,
     MAV_SEVERITY_WARNING,
-    Link,
-    RateMeter,
 )
 from fusion.samples import Health
 
@@ -460,31 +460,20 @@ def config_from_args(args: argparse.Namespace) -> AppConfig:
         "output.message": args.output,
         "output.rate_hz": args.rate,
     }
-    try:
-        cfg = load_config(args.config or [], overrides)
-    except ConfigError as exc:
-        from companion.cli import UsageError
-
-        raise UsageError(str(exc)) from exc
+    cfg = load_config(args.config or [], overrides)
     if cfg.output.message not in (*OUTPUTS, "auto"):
-        from companion.cli import UsageError
-
         raise UsageError(f"output.message must be auto, {', '.join(OUTPUTS)}")
     if not cfg.output.rate_hz > 0:
-        from companion.cli import UsageError
-
         raise UsageError("the output rate must be positive")
     return cfg
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from companion.cli import UsageError
-
     cfg = config_from_args(args)
     try:
         comp = Companion(cfg, backend_name=args.backend)
         comp.open()
-    except (ConfigError, OSError, ValueError) as exc:
+    except (OSError, ValueError) as exc:
         raise UsageError(str(exc)) from exc
 
     def _stop(signum: int, _frame: Any) -> None:

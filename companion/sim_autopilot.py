@@ -54,6 +54,24 @@ from typing import Any, BinaryIO
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from companion.mavlink import (
+    MAV_AUTOPILOT_ARDUPILOTMEGA,
+    MAV_AUTOPILOT_INVALID,
+    MAV_AUTOPILOT_PX4,
+    MAV_CMD_SET_MESSAGE_INTERVAL,
+    MAV_ESTIMATOR_TYPE_VIO,
+    MAV_ESTIMATOR_TYPE_VISION,
+    MAV_FRAME_BODY_FRD,
+    MAV_FRAME_LOCAL_ENU,
+    MAV_FRAME_LOCAL_FRD,
+    MAV_FRAME_LOCAL_NED,
+    MAV_RESULT_ACCEPTED,
+    MAV_RESULT_FAILED,
+    MAV_SENSOR_ROTATION_PITCH_270,
+    MAV_TYPE_GENERIC,
+    MAV_TYPE_QUADROTOR,
+    msg_name,
+)
 from fusion.atmosphere import G0
 
 log = logging.getLogger(__name__)
@@ -77,25 +95,8 @@ FUTURE_TOL_S = 0.02
 MG = G0 * 1e-3
 UNIX_EPOCH0 = 1.8e9  # tlog time of dataset t = 0
 
-MAV_AUTOPILOT_PX4 = 12
-MAV_AUTOPILOT_ARDUPILOTMEGA = 3
-MAV_AUTOPILOT_INVALID = 8
-MAV_TYPE_QUADROTOR = 2
-MAV_TYPE_GENERIC = 0
-MAV_TYPE_ONBOARD_CONTROLLER = 18
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
-MAV_RESULT_ACCEPTED = 0
-MAV_RESULT_FAILED = 4
-MAV_FRAME_LOCAL_NED = 1
-MAV_FRAME_LOCAL_ENU = 4
-MAV_FRAME_BODY_FRD = 12
-MAV_FRAME_LOCAL_FRD = 20
-MAV_ESTIMATOR_TYPE_VISION = 2
-MAV_ESTIMATOR_TYPE_VIO = 3
-MAV_SENSOR_ROTATION_PITCH_270 = 25
-
-MSG_NAME = {26: "SCALED_IMU", 27: "RAW_IMU", 29: "SCALED_PRESSURE", 30: "ATTITUDE",
-            31: "ATTITUDE_QUATERNION", 32: "LOCAL_POSITION_NED", 105: "HIGHRES_IMU"}
+STREAMED = ("SCALED_IMU", "RAW_IMU", "SCALED_PRESSURE", "ATTITUDE", "ATTITUDE_QUATERNION",
+            "LOCAL_POSITION_NED", "HIGHRES_IMU")
 
 # stream intervals (s) before the companion asks for anything
 DEFAULT_RATES_HZ = {
@@ -762,8 +763,8 @@ class SimAutopilot:
 
     def _set_interval(self, msg: Any) -> None:
         mid, interval_us = int(msg.param1), float(msg.param2)
-        name = MSG_NAME.get(mid)
-        ok = name is not None
+        name = msg_name(mid)
+        ok = name in STREAMED
         if name == "HIGHRES_IMU" and self.flavour == "ardupilot" and not self.highres:
             ok = False
         if name in ("RAW_IMU", "SCALED_IMU") and self.flavour == "px4":

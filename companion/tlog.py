@@ -46,6 +46,8 @@ try:
 except ImportError:  # pragma: no cover
     _tuplegetter = None
 
+from companion.bounds import plausible_receive_time_us
+
 log = logging.getLogger(__name__)
 
 MAGIC_V1 = 0xFE
@@ -279,7 +281,6 @@ class ReadStats:
     resyncs: int = 0
     unknown_ids: int = 0  # ids the dialect does not know (skipped by length)
     truncated_tail: int = 0  # bytes of an incomplete last record
-    bad_timestamps: int = 0  # receive times outside 1990..2100 (kept but counted)
 
     def as_dict(self) -> dict[str, Any]:
         d = {k: getattr(self, k) for k in self.__slots__}  # type: ignore[attr-defined]
@@ -312,8 +313,6 @@ def _open_buffer(source: str | Path | bytes | bytearray | memoryview) -> tuple[A
     return mm, closer
 
 
-_T_MIN_US = 631152000 * 1_000_000  # 1990-01-01
-_T_MAX_US = 4102444800 * 1_000_000  # 2100-01-01
 
 
 class TlogReader:
@@ -556,7 +555,7 @@ def looks_like_tlog(path: str | Path, probe_bytes: int = 65536) -> bool:
         if j >= len(head):
             break
         tus = _TS.unpack_from(head, j - TS_LEN)[0]
-        if _T_MIN_US <= tus <= _T_MAX_US:
+        if plausible_receive_time_us(tus):
             return True
         pos = j - TS_LEN + 1
     return False

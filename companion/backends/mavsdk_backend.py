@@ -61,6 +61,12 @@ from companion.api import (  # the MAVLink-as-JSON conversions, shared with the 
     message_spec,
 )
 from companion.backends.base import Backend, Received
+from companion.mavlink import (
+    MAV_FRAME_BODY_FRD,
+    MAV_FRAME_LOCAL_FRD,
+    MAV_FRAME_MOCAP_NED,
+    served_autopilot,
+)
 
 log = logging.getLogger(__name__)
 mavsdk_log = logging.getLogger("mavsdk")
@@ -76,11 +82,6 @@ MAX_QUEUE = 20_000  # messages waiting for recv() at most (≈ 40 s of our strea
 MAX_BATCH = 2000  # messages returned per recv() call at most
 ATTACH_PERIOD_S = 0.1  # how often recv() looks for newly heard systems
 
-MAV_FRAME_MOCAP_NED = 14
-MAV_FRAME_BODY_FRD = 12
-MAV_FRAME_LOCAL_FRD = 20
-MAV_AUTOPILOT_INVALID = 8
-AUTOPILOTS = (3, 12)  # MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4
 
 
 class MavsdkUnavailableError(ImportError):
@@ -390,7 +391,7 @@ class MavsdkBackend(Backend):
             else:
                 self.received += 1
                 if name == "HEARTBEAT" and self._autopilot_sysid is None \
-                        and getattr(msg, "autopilot", MAV_AUTOPILOT_INVALID) in AUTOPILOTS:
+                        and served_autopilot(getattr(msg, "autopilot", None)) is not None:
                     self._autopilot_sysid = sysid
                 out.append(Received(t, msg))
             if len(out) >= MAX_BATCH:

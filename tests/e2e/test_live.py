@@ -19,12 +19,8 @@ import numpy as np
 import pytest
 from conftest import dataset, run_session
 
-from companion.sim_autopilot import (
-    MAV_TYPE_ONBOARD_CONTROLLER,
-    AcceptanceChecker,
-    Fault,
-    SimAutopilot,
-)
+from companion.mavlink import MAV_TYPE_ONBOARD_CONTROLLER
+from companion.sim_autopilot import AcceptanceChecker, Fault, SimAutopilot
 
 pytestmark = pytest.mark.e2e
 

@@ -7,8 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from companion.config import AppConfig, ConfigError, load_config
+from companion.config import AppConfig, load_config
 from companion.configdoc import render
+from companion.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -9,13 +9,13 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
 from companion import decode
-from companion.bench_replay import _make
+from companion.mavlink import autopilot_label, message
 from companion.tlog import TlogReader
 
 
 def both(name: str, **fields: object) -> list[object]:
     """The same message as a pymavlink object and as a fast-reader record."""
-    msg = _make(mav2, name, **fields)
+    msg = message(name, **fields)
     link = mav2.MAVLink(None, srcSystem=1, srcComponent=1)
     frame = msg.pack(link)
     (rec,) = list(TlogReader(struct.pack(">Q", 1_797_000_000_000_000) + frame))
@@ -80,7 +80,7 @@ def test_heartbeat_armed_and_autopilot() -> None:
     assert decode.is_autopilot_heartbeat(armed)
     disarmed = both("HEARTBEAT", type=2, autopilot=12, base_mode=89)[1]
     assert decode.heartbeat(disarmed)[0] is False
-    assert decode.autopilot_name(12) == "px4" and decode.autopilot_name(3) == "ardupilot"
+    assert autopilot_label(12) == "px4" and autopilot_label(3) == "ardupilot"
     gcs = both("HEARTBEAT", type=6, autopilot=8)[1]
     assert not decode.is_autopilot_heartbeat(gcs)
     companion = both("HEARTBEAT", type=18, autopilot=8)[1]

@@ -12,12 +12,11 @@ from companion.backends.base import Backend, Received
 from companion.config import LinkConfig
 from companion.link import (
     ACK_TIMEOUT_S,
-    MAV_CMD_SET_MESSAGE_INTERVAL,
-    MSG_ID,
     STREAM_CHECK_AFTER_S,
     Link,
     RateMeter,
 )
+from companion.mavlink import MAV_CMD_SET_MESSAGE_INTERVAL, msg_name
 
 
 class FakeBackend(Backend):
@@ -106,8 +105,7 @@ def feed(link: Link, clk: Clock, msg: Any) -> str | None:
 
 
 def requested(be: FakeBackend) -> list[tuple[str, float]]:
-    names = {v: k for k, v in MSG_ID.items()}
-    return [(names[int(f["param1"])], 1e6 / f["param2"]) for f in be.of("COMMAND_LONG")
+    return [(msg_name(int(f["param1"])), 1e6 / f["param2"]) for f in be.of("COMMAND_LONG")
             if f["command"] == MAV_CMD_SET_MESSAGE_INTERVAL]
 
 

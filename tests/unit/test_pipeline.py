@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
-from companion.bench_replay import _make
+from companion.mavlink import message
 from companion.pipeline import Pipeline
 
 G = 9.80665
@@ -16,7 +16,7 @@ class Msg:
     """A pymavlink message with the sender set (as pymavlink's parser leaves it)."""
 
     def __init__(self, name: str, sysid: int = 1, compid: int = 1, **fields: object) -> None:
-        self.m = _make(mav2, name, **fields)
+        self.m = message(name, **fields)
         link = mav2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.m.pack(link)  # sets the header (srcSystem, srcComponent)
 

@@ -14,6 +14,7 @@ from pymavlink.generator import mavcrc
 
 from companion import tlog
 from companion.bench_replay import write_synthetic_tlog
+from companion.mavlink import message
 from companion.pipeline import Pipeline
 
 SHARED = Path(__file__).resolve().parents[2] / ".." / "shared"
@@ -118,10 +119,10 @@ def test_equal_to_pymavlink_on_synthetic(synth_dir: Path, flight: object, kw: di
 
 
 def _frame(msg_name: str, version: int = 2, **fields: object) -> bytes:
-    from companion.bench_replay import _make, _mavlink
+    from companion.bench_replay import _mavlink
 
     mav, dialect = _mavlink(version, 7, 1)
-    return _make(dialect, msg_name, **fields).pack(mav)
+    return message(msg_name, module=dialect, **fields).pack(mav)
 
 
 def _record(frame: bytes, t_us: int = 1_797_000_000_000_000) -> bytes:
