@@ -93,8 +93,8 @@ def measure_offline(seconds: float = 30.0, backend: str = "pymavlink") -> dict[s
     with pymavlink and fed through :meth:`Companion._on_rx` on a simulated clock."""
     from pymavlink.dialects.v20 import ardupilotmega as mav2
 
-    from companion.backends.base import Received
     from companion.config import load_config
+    from companion.io.transport import Received
     from companion.run import Companion
     from companion.sim_autopilot import SimAutopilot, load_scenario
 

@@ -305,8 +305,8 @@ def pymavlink_parse_only(path: str | Path) -> int:
 
 
 def fast_parse_only(path: str | Path) -> int:
+    from companion.io.tlog import TlogReader
     from companion.pipeline import Pipeline
-    from companion.tlog import TlogReader
 
     n = 0
     for _ in TlogReader(path, Pipeline.wanted_types()):

@@ -32,7 +32,11 @@ from typing import Any
 
 import numpy as np
 
+from companion import decode
+from companion.io.dataflash import DataflashReader
+
 GROUND_S = 5.0
+COPTER_ACRO = 1  # ArduCopter's MODE number of ACRO
 
 
 @dataclass(slots=True)
@@ -60,8 +64,7 @@ def rms_against(x: Series, truth: Series, t_from: float, t_to: float = math.inf)
 def _sitl_series(path: Path, air_temperature_c: float | None = None) -> dict[str, Any]:
     """Truth, peer and raw barometer series of a SITL tlog (receive clock). The raw
     barometer is hypsometric at ``air_temperature_c``, or at its own median temperature."""
-    from companion import decode
-    from companion.tlog import TlogReader
+    from companion.io.tlog import TlogReader
     from fusion.atmosphere import hypsometric_height
 
     ground = 0.0
@@ -141,9 +144,41 @@ def compare_sitl(path: Path, smooth: bool = False, use_reference: bool = True,
     return row
 
 
+def read_reference_heights(path: str | Path) -> dict[str, Any]:
+    """A DataFlash log's own heights for comparison: the EKF's (−PD of EKF1, or XKF1 core
+    0), GPS altitude (3-D fix only; timed by ``T``, boot ms, in old firmware, where
+    ``TimeMS`` is the GPS time of week), and the boot time of the first ACRO switch."""
+    ekf_t: list[float] = []
+    ekf_h: list[float] = []
+    gps_t: list[float] = []
+    gps_h: list[float] = []
+    stress_from = math.inf
+    for m in DataflashReader(path).messages(("EKF1", "XKF1", "GPS", "MODE")):
+        name = m.get_type()
+        if name in ("EKF1", "XKF1"):
+            ekf = decode.df_ekf_height(m)
+            if ekf is not None:
+                ekf_t.append(decode.df_time_s(m))
+                ekf_h.append(ekf[0])
+        elif name == "GPS":
+            if getattr(m, "I", 0) not in (0, None) or getattr(m, "Status", 3) < 3:
+                continue
+            t = getattr(m, "T", None)
+            gps_t.append(t * 1.0e-3 if t is not None else decode.df_time_s(m))
+            gps_h.append(m.Alt)
+        elif name == "MODE":
+            mode = getattr(m, "ModeNum", getattr(m, "Mode", None))
+            if mode == COPTER_ACRO and not math.isfinite(stress_from):
+                stress_from = decode.df_time_s(m)
+    return {
+        "ekf": Series(np.array(ekf_t), np.array(ekf_h)),
+        "gps": Series(np.array(gps_t), np.array(gps_h)),
+        "stress_from": stress_from,
+    }
+
+
 def compare_dataflash(path: Path, smooth: bool = False,
                       config_files: list[str] | None = None) -> dict[str, Any]:
-    from companion.dataflash import read_reference_heights
     from companion.replay import replay_file
 
     res = replay_file(path, None, smooth=smooth, keep_track=True, config_files=config_files)
@@ -197,8 +232,7 @@ def compare_fixture(path: Path, config_files: list[str] | None = None) -> dict[s
     t0 = float(cols["time_s"][0])
     ours = Series(cols["time_s"], cols["height_m"]).referred(t0, t0 + GROUND_S)
     tr = truth.referred(t0, t0 + GROUND_S)
-    from companion import decode
-    from companion.tlog import TlogReader
+    from companion.io.tlog import TlogReader
 
     pt, ph = [], []
     for m in TlogReader(path, {"LOCAL_POSITION_NED"}):

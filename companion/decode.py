@@ -1,7 +1,7 @@
-"""MAVLink messages -> plain samples (SI units, vehicle clock), PX4 and ArduPilot sets.
+"""Messages -> plain samples (SI units, vehicle clock): MAVLink (PX4, ArduPilot) and DataFlash.
 
 Every function takes one message object with the MAVLink fields as attributes — a
-pymavlink message or a :mod:`companion.tlog` record, which look alike — and returns a
+pymavlink message or a :mod:`companion.io.tlog` record, which look alike — and returns a
 plain tuple of floats (the replay hot path stays allocation-light); ``None`` when the
 message carries no new measurement. Units (MAVLink common.xml):
 
@@ -20,10 +20,24 @@ LOCAL_POSITION_NED            time_boot_ms; z, vz down-positive (→ up via fusi
 ============================  ========================================================
 
 The units and message families are :mod:`companion.mavlink`'s.
+
+ArduPilot DataFlash messages (DFReader objects; ArduPilot's log definitions, old firmware in
+brackets) decode with the ``df_*`` functions:
+
+============================  ========================================================
+IMU                           AccX/Y/Z m/s², GyrX/Y/Z rad/s, body FRD; TimeUS µs
+                              [TimeMS ms]. New logs carry every IMU in one type with
+                              instance ``I`` (0: the primary); old logs: IMU, IMU2, IMU3.
+BARO                          Press Pa, Temp °C (instance ``I``; BAR2 in old logs).
+ATT                           Roll, Pitch, Yaw in **degrees**.
+EV                            Id 10 armed, 11 disarmed.
+EKF1 / XKF1                   PD, VD down (core ``C`` 0): the autopilot's own height.
+============================  ========================================================
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from companion.mavlink import (
@@ -101,3 +115,61 @@ def is_autopilot_heartbeat(msg: Any) -> bool:
 def local_position_up(msg: Any) -> tuple[float, float, float]:
     """LOCAL_POSITION_NED → (t, height up m, vertical speed up m/s)."""
     return (msg.time_boot_ms * 1.0e-3, down_to_up(msg.z), down_to_up(msg.vz))
+
+
+# ------------------------------------------------------------------ DataFlash
+DF_EV_ARMED = 10
+DF_EV_DISARMED = 11
+DEG_TO_RAD = math.pi / 180.0
+
+
+def df_time_s(m: Any) -> float:
+    """Boot time of a DataFlash message: TimeUS (µs) or TimeMS (ms); NaN without either."""
+    t = getattr(m, "TimeUS", None)
+    if t is not None:
+        return t * 1.0e-6
+    t = getattr(m, "TimeMS", None)
+    if t is not None:
+        return t * 1.0e-3
+    return math.nan
+
+
+def df_instance(m: Any) -> int:
+    """The sensor instance ``I`` of a DataFlash IMU/BARO message (0 when absent)."""
+    try:
+        return int(getattr(m, "I", 0))
+    except (TypeError, ValueError):
+        return 0
+
+
+def df_imu(m: Any) -> tuple[float, float, float, float, float, float]:
+    """IMU → (ax, ay, az, gx, gy, gz) in m/s² and rad/s (already SI)."""
+    return (m.AccX, m.AccY, m.AccZ, m.GyrX, m.GyrY, m.GyrZ)
+
+
+def df_baro(m: Any) -> tuple[float, float | None]:
+    """BARO → (pressure Pa, temperature °C or None)."""
+    return (m.Press, getattr(m, "Temp", None))
+
+
+def df_attitude(m: Any) -> tuple[float, float, float]:
+    """ATT → (roll, pitch, yaw) in rad."""
+    return (m.Roll * DEG_TO_RAD, m.Pitch * DEG_TO_RAD, m.Yaw * DEG_TO_RAD)
+
+
+def df_armed(m: Any) -> bool | None:
+    """EV → True (armed), False (disarmed), None (another event)."""
+    ev = getattr(m, "Id", None)
+    if ev == DF_EV_ARMED:
+        return True
+    if ev == DF_EV_DISARMED:
+        return False
+    return None
+
+
+def df_ekf_height(m: Any) -> tuple[float, float] | None:
+    """EKF1 / XKF1 of the primary core → (height up m, vertical speed up m/s); None for
+    another core."""
+    if getattr(m, "C", 0) not in (0, None):
+        return None
+    return (down_to_up(m.PD), down_to_up(getattr(m, "VD", 0.0)))

@@ -1,4 +1,4 @@
-"""Link management on top of a :class:`~companion.backends.base.Backend`.
+"""Link management on top of a :class:`~companion.io.transport.Backend`.
 
 What this module does on the autopilot link (issue 4):
 
@@ -46,8 +46,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from companion.backends.base import Backend, Received
 from companion.config import LinkConfig
+from companion.io.transport import Backend, Received
 from companion.mavlink import (
     MAV_AUTOPILOT_INVALID,
     MAV_CMD_SET_MESSAGE_INTERVAL,

@@ -179,7 +179,7 @@ class Pipeline:
         self.baro_failover_s = baro_failover_s
         self.gap_s = gap_s
         self.on_imu = on_imu
-        # a reader that can skip payloads (companion.tlog.TlogReader.set_plan) is told
+        # a reader that can skip payloads (companion.io.tlog.TlogReader.set_plan) is told
         # which types the pipeline needs decoded, and which only as arrivals
         self.plan_hook: Callable[[set[str], set[str]], None] | None = None
         self.sel = Selection()

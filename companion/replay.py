@@ -1,7 +1,7 @@
 """``heightfuse replay LOG --out est.csv``: a recorded flight through the one pipeline.
 
-LOG is a MAVLink tlog (read by the fast :mod:`companion.tlog` reader), an ArduPilot
-DataFlash ``.bin`` (:mod:`companion.dataflash`), or a directory of them (replayed in
+LOG is a MAVLink tlog (read by the fast :mod:`companion.io.tlog` reader), an ArduPilot
+DataFlash ``.bin`` (:mod:`companion.io.dataflash`), or a directory of them (replayed in
 parallel with ``--jobs`` processes, or on a Dask cluster with ``--dask ADDRESS``; one CSV —
 and plot — per log into the ``--out`` directory, and a fleet summary table).
 
@@ -26,7 +26,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from companion import decode
 from companion.errors import UsageError
+from companion.io.dataflash import DataflashReader
+from companion.io.logs import TLOG, detect_kind, find_logs
+from companion.io.tlog import TlogReader
 
 log = logging.getLogger(__name__)
 
@@ -35,8 +39,7 @@ CSV_COLUMNS = (
     "reference_correction_m", "accel_bias_mps2", "baro_bias_m", "innovation_m", "health",
 )
 _ROW_FMT = "%.6f,%.4f,%.4f,%.4f,%.4f,%.4f,%.5f,%.4f,%.4f,%d"
-LOG_SUFFIXES = {".tlog", ".bin", ".BIN"}
-DATAFLASH_MAGIC = b"\xa3\x95"
+DATAFLASH_TYPES = ("IMU", "BARO", "ATT", "EV")
 
 
 # ------------------------------------------------------------------------ the track
@@ -144,29 +147,6 @@ def write_csv(path: str | Path, cols: dict[str, Any]) -> None:
 
 # ------------------------------------------------------------------------ one log
 
-def detect_kind(path: Path) -> str:
-    """"tlog" or "dataflash"; UsageError for a missing, empty or wrong-kind file."""
-    if not path.exists():
-        raise UsageError(f"{path}: no such file")
-    if path.is_dir():
-        raise UsageError(f"{path}: is a directory")
-    try:
-        size = path.stat().st_size
-        with path.open("rb") as fh:
-            head = fh.read(16)
-    except OSError as exc:
-        raise UsageError(f"{path}: cannot read: {exc.strerror or exc}") from exc
-    if size == 0:
-        raise UsageError(f"{path}: empty file")
-    if head[:2] == DATAFLASH_MAGIC:
-        return "dataflash"
-    from companion.tlog import looks_like_tlog
-
-    if looks_like_tlog(path):
-        return "tlog"
-    raise UsageError(f"{path}: neither a MAVLink tlog nor an ArduPilot DataFlash log")
-
-
 @dataclass(slots=True)
 class ReplayResult:
     """What one replay produced (picklable: it crosses process boundaries)."""
@@ -196,8 +176,6 @@ def _load_app_config(config_files: list[str] | None, use_reference: bool) -> Any
 def run_pipeline_tlog(path: str | Path, pipe: Any, recorder: TrackRecorder | None,
                       progress: bool = False) -> dict[str, Any]:
     """Feed a tlog's messages through the pipeline; return the reader's counters."""
-    from companion.tlog import TlogReader
-
     size = Path(path).stat().st_size
     bar = None
     if progress and size > 8 << 20:
@@ -233,6 +211,46 @@ def run_pipeline_tlog(path: str | Path, pipe: Any, recorder: TrackRecorder | Non
     return stats
 
 
+def run_pipeline_dataflash(path: str | Path, pipe: Any) -> dict[str, Any]:
+    """Feed a DataFlash log's IMU, BARO, ATT and arming events through the pipeline (its
+    sample-level entry points: the log has only the vehicle clock); return the counts."""
+    reader = DataflashReader(path)
+    counts = {"IMU": 0, "BARO": 0, "ATT": 0, "EV": 0, "other_instance": 0, "bad_time": 0}
+    peer = pipe.peer_log  # a list when the caller wants the autopilot's EKF height
+    types = DATAFLASH_TYPES + (("EKF1", "XKF1") if peer is not None else ())
+    for m in reader.messages(types):
+        name = m.get_type()
+        t = decode.df_time_s(m)
+        if not math.isfinite(t):
+            counts["bad_time"] += 1
+            continue
+        if name in ("IMU", "BARO") and decode.df_instance(m) != 0:
+            counts["other_instance"] += 1
+            continue
+        if name == "IMU":
+            counts["IMU"] += 1
+            pipe.imu_sample(t, *decode.df_imu(m), source="IMU")
+        elif name == "BARO":
+            counts["BARO"] += 1
+            pipe.baro_sample(t, *decode.df_baro(m), source="BARO")
+        elif name == "ATT":
+            counts["ATT"] += 1
+            pipe.attitude_sample(t, *decode.df_attitude(m), source="ATT")
+        elif name == "EV":
+            armed = decode.df_armed(m)
+            if armed is not None:
+                counts["EV"] += 1
+                pipe.armed_sample(armed)
+        elif peer is not None:
+            ekf = decode.df_ekf_height(m)
+            if ekf is not None:
+                peer.append((t, *ekf))
+    if counts["IMU"] == 0:
+        raise UsageError(f"{path}: DataFlash log without IMU messages")
+    return {"frames": sum(counts[k] for k in DATAFLASH_TYPES), "crc_errors": 0,
+            "bad_bytes": reader.complaints, "resyncs": 0, "truncated_tail": 0, **counts}
+
+
 def replay_file(
     path: str | Path,
     out: str | Path | None,
@@ -259,12 +277,10 @@ def replay_file(
                     record=smooth, on_imu=recorder)
     if plot is not None:
         pipe.peer_log = []  # the autopilot's own height, for the figure
-    if kind == "tlog":
+    if kind == TLOG:
         read_stats = run_pipeline_tlog(p, pipe, recorder, progress=progress)
     else:
-        from companion.dataflash import run_pipeline_dataflash
-
-        read_stats = run_pipeline_dataflash(p, pipe, progress=progress)
+        read_stats = run_pipeline_dataflash(p, pipe)
     track = recorder.track
     if len(track) == 0:
         raise UsageError(f"{p}: no usable IMU and barometer data from a vehicle "
@@ -336,12 +352,6 @@ def _replay_job(args: tuple[str, str, dict[str, Any]]) -> ReplayResult:
 
 
 # ------------------------------------------------------------------------ fleets
-
-def find_logs(directory: Path) -> list[Path]:
-    """Logs in a directory (recursively): *.tlog and DataFlash *.bin."""
-    logs = [p for p in sorted(directory.rglob("*")) if p.is_file() and p.suffix in LOG_SUFFIXES]
-    return logs
-
 
 def replay_fleet(
     directory: Path, out_dir: Path, *, jobs: int | None = None, dask_address: str | None = None,

@@ -37,7 +37,6 @@ import time
 from collections.abc import Callable
 from typing import Any, TextIO
 
-from companion.backends.base import Backend, Received
 from companion.config import AppConfig, load_config
 from companion.encode import (
     OUTPUTS,
@@ -46,7 +45,9 @@ from companion.encode import (
     default_output,
     encode,
 )
-from companion.errors import ConfigError, UsageError
+from companion.errors import UsageError
+from companion.io.connect import BACKENDS, make_backend
+from companion.io.transport import Backend, Received
 from companion.link import Link, RateMeter
 from companion.mavlink import (
     AUTOPILOTS,
@@ -59,36 +60,12 @@ from fusion.samples import Health
 
 log = logging.getLogger(__name__)
 
-BACKENDS = ("pymavlink", "mavsdk")
 REFERENCE_PROXY_SYSID = 250  # a reference on its own link, renamed so it never looks like us
 DATUM_MAX_AGE_S = 1.0  # LOCAL_POSITION_NED older than this is not used as the datum
 STATUSTEXT_MIN_GAP_S = 0.2
 RESUME_HOLDOFF_S = 1.0  # healthy this long (wall clock) before sending starts or resumes
 POLL_PERIOD_S = 0.02  # link housekeeping (heartbeat, requests, time-outs) at 50 Hz
 HEALTH_CHECK_PERIOD_S = 0.05  # while sending, health is re-checked this often without IMU
-
-
-def make_backend(name: str, url: str, sysid: int = 1, compid: int = 197) -> Backend:
-    """The transport for ``url``: ``can:INTERFACE:CHANNEL[:NODEID]`` is a DroneCAN
-    reference barometer (receive only); otherwise the backend named ("pymavlink" or
-    "mavsdk")."""
-    if url.lower().startswith("can:"):
-        try:
-            from companion.can_reference import CanReferenceBackend
-        except ImportError as exc:
-            raise ConfigError(f"a CAN reference needs the 'can' extra: {exc}") from exc
-        return CanReferenceBackend(url, sysid, compid)
-    if name == "pymavlink":
-        from companion.backends.pymavlink_backend import PymavlinkBackend
-
-        return PymavlinkBackend(url, sysid, compid)
-    if name == "mavsdk":
-        try:
-            from companion.backends.mavsdk_backend import MavsdkBackend
-        except ImportError as exc:
-            raise ConfigError(f"the mavsdk backend is not available: {exc}") from exc
-        return MavsdkBackend(url, source_system=sysid, source_component=compid)
-    raise ConfigError(f"unknown backend {name!r} (one of {', '.join(BACKENDS)})")
 
 
 class _Renamed:

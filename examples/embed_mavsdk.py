@@ -34,8 +34,9 @@ from mavsdk import ComponentType, Configuration, Mavsdk
 from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkMessage
 from mavsdk.plugins.mocap import Mocap
 
-from companion.api import HeightFuse, fields_to_json
-from companion.backends.mavsdk_backend import (
+from companion.api import HeightFuse
+from companion.io.mavsdk_json import fields_to_json
+from companion.io.mavsdk_transport import (
     mocap_odometry,
     mocap_vision_position_estimate,
     route_mavsdk_logs,

@@ -1,7 +1,7 @@
 """End-to-end fixtures: the simulated autopilot and the companion over 127.0.0.1.
 
 ``backend_name`` runs every live test on the pymavlink backend, and on the MAVSDK backend
-too when ``companion.backends.mavsdk_backend`` imports.
+too when ``companion.io.mavsdk_transport`` imports.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import pytest
 
 BACKENDS = ["pymavlink"]
 try:
-    import companion.backends.mavsdk_backend  # noqa: F401
+    import companion.io.mavsdk_transport  # noqa: F401
 
     BACKENDS.append("mavsdk")
 except ImportError:

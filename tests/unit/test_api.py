@@ -15,8 +15,9 @@ from typing import Any
 
 import pytest
 
-from companion.api import DirectMessage, HeightFuse, fields_to_json, message_from_json
+from companion.api import HeightFuse
 from companion.config import AppConfig
+from companion.io.mavsdk_json import DirectMessage, fields_to_json, message_from_json
 from fusion.samples import Health
 
 os.environ["MAVLINK20"] = "1"

@@ -17,11 +17,10 @@ pytest.importorskip("dronecan")
 from dronecan import transport  # noqa: E402
 from dronecan.dsdl import common as dc_common  # noqa: E402
 
-from companion.can_reference import (  # noqa: E402
+from companion.io.can_reference import (  # noqa: E402
     DTID_STATIC_PRESSURE,
     DTID_STATIC_TEMPERATURE,
     STATIC_PRESSURE,
-    CanPressureMessage,
     CanReference,
     CanReferenceBackend,
     CanUrl,
@@ -30,6 +29,7 @@ from companion.can_reference import (  # noqa: E402
     SimulatedStaticPressureNode,
     is_can_url,
     parse_can_url,
+    scaled_pressure_message,
 )
 
 
@@ -285,7 +285,7 @@ def test_backend_adapter_yields_scaled_pressure(channel: str) -> None:
     assert p == pytest.approx(100_123.5, abs=1e-9)
     assert temp == pytest.approx(12.0, abs=0.13)
     assert backend.counters.pressure == 1
-    no_temp = CanPressureMessage(ReferenceReading(1.0, 99_000.0, None, 7), 250)
+    no_temp = scaled_pressure_message(ReferenceReading(1.0, 99_000.0, None, 7), 250)
     assert math.isnan(decode.baro_scaled_pressure(no_temp)[2])
 
 
@@ -332,7 +332,7 @@ def test_can_reference_feeds_the_pipeline(channel: str) -> None:
                 r = ref.feed(frame, t + offset + 0.01)
                 if r is not None:
                     readings += 1
-                    pipe.feed(r.t, CanPressureMessage(r, sysid=250))
+                    pipe.feed(r.t, scaled_pressure_message(r, sysid=250))
     assert readings >= 40  # 55 frames taken, every sixth a StaticTemperature
     assert pipe.sel.reference == ("SCALED_PRESSURE", 250, 42)
     used = pipe.est.stats.reference_used

@@ -9,8 +9,8 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
 from companion import decode
+from companion.io.tlog import TlogReader
 from companion.mavlink import autopilot_label, message
-from companion.tlog import TlogReader
 
 
 def both(name: str, **fields: object) -> list[object]:

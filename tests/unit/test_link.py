@@ -8,8 +8,8 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
-from companion.backends.base import Backend, Received
 from companion.config import LinkConfig
+from companion.io.transport import Backend, Received
 from companion.link import (
     ACK_TIMEOUT_S,
     STREAM_CHECK_AFTER_S,

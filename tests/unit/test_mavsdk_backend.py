@@ -15,8 +15,9 @@ import pytest
 
 pytest.importorskip("mavsdk")
 
-from companion.backends.base import Received
-from companion.backends.mavsdk_backend import MavsdkBackend, make_backend, mavsdk_url
+from companion.io.connect import make_backend
+from companion.io.mavsdk_transport import MavsdkBackend, mavsdk_url
+from companion.io.transport import Received
 
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil
@@ -124,10 +125,11 @@ def test_factory_uses_config() -> None:
 
     cfg = AppConfig()
     cfg.link.source_system, cfg.link.source_component = 42, 191
-    b = make_backend("udpin:0.0.0.0:14540", cfg)
+    b = make_backend("mavsdk", "udpin:0.0.0.0:14540", cfg.link.source_system,
+                     cfg.link.source_component)
     assert isinstance(b, MavsdkBackend) and b.url == "udpin://0.0.0.0:14540"
     assert b._src == (42, 191)
-    assert make_backend("udpin://0.0.0.0:1", None)._src == (1, 197)
+    assert make_backend("mavsdk", "udpin://0.0.0.0:1")._src == (1, 197)
 
 
 # --- over UDP ------------------------------------------------------------------------------
@@ -334,7 +336,7 @@ def test_set_source_changes_sender(link: tuple[MavsdkBackend, Peer]) -> None:
 
 def test_subscribed_types_cover_what_the_companion_reads(
         link: tuple[MavsdkBackend, Peer]) -> None:
-    from companion.backends.mavsdk_backend import WANTED
+    from companion.io.mavsdk_transport import WANTED
     from companion.pipeline import Pipeline
 
     assert Pipeline.wanted_types() | {"TIMESYNC", "COMMAND_ACK"} <= set(WANTED)

@@ -12,8 +12,8 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.generator import mavcrc
 
-from companion import tlog
 from companion.bench_replay import write_synthetic_tlog
+from companion.io import tlog
 from companion.mavlink import message
 from companion.pipeline import Pipeline
 

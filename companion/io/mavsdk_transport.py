@@ -53,18 +53,14 @@ from dataclasses import dataclass
 from functools import cache
 from typing import Any
 
-from companion.api import (  # the MAVLink-as-JSON conversions, shared with the API
-    DirectMessage,
-    fields_to_json,
-    message_from_fields,
-    message_from_json,
-    message_spec,
-)
-from companion.backends.base import Backend, Received
+from companion.io.mavsdk_json import fields_to_json, message_from_json
+from companion.io.transport import Backend, Received
 from companion.mavlink import (
+    MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY,
     MAV_FRAME_BODY_FRD,
     MAV_FRAME_LOCAL_FRD,
     MAV_FRAME_MOCAP_NED,
+    READ_TYPES,
     served_autopilot,
 )
 
@@ -73,11 +69,7 @@ mavsdk_log = logging.getLogger("mavsdk")
 
 # What the companion reads (the pipeline's types and the link's): subscribing to these only
 # spares MAVSDK and us the JSON of everything else an autopilot streams.
-WANTED: tuple[str, ...] = (
-    "HEARTBEAT", "HIGHRES_IMU", "RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3",
-    "ATTITUDE", "ATTITUDE_QUATERNION", "SCALED_PRESSURE", "SCALED_PRESSURE2",
-    "SCALED_PRESSURE3", "LOCAL_POSITION_NED", "TIMESYNC", "COMMAND_ACK", "STATUSTEXT",
-)
+WANTED: tuple[str, ...] = (*READ_TYPES, "TIMESYNC", "COMMAND_ACK", "STATUSTEXT")
 MAX_QUEUE = 20_000  # messages waiting for recv() at most (≈ 40 s of our streams)
 MAX_BATCH = 2000  # messages returned per recv() call at most
 ATTACH_PERIOD_S = 0.1  # how often recv() looks for newly heard systems
@@ -88,29 +80,17 @@ class MavsdkUnavailableError(ImportError):
     """The ``mavsdk`` package (4.x, the ctypes binding) is not installed."""
 
 
-try:  # an optional dependency: without it this module does not import (run.py, conftest)
+try:  # an optional dependency: without it this module does not import
     import mavsdk
+    from mavsdk.cmavsdk_loader import _cmavsdk_lib
+    from mavsdk.logging import LogLevel, log_subscribe
+    from mavsdk.plugins import mocap as mc
     from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkMessage
     from mavsdk.plugins.mocap import Mocap
 except ImportError as exc:  # pragma: no cover - optional dependency
     raise MavsdkUnavailableError(
         "the MAVSDK backend needs the mavsdk package (4.x): pip install 'heightfuse[mavsdk]'"
     ) from exc
-
-__all__ = [
-    "DirectMessage",
-    "MavsdkBackend",
-    "fields_to_json",
-    "make_backend",
-    "mavsdk_url",
-    "message_from_fields",
-    "message_from_json",
-    "message_spec",
-    "mocap_odometry",
-    "mocap_vision_position_estimate",
-    "route_mavsdk_logs",
-]
-
 
 # --- URLs -------------------------------------------------------------------------------------
 def mavsdk_url(url: str) -> str:
@@ -156,8 +136,6 @@ def mocap_odometry(f: dict[str, Any]) -> Any:
     Mocap cannot reproduce them exactly: frame other than LOCAL_FRD (20) / MOCAP_NED (14),
     child frame other than BODY_FRD (12, the only one Mocap sends), time_usec 0 (Mocap would
     stamp wall-clock time), an estimator type Mocap does not know, covariances not of 21."""
-    from mavsdk.plugins import mocap as mc
-
     frames = {MAV_FRAME_LOCAL_FRD: mc.Odometry.MavFrame.LOCAL_FRD,
               MAV_FRAME_MOCAP_NED: mc.Odometry.MavFrame.MOCAP_NED}
     t = int(f.get("time_usec", 0))
@@ -193,8 +171,6 @@ def mocap_vision_position_estimate(f: dict[str, Any]) -> Any:
     """VISION_POSITION_ESTIMATE fields → ``mavsdk.plugins.mocap.VisionPositionEstimate``,
     or None when usec is 0 (Mocap would stamp wall-clock time) or the covariance is not 21
     values."""
-    from mavsdk.plugins import mocap as mc
-
     t = int(f.get("usec", 0))
     cov = list(f.get("covariance", ()))
     if t <= 0 or len(cov) != 21:
@@ -220,8 +196,6 @@ def route_mavsdk_logs() -> None:
     with _LOG_LOCK:
         if _LOG_ROUTED:
             return
-        from mavsdk.logging import LogLevel, log_subscribe
-
         levels = {LogLevel.DEBUG: logging.DEBUG, LogLevel.INFO: logging.DEBUG,
                   LogLevel.WARN: logging.WARNING, LogLevel.ERROR: logging.ERROR}
 
@@ -243,11 +217,12 @@ class _Attached:
 
 
 class MavsdkBackend(Backend):
-    """A :class:`~companion.backends.base.Backend` over MAVSDK's MavlinkDirect and Mocap."""
+    """A :class:`~companion.io.transport.Backend` over MAVSDK's MavlinkDirect and Mocap."""
 
     name = "mavsdk"
 
-    def __init__(self, url: str, source_system: int = 1, source_component: int = 197,
+    def __init__(self, url: str, source_system: int = 1,
+                 source_component: int = MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY,
                  messages: tuple[str, ...] | None = WANTED) -> None:
         self.url = mavsdk_url(url)
         self.messages = messages  # subscribed message names; None: every message
@@ -482,8 +457,6 @@ class MavsdkBackend(Backend):
 def _set_configuration() -> Any:
     """``void mavsdk_set_configuration(mavsdk_t, mavsdk_configuration_t)`` from libcmavsdk
     (exported by the C library, not wrapped by the Python binding)."""
-    from mavsdk.cmavsdk_loader import _cmavsdk_lib
-
     fn = getattr(_cmavsdk_lib, "mavsdk_set_configuration", None)
     if fn is None:  # pragma: no cover - other library builds
         return None
@@ -491,14 +464,3 @@ def _set_configuration() -> Any:
     fn.restype = None
     return fn
 
-
-def make_backend(url: str, config: Any = None) -> MavsdkBackend:
-    """The factory ``companion.run`` uses for ``--backend mavsdk``.
-
-    ``config``: an AppConfig, a LinkConfig, or None (defaults). The source system id is the
-    configured one, else 1 until :class:`companion.link.Link` follows the autopilot's.
-    """
-    link = getattr(config, "link", config)
-    sysid = getattr(link, "source_system", None) or 1
-    compid = getattr(link, "source_component", None) or 197
-    return MavsdkBackend(url, source_system=sysid, source_component=compid)

@@ -1,4 +1,4 @@
-"""A reference (ground) barometer on a CAN bus: DroneCAN static pressure over python-can.
+"""The CAN transport: a reference (ground) barometer's DroneCAN static pressure, over python-can.
 
 ``--reference can:INTERFACE:CHANNEL[:NODEID]`` opens a python-can bus (socketcan, slcan,
 virtual, …) and listens for the DroneCAN broadcasts
@@ -25,8 +25,8 @@ DSDL payload). This module adds what a reference barometer needs on top:
 
 The reading goes to the companion's reference path exactly like a MAVLink reference
 barometer: :class:`CanReferenceBackend` is a receive-only
-:class:`~companion.backends.base.Backend` whose messages are the readings dressed as a
-reference system's SCALED_PRESSURE (:class:`CanPressureMessage`), so ``heightfuse run
+:class:`~companion.io.transport.Backend` whose messages are the readings dressed as a
+reference system's SCALED_PRESSURE (:func:`scaled_pressure_message`), so ``heightfuse run
 --reference can:…`` reads the bus through the same code as a second MAVLink link: the
 pipeline maps the arrival time onto the vehicle clock (:class:`companion.clock.ClockMap`)
 and hands the estimator a reference sample; the estimator handles latency and staleness
@@ -55,8 +55,9 @@ import can
 import dronecan
 from dronecan import transport
 
-from companion.backends.base import Backend, Received
 from companion.bounds import plausible_pressure, plausible_temperature_k
+from companion.io.transport import Backend, Received
+from companion.mavlink import CDEG_TO_DEG, HPA_TO_PA, message
 
 log = logging.getLogger(__name__)
 
@@ -423,59 +424,28 @@ class CanReference:
         return True
 
 
-def open_reference(url: str, **kwargs: Any) -> CanReference:
-    """Parse ``url`` and open the bus."""
-    ref = CanReference.from_url(url, **kwargs)
-    ref.open()
-    return ref
+def scaled_pressure_message(reading: ReferenceReading, sysid: int = 0) -> Any:
+    """A CAN reading as the SCALED_PRESSURE of a reference system (component = the node id),
+    so it takes the very path a MAVLink reference barometer takes: decoded by
+    :func:`companion.decode.baro_scaled_pressure`, its arrival mapped onto the vehicle clock.
 
-
-class CanPressureMessage:
-    """A CAN reading dressed as the SCALED_PRESSURE of a reference system, so it takes the
-    very path a MAVLink reference barometer takes (:meth:`companion.pipeline.Pipeline.feed`
-    → :func:`companion.decode.baro_scaled_pressure` → arrival mapped onto the vehicle clock
-    → :class:`fusion.samples.ReferenceSample`).
-
-    Units as MAVLink's: press_abs hPa, temperature c°C — but kept as floats (no int16
+    Units as MAVLink's: press_abs hPa, temperature c°C, but kept as floats (no int16
     rounding of the temperature) and NaN when the node sends no StaticTemperature (the
     estimator ignores a non-finite reference temperature). time_boot_ms is the arrival on
     the companion clock: a DroneCAN StaticPressure carries no time of its own, and the
-    pipeline never uses a reference's own time anyway. Component id = the node id.
+    pipeline never uses a reference's own time anyway.
     """
-
-    __slots__ = ("_sysid", "node_id", "press_abs", "press_diff", "temperature",
-                 "temperature_press_diff", "time_boot_ms")
-
-    def __init__(self, reading: ReferenceReading, sysid: int = 0) -> None:
-        self.time_boot_ms = int(reading.t * 1000.0)
-        self.press_abs = reading.pressure_pa / 100.0
-        self.press_diff = 0.0
-        self.temperature = (reading.temperature_c * 100.0 if reading.temperature_c is not None
-                            else math.nan)
-        self.temperature_press_diff = 0
-        self.node_id = reading.node_id
-        self._sysid = sysid
-
-    def get_type(self) -> str:
-        return "SCALED_PRESSURE"
-
-    def get_srcSystem(self) -> int:  # noqa: N802 - pymavlink's name
-        return self._sysid
-
-    def get_srcComponent(self) -> int:  # noqa: N802 - pymavlink's name
-        return self.node_id
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"mavpackettype": "SCALED_PRESSURE", "time_boot_ms": self.time_boot_ms,
-                "press_abs": self.press_abs, "press_diff": self.press_diff,
-                "temperature": self.temperature,
-                "temperature_press_diff": self.temperature_press_diff}
+    temperature = (reading.temperature_c / CDEG_TO_DEG if reading.temperature_c is not None
+                   else math.nan)
+    return message("SCALED_PRESSURE", sysid, reading.node_id,
+                   time_boot_ms=int(reading.t * 1000.0),
+                   press_abs=reading.pressure_pa / HPA_TO_PA, temperature=temperature)
 
 
 class CanReferenceBackend(Backend):
-    """The CAN reference as a receive-only :class:`~companion.backends.base.Backend`: the
+    """The CAN reference as a receive-only :class:`~companion.io.transport.Backend`: the
     live companion's ``--reference`` link reads it like a second MAVLink link carrying a
-    reference barometer's SCALED_PRESSURE (:class:`CanPressureMessage`).
+    reference barometer's SCALED_PRESSURE (:func:`scaled_pressure_message`).
 
     ``CanReferenceBackend(url, sysid, compid)`` has the signature of the MAVLink backends
     (the ids are those the messages appear to come from; the companion renames them)."""
@@ -497,7 +467,7 @@ class CanReferenceBackend(Backend):
     def recv(self, timeout_s: float) -> list[Received]:
         if self.reference._bus is None:
             raise OSError("CAN reference not open")
-        out = [Received(r.t, CanPressureMessage(r, self._sysid))
+        out = [Received(r.t, scaled_pressure_message(r, self._sysid))
                for r in self.reference.poll(timeout_s)]
         self.received += len(out)
         return out

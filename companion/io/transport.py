@@ -1,8 +1,9 @@
-"""The transport interface the live companion runs on.
+"""The transport interface: a Backend moves messages, Received is one message as it arrived.
 
-A backend moves MAVLink messages; it knows nothing of heights. ``companion.run`` drives any
+A backend moves MAVLink messages; it knows nothing of heights. The live companion drives any
 backend through this interface, so the same behaviour and the same end-to-end tests apply
-to the pymavlink and the MAVSDK backends.
+to the pymavlink and the MAVSDK backends, and a CAN reference barometer reads like a
+reference on a MAVLink link of its own.
 """
 
 from __future__ import annotations
@@ -58,3 +59,4 @@ class Backend(ABC):
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+

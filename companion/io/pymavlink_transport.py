@@ -1,4 +1,4 @@
-"""The pymavlink transport: one :func:`pymavlink.mavutil.mavlink_connection`.
+"""The pymavlink transport: one ``pymavlink.mavutil.mavlink_connection``, parsed in batches.
 
 Connection strings are pymavlink's: ``udpin:0.0.0.0:14540`` (listen; replies go to the last
 sender), ``udpout:127.0.0.1:14550`` (we talk first), ``tcp:host:port``, ``tcpin:...``, or a
@@ -21,21 +21,15 @@ import select
 import time
 from typing import Any
 
-from companion.backends.base import Backend, Received
+from pymavlink import mavutil
+
+from companion.io.transport import Backend, Received
+from companion.mavlink import DIALECT_NAME, MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY
 
 log = logging.getLogger(__name__)
 
-DIALECT = "ardupilotmega"  # a superset of common.xml: both autopilots' messages decode
 MAX_BATCH = 2000  # messages drained per recv() call at most (bounded work per loop turn)
 READ_SIZE = 4096  # bytes asked of a stream transport per read (a datagram is read whole)
-
-
-def _mavutil() -> Any:
-    os.environ["MAVLINK20"] = "1"
-    from pymavlink import mavutil
-
-    mavutil.set_dialect(DIALECT)
-    return mavutil
 
 
 def parse_url(url: str) -> tuple[str, int | None]:
@@ -56,11 +50,12 @@ def parse_url(url: str) -> tuple[str, int | None]:
 
 
 class PymavlinkBackend(Backend):
-    """A :class:`~companion.backends.base.Backend` over a pymavlink connection."""
+    """A :class:`~companion.io.transport.Backend` over a pymavlink connection."""
 
     name = "pymavlink"
 
-    def __init__(self, url: str, source_system: int = 1, source_component: int = 197) -> None:
+    def __init__(self, url: str, source_system: int = 1,
+                 source_component: int = MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY) -> None:
         self.url = url
         self._device, self._baud = parse_url(url)
         self._src = (int(source_system), int(source_component))
@@ -74,11 +69,12 @@ class PymavlinkBackend(Backend):
     def open(self) -> None:
         if self._conn is not None:
             return
-        mavutil = _mavutil()
+        os.environ["MAVLINK20"] = "1"  # read by pymavlink when it picks the wire protocol
+        mavutil.set_dialect(DIALECT_NAME)
         kwargs: dict[str, Any] = {
             "source_system": self._src[0],
             "source_component": self._src[1],
-            "dialect": DIALECT,
+            "dialect": DIALECT_NAME,
             "autoreconnect": True,
         }
         if self._baud is not None:

@@ -1,4 +1,4 @@
-"""A fast tlog reader for the few MAVLink message types replay uses.
+"""The tlog reader: MAVLink telemetry logs decoded fast, only the message types asked for.
 
 A tlog (pymavlink / QGroundControl / MAVProxy) is a sequence of records::
 
@@ -47,6 +47,7 @@ except ImportError:  # pragma: no cover
     _tuplegetter = None
 
 from companion.bounds import plausible_receive_time_us
+from companion.mavlink import dialect, msg_id
 
 log = logging.getLogger(__name__)
 
@@ -228,39 +229,22 @@ def _make_spec(cls: Any) -> MessageSpec:
                        reorder, record)
 
 
-_DIALECT: Any = None
 _SPECS: dict[int, MessageSpec] = {}
-_BY_NAME: dict[str, int] = {}
-
-
-def _dialect() -> Any:
-    """pymavlink's generated ArduPilot dialect (a superset of common.xml)."""
-    global _DIALECT
-    if _DIALECT is None:
-        from pymavlink.dialects.v20 import ardupilotmega
-
-        _DIALECT = ardupilotmega
-        for msgid, cls in ardupilotmega.mavlink_map.items():
-            name = cls.msgname if hasattr(cls, "msgname") else cls.name
-            _BY_NAME[name] = msgid
-    return _DIALECT
 
 
 def crc_extras() -> dict[int, int]:
     """CRC_EXTRA of every message id the dialect knows."""
-    d = _dialect()
-    return {mid: cls.crc_extra for mid, cls in d.mavlink_map.items()}
+    return {mid: cls.crc_extra for mid, cls in dialect.mavlink_map.items()}
 
 
 def spec_for(name_or_id: str | int) -> MessageSpec:
     """The decoding spec of one message (by name, e.g. "HIGHRES_IMU", or id)."""
-    d = _dialect()
-    msgid = name_or_id if isinstance(name_or_id, int) else _BY_NAME.get(name_or_id)
-    if msgid is None or msgid not in d.mavlink_map:
+    msgid = name_or_id if isinstance(name_or_id, int) else msg_id(name_or_id)
+    if msgid not in dialect.mavlink_map:
         raise KeyError(f"unknown MAVLink message {name_or_id!r}")
     spec = _SPECS.get(msgid)
     if spec is None:
-        spec = _SPECS[msgid] = _make_spec(d.mavlink_map[msgid])
+        spec = _SPECS[msgid] = _make_spec(dialect.mavlink_map[msgid])
     return spec
 
 
@@ -336,10 +320,9 @@ class TlogReader:
         progress: Any = None,
     ) -> None:
         self.source = source
-        _dialect()
         self.wanted: dict[int, MessageSpec] = {}
         if types is None:
-            for msgid in _dialect().mavlink_map:
+            for msgid in dialect.mavlink_map:
                 self.wanted[msgid] = spec_for(msgid)
         else:
             for name in types:

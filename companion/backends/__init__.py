@@ -1,1 +1,0 @@
-"""MAVLink transports behind one small interface (:class:`companion.backends.base.Backend`)."""
