@@ -48,6 +48,7 @@ def setup_logging(verbose: int, quiet: bool) -> None:
     logging.basicConfig(
         level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr
     )
+    logging.getLogger().setLevel(level)  # also when logging was configured before
 
 
 def main(argv: list[str] | None = None) -> int:

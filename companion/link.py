@@ -32,7 +32,7 @@ every later sample. ArduPilot jitter-corrects ``usec`` against its own clock, wh
 monotonic companion clock satisfies. The time an estimate is valid for is the vehicle time
 of the newest IMU sample; a clock map carries it onto the companion clock (lower
 envelope of IMU arrival − vehicle time, a line fit so clock skew is followed —
-:class:`companion.clock.ClockMap`, kept by the pipeline), and the companion never stamps
+:class:`companion.pipeline.clock.ClockMap`, kept by the pipeline), and the companion never stamps
 later than that IMU message's arrival (so never in the future).
 """
 

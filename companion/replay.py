@@ -204,7 +204,7 @@ def run_pipeline_tlog(path: str | Path, pipe: Any, recorder: TrackRecorder | Non
     else:
         for msg in reader:
             feed(msg[-1], msg)
-    pipe.flush()
+    pipe.end_of_input()
     if bar is not None:
         bar.close()
     stats = reader.stats.as_dict()

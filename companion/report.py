@@ -87,6 +87,7 @@ def format_report(res: Any) -> str:
                      est.get("baro_resets", 0)))
     lines.append("skipped       " + _fmt_counts(c, [
         "other_system_imu", "other_imu_stream", "imu_not_updated", "imu_rejected",
+        "imu_backwards",
         "other_baro_stream", "other_attitude_stream", "reference_repeats",
         "reference_ignored", "reference_before_clock", "reference_rejected", "reference_revoked",
         "time_dropped", "undecodable"]))

@@ -28,8 +28,9 @@ barometer: :class:`CanReferenceBackend` is a receive-only
 :class:`~companion.io.transport.Backend` whose messages are the readings dressed as a
 reference system's SCALED_PRESSURE (:func:`scaled_pressure_message`), so ``heightfuse run
 --reference can:…`` reads the bus through the same code as a second MAVLink link: the
-pipeline maps the arrival time onto the vehicle clock (:class:`companion.clock.ClockMap`)
-and hands the estimator a reference sample; the estimator handles latency and staleness
+pipeline maps the arrival time onto the vehicle clock
+(:class:`companion.pipeline.authority.VehicleClock`) and hands the estimator a reference
+sample; the estimator handles latency and staleness
 (``reference.timeout_s``). Library users without the companion call
 :meth:`CanReference.poll` and pass the readings to
 :meth:`companion.api.HeightFuse.reference`.

@@ -47,6 +47,21 @@ class _Chatter(io.TextIOBase):
 
 
 @contextlib.contextmanager
+def _logging_to(stream: Any) -> Iterator[None]:
+    """The companion's own log lines keep reaching the terminal (``stream``) while file
+    descriptor 2 is captured: they are no complaint of the reader."""
+    swapped = []
+    for h in logging.getLogger().handlers:
+        if isinstance(h, logging.StreamHandler) and h.stream in (sys.stderr, sys.__stderr__):
+            swapped.append((h, h.setStream(stream)))
+    try:
+        yield
+    finally:
+        for h, old in swapped:
+            h.setStream(old)
+
+
+@contextlib.contextmanager
 def _quiet(chatter: _Chatter) -> Iterator[None]:
     """DFReader's complaints — Python prints and its compiled indexer's writes to file
     descriptor 2 alike — go to ``chatter`` instead of the terminal (process-wide while
@@ -58,7 +73,8 @@ def _quiet(chatter: _Chatter) -> Iterator[None]:
         with contextlib.redirect_stderr(chatter), contextlib.redirect_stdout(chatter):
             yield
         return
-    with tempfile.TemporaryFile(mode="w+b") as tmp:
+    with tempfile.TemporaryFile(mode="w+b") as tmp, \
+            os.fdopen(os.dup(saved), "w", buffering=1) as terminal, _logging_to(terminal):
         os.dup2(tmp.fileno(), 2)
         try:
             with contextlib.redirect_stderr(chatter), contextlib.redirect_stdout(chatter):

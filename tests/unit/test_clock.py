@@ -7,7 +7,7 @@ import itertools
 import numpy as np
 import pytest
 
-from companion.clock import ClockMap, Timeline
+from companion.pipeline.clock import ClockMap, Timeline
 
 
 def _feed(tl: Timeline, tv: np.ndarray, tr: np.ndarray | None) -> list[float | None]:

@@ -54,7 +54,7 @@ def flight(pipe: Pipeline, seconds: float = 3.0, *, imu: tuple[str, ...] = ("HIG
         for when, msg in extra or []:
             if when == i:
                 pipe.feed(recv, msg)
-    pipe.flush()
+    pipe.end_of_input()
 
 
 def test_best_imu_only_one_stream() -> None:

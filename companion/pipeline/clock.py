@@ -1,17 +1,17 @@
-"""The vehicle clock and the receive clock.
+"""The two clock models: the vehicle's boot clock made continuous, and receive ↔ vehicle time.
 
-Two small models, used by replay and the live companion alike (through
-:mod:`companion.pipeline`):
+Both are pure models; :class:`companion.pipeline.authority.VehicleClock` owns one of each
+and is what everything else asks:
 
 :class:`Timeline` — the vehicle's boot clock made continuous. An autopilot reboot makes
 its ``time_boot_ms`` / ``time_usec`` jump backwards; a glitch can make one timestamp jump
-anywhere. A sample whose vehicle time goes back by more than ``jump_tol_s``, or runs ahead
-of the receive time elapsed by more than that (plus 10 %), is held as a candidate (a jump
-of the receive clock alone is no vehicle event); ``confirm`` consecutive candidates that agree
-among themselves start a new epoch, shifted so that the continuous vehicle time goes on
-by the receive-time gap (the estimator then sees an ordinary gap). Candidates that do not
-confirm are dropped and counted. Small backwards steps (duplicates, jitter) pass through:
-the estimator skips and counts those itself.
+anywhere. A sample whose vehicle time goes back by more than ``back_tol_s``, or runs ahead
+of the receive time elapsed by more than ``jump_tol_s`` (plus 10 %), is held as a candidate
+(a jump of the receive clock alone is no vehicle event); ``confirm`` consecutive candidates
+that agree among themselves start a new epoch, shifted so that the continuous vehicle time
+goes on by the receive-time gap (the estimator then sees an ordinary gap). Candidates that
+do not confirm are dropped and counted. Smaller backwards steps (duplicates, jitter) pass
+through: the vehicle clock drops them.
 
 :class:`ClockMap` — a running map between the receive clock r (the tlog timestamp, or
 ``time.monotonic()`` live) and the vehicle clock v. The offset o = r − v is the transport
@@ -35,21 +35,26 @@ import math
 from collections import deque
 from dataclasses import dataclass
 
+REBOOT_BACKSTEP_S = 1.0  # the boot clock going back more than this is a reboot candidate
+
 
 @dataclass(slots=True)
 class TimelineStats:
     epochs: int = 0  # new epochs started (reboots or time jumps)
     dropped: int = 0  # samples dropped as unconfirmed jumps (incl. the confirming ones)
+    last_jump: tuple[float, float] | None = None  # boot time before and after the last epoch
 
 
 class Timeline:
     """Vehicle boot time → continuous vehicle time over reboots and time jumps."""
 
-    __slots__ = ("_cand", "_last_cont", "_last_raw", "_last_recv", "confirm", "jump_tol_s",
-                 "shift", "stats")
+    __slots__ = ("_cand", "_last_cont", "_last_raw", "_last_recv", "back_tol_s", "confirm",
+                 "jump_tol_s", "shift", "stats")
 
-    def __init__(self, jump_tol_s: float = 2.0, confirm: int = 5) -> None:
+    def __init__(self, jump_tol_s: float = 2.0, confirm: int = 5,
+                 back_tol_s: float = REBOOT_BACKSTEP_S) -> None:
         self.jump_tol_s = jump_tol_s
+        self.back_tol_s = back_tol_s
         self.confirm = confirm
         self.shift = 0.0  # continuous = raw + shift
         self._last_raw: float | None = None
@@ -62,7 +67,7 @@ class Timeline:
         """Continuous vehicle time of a sample, or None when it is held or dropped.
 
         ``recv`` is the receive time (None: no receive clock, e.g. a DataFlash log — then
-        only backwards jumps larger than ``jump_tol_s`` count). ``drive``: this stream may
+        only backwards jumps larger than ``back_tol_s`` count). ``drive``: this stream may
         start a new epoch (the IMU); other streams only follow.
         """
         if not math.isfinite(t_raw):
@@ -73,13 +78,13 @@ class Timeline:
             self._last_cont = t_raw + self.shift
             return self._last_cont
         if recv is None:
-            consistent = t_raw > last - self.jump_tol_s
+            consistent = t_raw > last - self.back_tol_s
         else:
             # the vehicle clock may not go back, nor run ahead of the receive clock (which
             # may itself jump: a host clock step is no vehicle event)
             dr = recv - self._last_recv
             dv = t_raw - last
-            consistent = -self.jump_tol_s <= dv <= max(dr, 0.0) + self.jump_tol_s + 0.1 * abs(dr)
+            consistent = -self.back_tol_s <= dv <= max(dr, 0.0) + self.jump_tol_s + 0.1 * abs(dr)
         if consistent:
             if drive:
                 if self._cand:  # the held candidates were outliers after all
@@ -109,15 +114,12 @@ class Timeline:
         gap = max(gap, 1e-3)
         self.shift = self._last_cont + gap - first_raw
         self.stats.epochs += 1
+        self.stats.last_jump = (last, first_raw)
         self.stats.dropped += len(cand) - 1
         cand.clear()
         self._last_raw, self._last_recv = t_raw, (recv if recv is not None else 0.0)
         self._last_cont = t_raw + self.shift
         return self._last_cont
-
-    @property
-    def epoch_changed(self) -> int:
-        return self.stats.epochs
 
 
 @dataclass(slots=True)

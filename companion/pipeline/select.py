@@ -1,0 +1,115 @@
+"""Stream selection: which IMU, barometer and attitude stream feeds the filter, and failover.
+
+A vehicle often sends one quantity in several streams (HIGHRES_IMU and RAW_IMU, a second
+barometer, ATTITUDE and ATTITUDE_QUATERNION). Exactly one stream of each kind feeds the
+estimator; :class:`StreamSelector` makes that choice for one kind, once for all three:
+
+* **First choice**, from what arrived in the selection window: the best message type by
+  the kind's order of preference (:mod:`companion.mavlink`), the vehicle's own component
+  first, then the stream with the most messages, then the first heard.
+* **Failover**: the selected stream stays; another one takes over only when the selected
+  stream has been silent for ``silent_s`` while the other kept arriving (``min_count``
+  messages since the selected stream's last one) — a joint outage (link loss, reboot) is no
+  reason to switch.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+log = logging.getLogger(__name__)
+
+Key = tuple[str, int, int]  # (message type, sysid, compid)
+
+OTHER_COMPONENT_RANK = 10  # a stream from another component of the vehicle ranks after all own
+
+# what offer() says about a message
+CURRENT = 0  # from the selected stream: use it
+FIRST = 1  # the first stream of this kind: now selected, use it
+SWITCHED = 2  # the selected stream fell silent: this one took over, use it
+OTHER = 3  # another stream: do not use it
+
+
+@dataclass(slots=True)
+class StreamInfo:
+    """Arrivals of one (type, sysid, compid) stream."""
+
+    count: int = 0
+    used: int = 0
+    first_recv: float = math.nan
+    last_recv: float = math.nan
+
+    def rate_hz(self) -> float:
+        span = self.last_recv - self.first_recv
+        return (self.count - 1) / span if self.count > 1 and span > 0 else 0.0
+
+
+class StreamSelector:
+    """The selected stream of one kind (``name``: "IMU", "barometer", "attitude")."""
+
+    __slots__ = ("_last_current", "_since", "current", "min_count", "name", "priority",
+                 "silent_s", "switches")
+
+    def __init__(self, name: str, types: Sequence[str], silent_s: float,
+                 min_count: int = 5) -> None:
+        self.name = name
+        self.priority: Mapping[str, int] = {t: i for i, t in enumerate(types)}
+        self.silent_s = silent_s
+        self.min_count = min_count
+        self.current: Key | None = None
+        self.switches = 0
+        self._last_current = -math.inf
+        self._since: dict[Key, int] = {}
+
+    def rank(self, key: Key, vehicle_compid: int | None) -> int:
+        """Order of preference of a stream (lower is better)."""
+        own = vehicle_compid is None or key[2] == vehicle_compid
+        return self.priority[key[0]] + (0 if own else OTHER_COMPONENT_RANK)
+
+    def choose(self, counts: Mapping[Key, int], vehicle_compid: int | None,
+               heard_at: float | None) -> Key | None:
+        """The first choice among the streams heard (``counts``: messages per stream, in
+        the order first heard); ``heard_at``: when the window started (receive clock), so
+        that no failover can happen before the chosen stream had its chance."""
+        order = {k: i for i, k in enumerate(counts)}
+        best = min(counts, default=None,
+                   key=lambda k: (self.rank(k, vehicle_compid), -counts[k], order[k]))
+        if best is not None:
+            self._select(best, heard_at)
+        return best
+
+    def offer(self, key: Key, recv_t: float | None) -> int:
+        """A message of stream ``key`` arrived (``recv_t``: receive time, None without a
+        receive clock): CURRENT, FIRST, SWITCHED or OTHER."""
+        cur = self.current
+        if key == cur:
+            self._heard(recv_t)
+            return CURRENT
+        if cur is None:
+            self._select(key, recv_t)
+            return FIRST
+        if recv_t is None:
+            return OTHER
+        n = self._since.get(key, 0) + 1
+        self._since[key] = n
+        if n >= self.min_count and recv_t - self._last_current > self.silent_s:
+            self.switches += 1
+            log.warning("%s stream %s silent: switching to %s", self.name, cur[0], key[0])
+            self._select(key, recv_t)
+            return SWITCHED
+        return OTHER
+
+    def _select(self, key: Key, recv_t: float | None) -> None:
+        if self.current is None:
+            log.info("%s: %s (system %d component %d)", self.name, *key)
+        self.current = key
+        self._heard(recv_t)
+
+    def _heard(self, recv_t: float | None) -> None:
+        if recv_t is not None:
+            self._last_current = recv_t
+        if self._since:
+            self._since.clear()
