@@ -48,40 +48,26 @@ from companion.encode import (
 from companion.errors import UsageError
 from companion.io.connect import BACKENDS, make_backend
 from companion.io.transport import Backend, Received
-from companion.link import Link, RateMeter
+from companion.link import Link
+from companion.link.streams import RateMeter
 from companion.mavlink import (
     AUTOPILOTS,
+    BARO_TYPES,
     MAV_SEVERITY_CRITICAL,
     MAV_SEVERITY_INFO,
     MAV_SEVERITY_NOTICE,
     MAV_SEVERITY_WARNING,
 )
+from companion.pipeline import Pipeline
+from companion.pipeline.authority import Identity
 from fusion.samples import Health
 
 log = logging.getLogger(__name__)
 
-REFERENCE_PROXY_SYSID = 250  # a reference on its own link, renamed so it never looks like us
 DATUM_MAX_AGE_S = 1.0  # LOCAL_POSITION_NED older than this is not used as the datum
-STATUSTEXT_MIN_GAP_S = 0.2
 RESUME_HOLDOFF_S = 1.0  # healthy this long (wall clock) before sending starts or resumes
 POLL_PERIOD_S = 0.02  # link housekeeping (heartbeat, requests, time-outs) at 50 Hz
 HEALTH_CHECK_PERIOD_S = 0.05  # while sending, health is re-checked this often without IMU
-
-
-class _Renamed:
-    """A message from the separate reference link, with a system id of its own."""
-
-    __slots__ = ("_msg", "_sysid")
-
-    def __init__(self, msg: Any, sysid: int) -> None:
-        self._msg = msg
-        self._sysid = sysid
-
-    def get_srcSystem(self) -> int:  # noqa: N802 (pymavlink's name)
-        return self._sysid
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._msg, name)
 
 
 class Companion:
@@ -106,8 +92,11 @@ class Companion:
         if lc.reference:
             self.ref_backend = make_backend(backend_name, lc.reference, lc.source_system or 1,
                                             lc.source_component)
-        self.link = Link(self.backend, lc, clock=clock)
-        self.pipeline = self._new_pipeline()
+        self.pipeline = Pipeline(cfg.estimator, identity=Identity(
+            lc.vehicle_sysid, lc.reference_sysid, cfg.estimator.reference.enabled,
+            vehicle_from_heartbeat=True))
+        self.link = Link(self.backend, lc, clock=clock, identity=self.pipeline.identity,
+                         vehicle_clock=self.pipeline.clock)
         self.out_rates = RateMeter()
         self.sent = 0
         self.refused = 0  # estimates the encoder refused (never sent)
@@ -131,20 +120,10 @@ class Companion:
         self._last_ref_rx = -math.inf
         self._xy: tuple[float, float] | None = None
         self._attitude: tuple[float, float, float] | None = None
-        self._last_text = -math.inf
-        self._texts: list[tuple[int, str]] = []
         self.statustexts: list[str] = []  # everything said (for tests and the demo)
         self.last_sent: dict[str, Any] | None = None
 
     # -- setup -------------------------------------------------------------------------------
-    def _new_pipeline(self) -> Any:
-        from companion.pipeline import Pipeline
-
-        lc = self.cfg.link
-        return Pipeline(self.cfg.estimator, vehicle_sysid=lc.vehicle_sysid,
-                        reference_sysid=lc.reference_sysid,
-                        use_reference=self.cfg.estimator.reference.enabled)
-
     def open(self) -> None:
         self.backend.open()
         if self.ref_backend is not None:
@@ -187,7 +166,7 @@ class Companion:
                 break
             self.step(0.01)
         self.say("stopping", MAV_SEVERITY_NOTICE)
-        self._flush_texts(force=True)
+        self.link.texts.send_due(self.clock(), self.link.connected, everything=True)
         return 0
 
     def step(self, timeout_s: float = 0.01) -> None:
@@ -219,7 +198,6 @@ class Companion:
             reason = self.why_silent(now)
             if reason is not None:
                 self._set_silent(reason)
-        self._flush_texts()
         if now - self._last_status >= self.cfg.output.status_period_s:
             self._last_status = now
             self._status_line(now)
@@ -243,11 +221,9 @@ class Companion:
             self._maybe_send(self.clock())
 
     def _on_reference_link(self, rx: Received) -> None:
-        msg = rx.msg
-        if msg.get_type() != "SCALED_PRESSURE":
-            return
-        self._last_ref_rx = rx.t
-        self.pipeline.feed(rx.t, _Renamed(msg, REFERENCE_PROXY_SYSID))
+        if rx.msg.get_type() in BARO_TYPES:
+            self._last_ref_rx = rx.t
+        self.pipeline.feed_reference_link(rx.t, rx.msg)
 
     def _on_link_event(self, kind: str, text: str) -> None:
         if kind == "reboot":
@@ -372,24 +348,7 @@ class Companion:
         """STATUSTEXT to the autopilot (queued, paced) and the log."""
         log.info("%s", text)
         self.statustexts.append(text)
-        self._texts.append((severity, text))
-
-    def _flush_texts(self, force: bool = False) -> None:
-        if not self._texts:
-            return
-        now = self.clock()
-        if not force and now - self._last_text < STATUSTEXT_MIN_GAP_S:
-            return
-        if not self.link.connected and not force:
-            return
-        batch = self._texts if force else self._texts[:1]
-        for sev, text in batch:
-            try:
-                self.link.send_statustext(text, sev)
-            except (OSError, ValueError) as exc:
-                log.debug("STATUSTEXT failed: %s", exc)
-        self._texts = [] if force else self._texts[1:]
-        self._last_text = now
+        self.link.texts.queue(text, severity)
 
     def status(self, now: float | None = None) -> dict[str, Any]:
         now = self.clock() if now is None else now

@@ -10,13 +10,11 @@ from pymavlink.dialects.v20 import ardupilotmega as mav2
 
 from companion.config import LinkConfig
 from companion.io.transport import Backend, Received
-from companion.link import (
-    ACK_TIMEOUT_S,
-    STREAM_CHECK_AFTER_S,
-    Link,
-    RateMeter,
-)
+from companion.link import Link
+from companion.link.streams import ACK_TIMEOUT_S, STREAM_CHECK_AFTER_S, RateMeter
 from companion.mavlink import MAV_CMD_SET_MESSAGE_INTERVAL, msg_name
+from companion.pipeline import Pipeline
+from companion.pipeline.authority import Identity
 
 
 class FakeBackend(Backend):
@@ -209,15 +207,29 @@ def test_timesync_offset_estimate(setup):
     assert link.timesync.rtt_ns == pytest.approx(4e6, rel=1e-3)
 
 
-def test_reboot_detected_and_streams_asked_again(setup):
-    be, clk, link = setup
-    feed(link, clk, heartbeat())
+def test_reboot_detected_and_streams_asked_again():
+    """The reboot is the vehicle clock's answer: the link shares the pipeline's identity and
+    clock, as the live companion wires them, and every message goes to both."""
+    be, clk = FakeBackend(), Clock()
+    pipe = Pipeline(identity=Identity(vehicle_from_heartbeat=True))
+    link = Link(be, LinkConfig(), clock=clk, clock_ns=clk.ns, identity=pipe.identity,
+                vehicle_clock=pipe.clock)
+
+    def feed_both(msg: Any) -> None:
+        rx = Received(clk.t, msg)
+        if link.handle(rx) is not None:
+            pipe.feed(rx.t, msg)
+
+    feed_both(heartbeat())
     for _ in range(4):
         feed(link, clk, ack())
-    for k in range(50):
-        feed(link, clk, imu(300.0 + k * 0.005))
+    for k in range(150):
+        clk.t += 0.005
+        feed_both(imu(300.0 + k * 0.005))
     n = len(requested(be))
-    feed(link, clk, imu(0.4))  # the clock restarted
+    for k in range(5):  # the clock restarted
+        clk.t += 0.005
+        feed_both(imu(0.4 + k * 0.005))
     kinds = [k for k, _ in link.pop_events()]
     assert "reboot" in kinds
     assert link.reboots == 1
