@@ -26,9 +26,10 @@ Plain dicts work too (``{"message_name": "HIGHRES_IMU", ...}`` or pymavlink's
 What it runs is the companion's own pipeline (:class:`companion.pipeline.Pipeline`: source
 selection, clocks, the estimator), so the height is the one ``heightfuse run`` and
 ``heightfuse replay`` would compute from the same messages, and :meth:`HeightFuse.output`
-applies the same rules before anything may go to an autopilot (converged, no time-outs,
-finite, x/y finite, the datum taken from the autopilot's LOCAL_POSITION_NED, covariance
-encoded per autopilot — :mod:`companion.encode`).
+goes through the same output gate as ``heightfuse run`` before anything may go to an
+autopilot (:class:`companion.output.gate.OutputGate`: converged, no time-outs, finite,
+x/y finite, the datum taken from the autopilot's LOCAL_POSITION_NED, covariance encoded
+per autopilot).
 
 The conversions between MavlinkDirect's JSON and pymavlink message objects are
 :mod:`companion.io.mavsdk_json` (the MAVSDK transport uses them, and so can a MAVSDK
@@ -51,16 +52,16 @@ import time
 from typing import Any
 
 from companion.config import AppConfig
-from companion.encode import OUTPUTS, Encoded, EncodeError, VehicleContext, encode
-from companion.encode import default_output as _default_output
 from companion.io.mavsdk_json import message_from_fields
-from companion.mavlink import AUTOPILOTS, served_autopilot
+from companion.output.encode import Encoded, EncodeError
+from companion.output.gate import OutputGate
+from companion.pipeline import Pipeline
 from fusion.config import EstimatorConfig
+from fusion.estimator import Estimator
 from fusion.samples import Estimate, Health
 
 log = logging.getLogger(__name__)
 
-DATUM_MAX_AGE_S = 1.0
 
 
 class HeightFuse:
@@ -84,8 +85,6 @@ class HeightFuse:
         use_reference: bool | None = None,
         record: bool = False,
     ) -> None:
-        from companion.pipeline import Pipeline
-
         if isinstance(config, AppConfig):
             app = config
         else:
@@ -94,15 +93,7 @@ class HeightFuse:
                 app.estimator = config
             elif config is not None:
                 raise TypeError("config must be an AppConfig, an EstimatorConfig or None")
-        if autopilot is not None and autopilot not in AUTOPILOTS:
-            raise ValueError(f"autopilot must be one of {AUTOPILOTS}, not {autopilot!r}")
-        if output is not None and output not in OUTPUTS:
-            raise ValueError(f"output must be one of {OUTPUTS}, not {output!r}")
         self.config = app
-        self._autopilot = autopilot or (app.output.autopilot
-                                        if app.output.autopilot in AUTOPILOTS else None)
-        self._output = output or (app.output.message if app.output.message in OUTPUTS
-                                  else None)
         self.pipeline = Pipeline(
             app.estimator,
             vehicle_sysid=vehicle_sysid if vehicle_sysid is not None else app.link.vehicle_sysid,
@@ -112,17 +103,13 @@ class HeightFuse:
                            else use_reference),
             record=record,
         )
+        self.gate = OutputGate(self.pipeline, app.output, autopilot=autopilot, output=output)
         self.messages = 0  # fed
         self.undecodable = 0  # dicts / JSON that could not be turned into a message
-        self._last_imu_t: float | None = None  # arrival of the newest IMU sample used
-        self._xy: tuple[float, float] | None = None
-        self._attitude: tuple[float, float, float] | None = None
-        self._datum_set = False
-        self._epochs = 0
 
     # -- input ---------------------------------------------------------------------------------
     @property
-    def estimator(self) -> Any:
+    def estimator(self) -> Estimator:
         """The :class:`fusion.estimator.Estimator` (read-only use, please)."""
         return self.pipeline.est
 
@@ -146,19 +133,9 @@ class HeightFuse:
         if msg is None:
             return None
         self.messages += 1
-        kind = msg.get_type() if hasattr(msg, "get_type") else None
-        if kind == "LOCAL_POSITION_NED" and self._is_vehicle(msg):
-            x, y = getattr(msg, "x", math.nan), getattr(msg, "y", math.nan)
-            if math.isfinite(x) and math.isfinite(y):
-                self._xy = (x, y)
-        elif kind == "ATTITUDE" and self._is_vehicle(msg):
-            self._attitude = (msg.roll, msg.pitch, msg.yaw)
         if not self.pipeline.feed(t, msg):
             return None
-        self._last_imu_t = t
-        if self.pipeline.counters.epochs != self._epochs:  # autopilot rebooted
-            self._epochs = self.pipeline.counters.epochs
-            self._datum_set = False
+        self.gate.imu_used(t)
         return self.pipeline.est.estimate()
 
     def feed_json(self, name: str, fields_json: str, sysid: int, compid: int,
@@ -186,11 +163,7 @@ class HeightFuse:
         see :class:`companion.io.can_reference.CanReference`): ``t`` its arrival on your
         clock, mapped onto the vehicle clock like the pipeline's MAVLink reference. False
         when it could not be used yet (no vehicle clock yet, invalid value)."""
-        v = self.pipeline.clock.to_vehicle(float(t))
-        if v is None:
-            self.pipeline.counters.reference_before_clock += 1
-            return False
-        return self.pipeline.reference_sample(v, float(pressure_pa), temperature_c)
+        return self.pipeline.reference_at_receive(float(t), float(pressure_pa), temperature_c)
 
     def _from_dict(self, data: dict[str, Any], sysid: int | None,
                    compid: int | None) -> Any:
@@ -207,10 +180,6 @@ class HeightFuse:
             self.undecodable += 1
             log.debug("undecodable %s: %s", name, exc)
             return None
-
-    def _is_vehicle(self, msg: Any) -> bool:
-        v = self.pipeline.sel.vehicle
-        return v is not None and msg.get_srcSystem() == v[0]
 
     # -- output --------------------------------------------------------------------------------
     @property
@@ -231,26 +200,16 @@ class HeightFuse:
     @property
     def autopilot(self) -> str | None:
         """"px4" / "ardupilot": as configured, else from the vehicle's HEARTBEAT."""
-        if self._autopilot is not None:
-            return self._autopilot
-        return served_autopilot(self.pipeline.sel.autopilot)
+        return self.gate.autopilot
 
     @property
     def output_type(self) -> str | None:
-        if self._output is not None:
-            return self._output
-        ap = self.autopilot
-        return _default_output(ap) if ap else None
+        return self.gate.output_type
 
     def why_silent(self, now: float | None = None) -> str | None:
-        """None when an estimate may be sent now, else the reason (like ``heightfuse run``)."""
-        now = time.monotonic() if now is None else now
-        if self.output_type is None:
-            return "autopilot type unknown (no HEARTBEAT yet)"
-        if self._last_imu_t is None or \
-                now - self._last_imu_t > self.config.estimator.filter.imu_timeout_s:
-            return "no IMU data"
-        return self.pipeline.why_silent(now)
+        """None when an estimate may be sent now, else the reason (the output gate's, as in
+        ``heightfuse run``)."""
+        return self.gate.why_silent(time.monotonic() if now is None else now)
 
     def output(self, time_usec: int | None = None, now: float | None = None) -> Encoded | None:
         """The message for the autopilot (``Encoded.name`` and ``.fields`` in pymavlink's
@@ -261,35 +220,11 @@ class HeightFuse:
         :meth:`feed`, in µs, never later than that sample's arrival."""
         if self.why_silent(now) is not None:
             return None
-        if not self._datum_set:
-            self._take_datum()
-        est = self.pipeline.est
-        e = est.estimate()
-        if time_usec is None:
-            t_rx = self.pipeline.clock.to_receive(e.t)
-            assert t_rx is not None and self._last_imu_t is not None
-            time_usec = int(min(t_rx, self._last_imu_t) * 1e6)
-        ap, out = self.autopilot, self.output_type
-        assert ap is not None and out is not None
-        xy = self._xy if (self._xy and self.config.output.echo_local_xy) else (0.0, 0.0)
-        ctx = VehicleContext(x=xy[0], y=xy[1], attitude=self._attitude)
-        oc = self.config.output
         try:
-            return encode(e, ap, out, int(time_usec), ctx, quality=oc.quality,
-                          distance_min_cm=oc.distance_min_cm, distance_max_cm=oc.distance_max_cm)
+            return self.gate.encode(time_usec)
         except EncodeError as exc:
             log.debug("not encodable: %s", exc)
             return None
-
-    def _take_datum(self) -> None:
-        """Before the first output: our zero = the autopilot's own height (no step)."""
-        est = self.pipeline.est
-        peer = self.pipeline.peer
-        if self.config.output.datum_from_autopilot and peer is not None \
-                and abs(est.t - peer[0]) <= DATUM_MAX_AGE_S and math.isfinite(peer[1]):
-            est.set_datum(peer[1])
-            log.info("datum from autopilot: %.2f m", peer[1])
-        self._datum_set = True
 
     def summary(self) -> dict[str, Any]:
         """Selection, counters and the estimator's statistics (plain data)."""

@@ -1,28 +1,27 @@
-"""``heightfuse run``: the live companion.
+"""``heightfuse run``: the live companion, a thin composition of link, pipeline and gate.
 
 ``heightfuse run --connect URL [--reference URL] [--output odometry|vision|distance]
 [--rate HZ] [--config FILE] [--backend pymavlink|mavsdk] [--duration S]``
 
-One loop, one thread: receive → :class:`companion.link.Link` (identity, streams, TIMESYNC,
-reboots, unexpected systems) → :class:`companion.pipeline.Pipeline` (the same code replay
-runs: decoding, source selection, the estimator) → at ``--rate``, right after an IMU sample
-has been used (the estimate is then propagated to the newest IMU sample), the estimate is
-encoded (:mod:`companion.encode`) and sent.
+One loop, one thread: receive (:func:`companion.io.connect.make_backend`) →
+:class:`companion.link.Link` (who is who, streams, TIMESYNC, reboots, unexpected systems)
+→ :class:`companion.pipeline.Pipeline` (the same code replay runs: decoding, stream
+selection, the vehicle clock, the estimator) → at ``--rate``, right after an IMU sample has
+been used (the estimate is then propagated to the newest IMU sample), the output gate
+(:class:`companion.output.gate.OutputGate`: the silence rule, the datum, per-autopilot
+encoding) lets the estimate out and it is sent.
 
 Never mislead the autopilot:
 
-* nothing is sent until the filter has converged (:attr:`fusion.samples.Health.healthy`),
-  while the link is down, when no IMU sample arrived within ``filter.imu_timeout_s``, or
-  when the barometer is rejected or silent too long; each change between sending and silence
-  is said in STATUSTEXT (so are initialisation, reference lost/regained, low rates,
-  reboots);
+* nothing is sent while the gate says why not (not converged, time-outs, no IMU, no clock
+  map) or the link is down; each change between sending and silence is said in STATUSTEXT
+  (so are initialisation, reference lost/regained, low rates, reboots), and sending resumes
+  only after :data:`RESUME_HOLDOFF_S` of health;
 * no NaN: the encoder refuses non-finite values; x, y are always finite;
-* never stale: every message carries a new IMU sample's estimate, stamped (time_usec) with
-  that sample's time on the companion's monotonic clock — the clock of our TIMESYNC replies
-  (see :mod:`companion.link`) — and never later than its arrival;
-* never step: before the first message the datum is taken from the autopilot's own
-  LOCAL_POSITION_NED height when it has one (``output.datum_from_autopilot``), and again
-  after an autopilot reboot; never while sending.
+* never stale: every message carries a new IMU sample's estimate, stamped with that
+  sample's time on the clock of our TIMESYNC replies and never later than its arrival;
+* never step: the gate takes the datum from the autopilot's own height before the first
+  message and after a reboot; never while sending.
 """
 
 from __future__ import annotations
@@ -38,33 +37,26 @@ from collections.abc import Callable
 from typing import Any, TextIO
 
 from companion.config import AppConfig, load_config
-from companion.encode import (
-    OUTPUTS,
-    EncodeError,
-    VehicleContext,
-    default_output,
-    encode,
-)
 from companion.errors import UsageError
 from companion.io.connect import BACKENDS, make_backend
 from companion.io.transport import Backend, Received
 from companion.link import Link
 from companion.link.streams import RateMeter
 from companion.mavlink import (
-    AUTOPILOTS,
     BARO_TYPES,
     MAV_SEVERITY_CRITICAL,
     MAV_SEVERITY_INFO,
     MAV_SEVERITY_NOTICE,
     MAV_SEVERITY_WARNING,
 )
+from companion.output.encode import OUTPUTS, EncodeError
+from companion.output.gate import OutputGate
 from companion.pipeline import Pipeline
 from companion.pipeline.authority import Identity
 from fusion.samples import Health
 
 log = logging.getLogger(__name__)
 
-DATUM_MAX_AGE_S = 1.0  # LOCAL_POSITION_NED older than this is not used as the datum
 RESUME_HOLDOFF_S = 1.0  # healthy this long (wall clock) before sending starts or resumes
 POLL_PERIOD_S = 0.02  # link housekeeping (heartbeat, requests, time-outs) at 50 Hz
 HEALTH_CHECK_PERIOD_S = 0.05  # while sending, health is re-checked this often without IMU
@@ -97,6 +89,7 @@ class Companion:
             vehicle_from_heartbeat=True))
         self.link = Link(self.backend, lc, clock=clock, identity=self.pipeline.identity,
                          vehicle_clock=self.pipeline.clock)
+        self.gate = OutputGate(self.pipeline, cfg.output)
         self.out_rates = RateMeter()
         self.sent = 0
         self.refused = 0  # estimates the encoder refused (never sent)
@@ -106,20 +99,16 @@ class Companion:
         self.sending = False
         self.reason = "starting"
         self._stop = False
-        self._last_imu_rx = -math.inf
         self._new_imu = False
         self._next_out = -math.inf
         self._last_status = -math.inf
         self._started = clock()
-        self._datum_set = False
         self._healthy_since: float | None = None
         self._last_check = -math.inf
         self._last_poll = -math.inf
         self._initialised = False
         self._ref_state: str | None = None
         self._last_ref_rx = -math.inf
-        self._xy: tuple[float, float] | None = None
-        self._attitude: tuple[float, float, float] | None = None
         self.statustexts: list[str] = []  # everything said (for tests and the demo)
         self.last_sent: dict[str, Any] | None = None
 
@@ -144,16 +133,11 @@ class Companion:
 
     @property
     def autopilot(self) -> str | None:
-        forced = self.cfg.output.autopilot
-        return forced if forced in AUTOPILOTS else self.link.autopilot
+        return self.gate.autopilot
 
     @property
     def output(self) -> str | None:
-        msg = self.cfg.output.message
-        if msg in OUTPUTS:
-            return msg
-        ap = self.autopilot
-        return default_output(ap) if ap else None
+        return self.gate.output_type
 
     # -- the loop ----------------------------------------------------------------------------
     def run(self, duration: float | None = None, stop: Callable[[], bool] | None = None) -> int:
@@ -206,17 +190,10 @@ class Companion:
         role = self.link.handle(rx)
         if role is None:
             return
-        msg = rx.msg
         if role == "reference":
             self._last_ref_rx = rx.t
-        else:
-            kind = msg.get_type()
-            if kind == "LOCAL_POSITION_NED":
-                self._xy = (msg.x, msg.y)
-            elif kind == "ATTITUDE":
-                self._attitude = (msg.roll, msg.pitch, msg.yaw)
-        if self.pipeline.feed(rx.t, msg):
-            self._last_imu_rx = rx.t
+        if self.pipeline.feed(rx.t, rx.msg):
+            self.gate.imu_used(rx.t)
             self._new_imu = True
             self._maybe_send(self.clock())
 
@@ -226,8 +203,7 @@ class Companion:
         self.pipeline.feed_reference_link(rx.t, rx.msg)
 
     def _on_link_event(self, kind: str, text: str) -> None:
-        if kind == "reboot":
-            self._datum_set = False  # the autopilot's height restarted: take it again
+        if kind == "reboot":  # the output gate takes the datum again
             self.say(text, MAV_SEVERITY_WARNING)
         elif kind in ("lost",):
             self._set_silent("autopilot link lost")
@@ -241,14 +217,10 @@ class Companion:
         return self.pipeline.health_at_receive(now)
 
     def why_silent(self, now: float) -> str | None:
-        """None when it is safe to send, else the reason."""
+        """None when it is safe to send, else the reason: the link, then the output gate."""
         if not self.link.connected or self.link.vehicle is None:
             return "no autopilot link"
-        if self.output is None:
-            return "autopilot type unknown"
-        if now - self._last_imu_rx > self.cfg.estimator.filter.imu_timeout_s:
-            return "no IMU data"
-        return self.pipeline.why_silent(now)
+        return self.gate.why_silent(now)
 
     def _set_silent(self, reason: str) -> None:
         self._healthy_since = None
@@ -293,31 +265,12 @@ class Companion:
         self._new_imu = False
         self._send_estimate(now)
 
-    def _take_datum(self) -> None:
-        est = self.pipeline.est
-        peer = self.pipeline.peer
-        if self.cfg.output.datum_from_autopilot and peer is not None \
-                and abs(est.t - peer[0]) <= DATUM_MAX_AGE_S and math.isfinite(peer[1]):
-            est.set_datum(peer[1])
-            self.say(f"datum from autopilot: {peer[1]:.2f} m")
-        self._datum_set = True
-
     def _send_estimate(self, now: float) -> None:
-        if not self._datum_set:
-            self._take_datum()
-        est = self.pipeline.est
-        e = est.estimate()
-        t_rx = self.pipeline.clock.to_receive(e.t)
-        t_rx = min(t_rx, self._last_imu_rx)  # never later than the sample's arrival
-        xy = self._xy if (self._xy and self.cfg.output.echo_local_xy) else (0.0, 0.0)
-        ctx = VehicleContext(x=xy[0], y=xy[1], attitude=self._attitude)
-        ap = self.autopilot
-        out = self.output
-        assert ap is not None and out is not None
+        datum = self.gate.take_datum()
+        if datum is not None:
+            self.say(f"datum from autopilot: {datum:.2f} m")
         try:
-            enc = encode(e, ap, out, int(t_rx * 1e6), ctx, quality=self.cfg.output.quality,
-                         distance_min_cm=self.cfg.output.distance_min_cm,
-                         distance_max_cm=self.cfg.output.distance_max_cm)
+            enc = self.gate.encode()
         except EncodeError as exc:
             self.refused += 1
             self._set_silent(str(exc))
@@ -333,15 +286,16 @@ class Companion:
             log.warning("send %s failed: %s", enc.name, exc)
             return
         sent_at = self.clock()
-        if self.record_latency:
-            self.latencies.append(sent_at - self._last_imu_rx)
+        if self.record_latency and self.gate.last_imu_rx is not None:
+            self.latencies.append(sent_at - self.gate.last_imu_rx)
+        e = self.pipeline.est
         self.sent += 1
         self.out_rates.tick("out", sent_at)
-        self.last_sent = {"name": enc.name, "height": e.height_m, "sigma": e.height_std_m}
+        self.last_sent = {"name": enc.name, "height": e.height, "sigma": e.height_std}
         if not self.sending:
             self.sending = True
             self.reason = ""
-            self.say(f"height on: {e.height_m:.2f} m sigma {e.height_std_m:.2f}")
+            self.say(f"height on: {e.height:.2f} m sigma {e.height_std:.2f}")
 
     # -- reporting ---------------------------------------------------------------------------
     def say(self, text: str, severity: int = MAV_SEVERITY_INFO) -> None:

@@ -150,7 +150,10 @@ class Pipeline:
         self.imu_history: list[tuple[float, str]] = []  # (vehicle time, type) per choice
         self.ignored_types = 0
         self.armed: bool | None = None
+        # what the vehicle reports of itself (its own estimate, for the output gate)
         self.peer: tuple[float, float, float] | None = None  # (t, height up, vz up)
+        self.vehicle_xy: tuple[float, float] | None = None  # LOCAL_POSITION_NED x, y
+        self.vehicle_attitude: tuple[float, float, float] | None = None  # ATTITUDE, rad
         self.peer_log: list[tuple[float, float, float]] | None = None  # set to a list to keep
         self.first_recv: float | None = None
         self.last_recv: float | None = None
@@ -450,6 +453,8 @@ class Pipeline:
         stream = self._stream(key, recv_t)
         if not self.identity.is_vehicle(sysid):
             return False
+        if name == "ATTITUDE" and not getattr(msg, "_HEADER_ONLY", False):
+            self.vehicle_attitude = (msg.roll, msg.pitch, msg.yaw)
         verdict = self.attitude.offer(key, recv_t)
         if verdict == OTHER:
             self.counters.other_attitude_stream += 1
@@ -497,6 +502,9 @@ class Pipeline:
         if not self.identity.is_vehicle(sysid):
             return False
         t_raw, h, vz = decode.local_position_up(msg)
+        x, y = msg.x, msg.y
+        if math.isfinite(x) and math.isfinite(y):
+            self.vehicle_xy = (x, y)
         t = self.clock.follow(t_raw, recv_t)
         if t is None:
             return False
@@ -608,30 +616,6 @@ class Pipeline:
         v = self.clock.to_vehicle(now)
         t = est.t if v is None else max(est.t, v)
         return est.health_at(t) if math.isfinite(t) else Health.NONE
-
-    def why_silent(self, now: float) -> str | None:
-        """None when the estimate may go to an autopilot at ``now`` (receive clock), else
-        why not: the one rule the live companion and the library API share — never an
-        uninitialised, unconverged, timed-out or non-finite height, never one without a
-        clock to stamp it with."""
-        h = self.health_at_receive(now)
-        if not h & Health.INITIALISED:
-            return "not initialised (no barometer yet)"
-        for flag, text in ((Health.IMU_TIMEOUT, "IMU timeout"),
-                           (Health.BARO_TIMEOUT, "barometer timeout"),
-                           (Health.BARO_REJECTED_TOO_LONG, "barometer rejected too long")):
-            if h & flag:
-                return text
-        est = self.est
-        if not h & Health.CONVERGED:
-            return f"not converged (sigma {est.height_std:.2f} m)"
-        if not h.healthy:
-            return "unhealthy"
-        if not (math.isfinite(est.height) and math.isfinite(est.height_std)):
-            return "estimate not finite"
-        if self.clock.to_receive(est.t) is None:
-            return "no clock map yet"
-        return None
 
     def summary(self) -> dict[str, Any]:
         """Everything the report prints (plain data, JSON-friendly)."""

@@ -172,7 +172,7 @@ def test_checker_flags_the_wrong_clock():
     """The PX4 clock case, negative: time_usec on the autopilot's clock instead of ours."""
     from pymavlink.dialects.v20 import ardupilotmega as mav2
 
-    from companion.encode import VehicleContext, encode
+    from companion.output.encode import VehicleContext, encode
     from fusion.samples import Estimate, Health
 
     e = Estimate(1000.0, 2.0, 0.0, 0.2, 0.1, 0.0, 0.0, Health.CONVERGED)

@@ -101,7 +101,7 @@ def test_estimates_health_and_px4_output() -> None:
     assert f["pose_covariance"][11] == pytest.approx(sigma**2, rel=1e-6)
     assert math.isfinite(f["pose_covariance"][0]) and math.isfinite(f["pose_covariance"][6])
     # stamped with the newest IMU sample's arrival-clock time, never after its arrival
-    assert f["time_usec"] <= int(hf._last_imu_t * 1e6)
+    assert f["time_usec"] <= int(hf.gate.last_imu_rx * 1e6)
     assert f["time_usec"] == pytest.approx((500.0 + 19.995 + 0.001) * 1e6, abs=3000)
     # once the IMU stops, the output stops
     assert hf.output(now=now + 1.0) is None

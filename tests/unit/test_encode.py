@@ -1,4 +1,4 @@
-"""companion.encode: the fields each autopilot needs, against the verified acceptance rules."""
+"""companion.output.encode: the fields each autopilot needs, against the verified acceptance rules."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion import encode as E  # noqa: N812
+from companion.output import encode as E  # noqa: N812
 from fusion.frames import up_to_down
 from fusion.samples import Estimate, Health
 

@@ -1,7 +1,7 @@
 """Estimate → MAVLink message fields, per autopilot and output type (the outgoing boundary).
 
-What the autopilots accept was verified on ArduCopter 4.7-dev and PX4 v1.16 SITL (see
-``../shared/sitl_logs/README.md`` and issue 4); every rule below is one of those findings.
+What the autopilots accept was verified on ArduCopter 4.7-dev and PX4 v1.16 SITL; every
+rule below is one of those findings.
 
 Common to VISION_POSITION_ESTIMATE and ODOMETRY, both autopilots
     * x and y are **always finite**: with NaN x, y the whole message is dropped, z included.
@@ -264,7 +264,7 @@ def encode(
     distance_max_cm: int = 10000,
 ) -> Encoded:
     """The message for ``output`` ("odometry" | "vision" | "distance"), ``time_usec`` being
-    the time the estimate is valid for on the companion clock (see companion.link)."""
+    the time the estimate is valid for on the companion clock (see companion.link.session)."""
     if output == "odometry":
         return encode_odometry(est, autopilot, time_usec, ctx, quality=quality)
     if output == "vision":
