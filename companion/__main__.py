@@ -1,5 +1,5 @@
 """``python -m companion`` is the ``heightfuse`` command."""
 
-from companion.cli import main
+from companion.apps.cli import main
 
 raise SystemExit(main())

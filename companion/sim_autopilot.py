@@ -851,8 +851,8 @@ def write_truth_csv(dataset: Any, path: str | Path, rate_hz: float = 50.0,
 
 def record(args: argparse.Namespace) -> int:
     """Stream a scenario over 127.0.0.1 with the companion answering; keep the tlog."""
+    from companion.apps.run import Companion
     from companion.config import load_config
-    from companion.run import Companion
 
     # the whole scenario is recorded: take-off to landing and rest
     ds = load_scenario(args.scenario, args.seed,

@@ -30,7 +30,7 @@ def backend_name(request: pytest.FixtureRequest) -> str:
 @dataclass
 class Session:
     sim: Any  # companion.sim_autopilot.SimAutopilot, finished
-    comp: Any  # companion.run.Companion, closed
+    comp: Any  # companion.apps.run.Companion, closed
     wall_s: float
 
 
@@ -61,9 +61,9 @@ def run_session(
     """Stream ``duration`` dataset seconds to a companion on a free port; both stop after."""
     import copy
 
+    from companion.apps.demo import free_udp_port
+    from companion.apps.run import Companion
     from companion.config import load_config
-    from companion.demo import free_udp_port
-    from companion.run import Companion
     from companion.sim_autopilot import SimAutopilot
 
     ds = copy.copy(dataset())

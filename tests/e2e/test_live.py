@@ -202,7 +202,7 @@ def test_checker_flags_the_wrong_clock():
 
 def test_cli_run_and_sigterm(tmp_path: Path):
     """``python -m companion run`` against the simulator; SIGTERM ends it cleanly."""
-    from companion.demo import free_udp_port
+    from companion.apps.demo import free_udp_port
 
     port = free_udp_port()
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[2]))

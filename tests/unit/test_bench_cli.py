@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from companion.bench import write_section
-from companion.cli import main
+from companion.apps.bench import write_section
+from companion.apps.cli import main
 
 
 def test_bench_accuracy_writes_its_tables(tmp_path: Path, capsys) -> None:

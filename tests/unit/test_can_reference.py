@@ -347,9 +347,9 @@ def test_live_companion_with_a_can_reference(channel: str, monkeypatch: pytest.M
     bus and its readings reach the estimator as the reference barometer."""
     import threading
 
-    from companion import run as run_mod
+    from companion.apps import run as run_mod
+    from companion.apps.demo import free_udp_port
     from companion.config import load_config
-    from companion.demo import free_udp_port
     from companion.sim_autopilot import SimAutopilot, load_scenario
 
     original = run_mod.make_backend

@@ -1,4 +1,4 @@
-"""companion.output.encode: the fields each autopilot needs, against the verified acceptance rules."""
+"""companion.output.encode: the fields each autopilot needs, against its acceptance rules."""
 
 from __future__ import annotations
 

@@ -12,7 +12,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.generator import mavcrc
 
-from companion.bench_replay import write_synthetic_tlog
+from companion.apps.bench_replay import write_synthetic_tlog
 from companion.io import tlog
 from companion.mavlink import message
 from companion.pipeline import Pipeline
@@ -119,7 +119,7 @@ def test_equal_to_pymavlink_on_synthetic(synth_dir: Path, flight: object, kw: di
 
 
 def _frame(msg_name: str, version: int = 2, **fields: object) -> bytes:
-    from companion.bench_replay import _mavlink
+    from companion.apps.bench_replay import _mavlink
 
     mav, dialect = _mavlink(version, 7, 1)
     return message(msg_name, module=dialect, **fields).pack(mav)

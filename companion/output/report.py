@@ -20,7 +20,7 @@ def _fmt_counts(d: dict[str, Any], keys: list[str] | None = None) -> str:
 
 
 def format_report(res: Any) -> str:
-    """The summary of one :class:`companion.replay.ReplayResult`."""
+    """The summary of one :class:`companion.apps.replay.ReplayResult`."""
     s = res.summary
     rs = res.read_stats
     c = s.get("counters", {})

@@ -1,28 +1,22 @@
-"""The ``heightfuse`` command line: one sub-command per job.
+"""The ``heightfuse`` command line: one sub-command per application.
 
-Each job lives in its own module exposing ``add_parser(subparsers)`` (which sets
-``func`` on its parser) so that importing the CLI stays cheap.
+Each application (``run``, ``replay``, ``demo``, ``calibrate``, ``bench``) is a module of
+:mod:`companion.apps` exposing ``add_parser(subparsers)``, which sets ``func`` on its
+parser; a :class:`~companion.errors.UsageError` from it becomes one line and exit status 2.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
-import importlib
 import logging
 import os
 import sys
 
+from companion.apps import bench, calibrate, demo, replay, run
 from companion.errors import UsageError
 
-# sub-command -> module implementing add_parser()
-COMMANDS = {
-    "replay": "companion.replay",
-    "run": "companion.run",
-    "demo": "companion.demo",
-    "calibrate": "companion.calibrate",
-    "bench": "companion.bench",
-}
+COMMANDS = (replay, run, demo, calibrate, bench)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -33,13 +27,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging")
     parser.add_argument("-q", "--quiet", action="store_true", help="warnings only")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name, module in COMMANDS.items():
-        try:
-            mod = importlib.import_module(module)
-        except ImportError as exc:  # a job whose module is missing must not break the rest
-            logging.getLogger(__name__).debug("command %s unavailable: %s", name, exc)
-            continue
-        mod.add_parser(sub)
+    for app in COMMANDS:
+        app.add_parser(sub)
     return parser
 
 

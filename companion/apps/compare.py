@@ -1,6 +1,6 @@
 """Accuracy against the truth: our height next to the autopilot's own EKF height.
 
-``python -m companion.compare [--shared DIR] [--smooth] [--markdown]`` replays every shared
+``heightfuse bench compare [--shared DIR] [--smooth]`` replays every shared
 SITL log (``<checkout>/../shared/sitl_logs``, ``.../px4``) and the real DataFlash log, and
 prints one table row per log (the table BENCHMARKS.md carries).
 
@@ -23,7 +23,9 @@ sample), on the DataFlash boot clock.
 from __future__ import annotations
 
 import argparse
+import csv
 import json
+import logging
 import math
 import sys
 from dataclasses import dataclass
@@ -33,7 +35,10 @@ from typing import Any
 import numpy as np
 
 from companion import decode
+from companion.apps.replay import load_app_config, replay_file
 from companion.io.dataflash import DataflashReader
+from companion.io.tlog import TlogReader
+from fusion.atmosphere import hypsometric_height
 
 GROUND_S = 5.0
 COPTER_ACRO = 1  # ArduCopter's MODE number of ACRO
@@ -64,9 +69,6 @@ def rms_against(x: Series, truth: Series, t_from: float, t_to: float = math.inf)
 def _sitl_series(path: Path, air_temperature_c: float | None = None) -> dict[str, Any]:
     """Truth, peer and raw barometer series of a SITL tlog (receive clock). The raw
     barometer is hypsometric at ``air_temperature_c``, or at its own median temperature."""
-    from companion.io.tlog import TlogReader
-    from fusion.atmosphere import hypsometric_height
-
     ground = 0.0
     js = path.with_suffix(".json")
     if js.exists():
@@ -117,14 +119,11 @@ def _sitl_series(path: Path, air_temperature_c: float | None = None) -> dict[str
 
 def compare_sitl(path: Path, smooth: bool = False, use_reference: bool = True,
                  config_files: list[str] | None = None) -> dict[str, Any]:
-    from companion.replay import replay_file
-
     res = replay_file(path, None, smooth=smooth, use_reference=use_reference, keep_track=True,
                       config_files=config_files)
-    cols = res.info.pop("_cols")
-    from companion.replay import _load_app_config
-
-    air = _load_app_config(config_files, True).estimator.site.air_temperature_c
+    cols = res.cols
+    assert cols is not None
+    air = load_app_config(config_files).estimator.site.air_temperature_c
     if air is None and math.isfinite(res.final.get("temperature_c", math.nan)):
         air = res.final["temperature_c"]  # the raw barometer at the estimator's temperature
     ref = _sitl_series(path, air)
@@ -179,10 +178,9 @@ def read_reference_heights(path: str | Path) -> dict[str, Any]:
 
 def compare_dataflash(path: Path, smooth: bool = False,
                       config_files: list[str] | None = None) -> dict[str, Any]:
-    from companion.replay import replay_file
-
     res = replay_file(path, None, smooth=smooth, keep_track=True, config_files=config_files)
-    cols = res.info.pop("_cols")
+    cols = res.cols
+    assert cols is not None
     refs = read_reference_heights(path)
     ekf, gps = refs["ekf"], refs["gps"]
     t0 = float(ekf.t[0]) if len(ekf.t) else float(cols["time_s"][0])
@@ -215,10 +213,6 @@ def compare_fixture(path: Path, config_files: list[str] | None = None) -> dict[s
     our height and of the autopilot's (LOCAL_POSITION_NED) against the truth, on the
     vehicle clock, from 5 s after our start, up to a reboot (the truth's first epoch);
     heights referred to their means over the first 5 s."""
-    import csv
-
-    from companion.replay import replay_file
-
     truth_csv = path.with_name(path.stem + "_truth.csv")
     with truth_csv.open() as fh:
         header = next(csv.reader(fh))
@@ -228,12 +222,11 @@ def compare_fixture(path: Path, config_files: list[str] | None = None) -> dict[s
         data = data[data[:, e] == data[0, e]]
     truth = Series(data[:, header.index("time_s")], data[:, header.index("height_m")])
     res = replay_file(path, None, keep_track=True, config_files=config_files)
-    cols = res.info.pop("_cols")
+    cols = res.cols
+    assert cols is not None
     t0 = float(cols["time_s"][0])
     ours = Series(cols["time_s"], cols["height_m"]).referred(t0, t0 + GROUND_S)
     tr = truth.referred(t0, t0 + GROUND_S)
-    from companion.io.tlog import TlogReader
-
     pt, ph = [], []
     for m in TlogReader(path, {"LOCAL_POSITION_NED"}):
         if m.get_srcSystem() == 1 and m.get_srcComponent() == 1:
@@ -253,12 +246,15 @@ def compare_fixture(path: Path, config_files: list[str] | None = None) -> dict[s
     }
 
 
+ROOT = Path(__file__).resolve().parents[2]  # the checkout
+
+
 def default_shared() -> Path:
-    return Path(__file__).resolve().parents[1] / ".." / "shared"
+    return ROOT / ".." / "shared"
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m companion.compare", description=__doc__)
+    ap = argparse.ArgumentParser(prog="heightfuse bench compare", description=__doc__)
     ap.add_argument("--shared", type=Path, default=default_shared(),
                     help="the shared recordings (default: <checkout>/../shared)")
     ap.add_argument("--smooth", action="store_true", help="compare the smoothed track too")
@@ -266,8 +262,6 @@ def main(argv: list[str] | None = None) -> int:
                     help="TOML config for the replays (e.g. a [site] air temperature)")
     ap.add_argument("logs", nargs="*", type=Path, help="only these SITL tlogs")
     args = ap.parse_args(argv)
-    import logging
-
     logging.basicConfig(level=logging.WARNING)
     sitl = args.logs or (sorted((args.shared / "sitl_logs").glob("*.tlog"))
                          + sorted((args.shared / "sitl_logs" / "px4").glob("*.tlog")))
@@ -283,7 +277,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"| {p.parent.name + '/' if p.parent.name == 'px4' else ''}{row['log']} | "
               f"{row['ours']:.3f} |{sm} {row['peer']:.3f} | {row['baro']:.3f} | {row['imu']} | "
               f"{row['duration_s']:.0f} | {row['wall_s']:.2f} |")
-    fixtures = sorted((Path(__file__).resolve().parents[1] / "sitl_fixtures").glob("*.tlog"))
+    fixtures = sorted((ROOT / "sitl_fixtures").glob("*.tlog"))
     fixtures = [f for f in fixtures if f.with_name(f.stem + "_truth.csv").exists()]
     if fixtures and not args.logs:
         print()

@@ -5,13 +5,10 @@ DataFlash ``.bin`` (:mod:`companion.io.dataflash`), or a directory of them (repl
 parallel with ``--jobs`` processes, or on a Dask cluster with ``--dask ADDRESS``; one CSV —
 and plot — per log into the ``--out`` directory, and a fleet summary table).
 
-CSV contract (other tools read it): the header starts ``time_s,height_m,vz_mps,
-height_std_m`` followed by ``baro_height_m, reference_correction_m, accel_bias_mps2,
-baro_bias_m, innovation_m`` (the last barometer innovation) and ``health`` (the
-:class:`fusion.samples.Health` flags as an integer). ``time_s`` is the vehicle's own
-clock (continuous over reboots), one row per IMU sample the filter used, ascending;
-heights up-positive relative to the start; causal (what the live companion would have
-sent) unless ``--smooth``.
+A thin composition: a reader (:mod:`companion.io`) drives the pipeline with the log's own
+clock, a :class:`~companion.output.track.TrackRecorder` keeps one row per IMU sample, and
+the track goes out as the CSV (its contract is :mod:`companion.output.track`'s), a plot
+and the report.
 """
 
 from __future__ import annotations
@@ -19,130 +16,29 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import multiprocessing as mp
 import os
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from companion import decode
+from companion.apps.progress import ByteProgress, items
+from companion.config import AppConfig, load_config
 from companion.errors import UsageError
 from companion.io.dataflash import DataflashReader
 from companion.io.logs import TLOG, detect_kind, find_logs
 from companion.io.tlog import TlogReader
+from companion.output import plots, report
+from companion.output.track import TrackRecorder, track_arrays, write_csv
+from companion.pipeline import Pipeline
 
 log = logging.getLogger(__name__)
 
-CSV_COLUMNS = (
-    "time_s", "height_m", "vz_mps", "height_std_m", "baro_height_m",
-    "reference_correction_m", "accel_bias_mps2", "baro_bias_m", "innovation_m", "health",
-)
-_ROW_FMT = "%.6f,%.4f,%.4f,%.4f,%.4f,%.4f,%.5f,%.4f,%.4f,%d"
 DATAFLASH_TYPES = ("IMU", "BARO", "ATT", "EV")
-
-
-# ------------------------------------------------------------------------ the track
-
-@dataclass(slots=True)
-class Track:
-    """One row per IMU sample used, collected in plain lists (fast to append)."""
-
-    t: list[float] = field(default_factory=list)
-    h: list[float] = field(default_factory=list)
-    vz: list[float] = field(default_factory=list)
-    std: list[float] = field(default_factory=list)
-    baro_h: list[float] = field(default_factory=list)
-    ref_corr: list[float] = field(default_factory=list)
-    accel_bias: list[float] = field(default_factory=list)
-    baro_bias: list[float] = field(default_factory=list)
-    health: list[int] = field(default_factory=list)
-    innovation: list[float] = field(default_factory=list)
-    recv: list[float] = field(default_factory=list)  # receive time (NaN: none)
-    before_init: int = 0  # IMU samples used before the filter initialised (no row)
-
-    def __len__(self) -> int:
-        return len(self.t)
-
-
-class TrackRecorder:
-    """The pipeline's ``on_imu`` hook: one row per IMU sample once the filter runs."""
-
-    def __init__(self) -> None:
-        self.track = Track()
-        self.recv_t = math.nan  # set by the driver before each message
-
-    def __call__(self, pipe: Any) -> None:
-        est = pipe.est
-        flt = est.filter
-        tr = self.track
-        if flt is None:
-            tr.before_init += 1
-            return
-        tr.t.append(est.t)
-        tr.h.append(est.height)
-        tr.vz.append(flt.v)
-        tr.std.append(flt.height_var())  # variance here: the square root is taken at once
-        tr.baro_h.append(est.baro_height)
-        tr.ref_corr.append(est.reference_correction)
-        tr.accel_bias.append(flt.ba)
-        tr.baro_bias.append(flt.bb)
-        tr.health.append(int(est.health))
-        tr.innovation.append(est.innovation)
-        tr.recv.append(self.recv_t)
-
-
-def track_arrays(track: Track) -> dict[str, Any]:
-    import numpy as np
-
-    return {
-        "time_s": np.asarray(track.t, dtype=float),
-        "height_m": np.asarray(track.h, dtype=float),
-        "vz_mps": np.asarray(track.vz, dtype=float),
-        "height_std_m": np.sqrt(np.maximum(np.asarray(track.std, dtype=float), 0.0)),
-        "baro_height_m": np.asarray(track.baro_h, dtype=float),
-        "reference_correction_m": np.asarray(track.ref_corr, dtype=float),
-        "accel_bias_mps2": np.asarray(track.accel_bias, dtype=float),
-        "baro_bias_m": np.asarray(track.baro_bias, dtype=float),
-        "health": np.asarray(track.health, dtype=np.int64),
-        "innovation_m": np.asarray(track.innovation, dtype=float),
-        "recv_s": np.asarray(track.recv, dtype=float),
-    }
-
-
-def _finite_fill(a: Any, fill: float = 0.0) -> Any:
-    """Non-finite entries replaced by the previous finite value (``fill`` at the start)."""
-    import numpy as np
-
-    bad = ~np.isfinite(a)
-    if not bad.any():
-        return a
-    idx = np.where(~bad, np.arange(len(a)), 0)
-    np.maximum.accumulate(idx, out=idx)
-    out = a[idx]
-    out[~np.isfinite(out)] = fill
-    return out
-
-
-def write_csv(path: str | Path, cols: dict[str, Any]) -> None:
-    """The CSV contract, written in chunks of formatted rows."""
-    import numpy as np
-
-    n = len(cols["time_s"])
-    data = [cols[c] for c in CSV_COLUMNS]
-    data = [_finite_fill(np.asarray(d, dtype=float)) if c != "health" else d
-            for c, d in zip(CSV_COLUMNS, data, strict=True)]
-    p = Path(path)
-    if p.parent and not p.parent.exists():
-        p.parent.mkdir(parents=True, exist_ok=True)
-    with p.open("w", newline="") as fh:
-        fh.write(",".join(CSV_COLUMNS) + "\n")
-        fmt = _ROW_FMT
-        chunk = 20000
-        for i in range(0, n, chunk):
-            rows = zip(*(d[i : i + chunk].tolist() for d in data), strict=True)
-            fh.write("\n".join([fmt % r for r in rows]))
-            fh.write("\n")
 
 
 # ------------------------------------------------------------------------ one log
@@ -162,56 +58,37 @@ class ReplayResult:
     final: dict[str, float] = field(default_factory=dict)
     plot: str | None = None
     error: str | None = None
+    cols: dict[str, Any] | None = None  # the track's columns (keep_track=True)
 
 
-def _load_app_config(config_files: list[str] | None, use_reference: bool) -> Any:
-    from companion.config import load_config
-
+def load_app_config(config_files: list[str] | None, use_reference: bool = True) -> AppConfig:
+    """The configuration of a replay (``use_reference=False``: the reference disabled)."""
     cfg = load_config(config_files or [])
     if not use_reference:
         cfg.estimator.reference.enabled = False
     return cfg
 
 
-def run_pipeline_tlog(path: str | Path, pipe: Any, recorder: TrackRecorder | None,
+def run_pipeline_tlog(path: str | Path, pipe: Pipeline, recorder: TrackRecorder | None,
                       progress: bool = False) -> dict[str, Any]:
     """Feed a tlog's messages through the pipeline; return the reader's counters."""
-    size = Path(path).stat().st_size
-    bar = None
-    if progress and size > 8 << 20:
-        try:
-            from tqdm import tqdm
-
-            bar = tqdm(total=size, unit="B", unit_scale=True, desc=Path(path).name,
-                       file=sys.stderr, leave=False)
-        except ImportError:  # pragma: no cover
-            bar = None
-    last = [0]
-
-    def tick(pos: int) -> None:
-        if bar is not None:
-            bar.update(pos - last[0])
-            last[0] = pos
-
-    reader = TlogReader(path, types=pipe.wanted_types(), progress=tick if bar else None)
-    pipe.plan_hook = reader.set_plan  # skip the payloads of the streams not used
-    feed = pipe.feed
-    if recorder is not None:
-        for msg in reader:
-            t = msg[-1]  # the record's receive time (tuple-based records)
-            recorder.recv_t = t
-            feed(t, msg)
-    else:
-        for msg in reader:
-            feed(msg[-1], msg)
-    pipe.end_of_input()
-    if bar is not None:
-        bar.close()
-    stats = reader.stats.as_dict()
-    return stats
+    with ByteProgress(path, progress) as bar:
+        reader = TlogReader(path, types=pipe.wanted_types(), progress=bar.tick)
+        pipe.plan_hook = reader.set_plan  # skip the payloads of the streams not used
+        feed = pipe.feed
+        if recorder is not None:
+            for msg in reader:
+                t = msg[-1]  # the record's receive time (tuple-based records)
+                recorder.recv_t = t
+                feed(t, msg)
+        else:
+            for msg in reader:
+                feed(msg[-1], msg)
+        pipe.end_of_input()
+    return reader.stats.as_dict()
 
 
-def run_pipeline_dataflash(path: str | Path, pipe: Any) -> dict[str, Any]:
+def run_pipeline_dataflash(path: str | Path, pipe: Pipeline) -> dict[str, Any]:
     """Feed a DataFlash log's IMU, BARO, ATT and arming events through the pipeline (its
     sample-level entry points: the log has only the vehicle clock); return the counts."""
     reader = DataflashReader(path)
@@ -265,12 +142,10 @@ def replay_file(
     keep_track: bool = False,
 ) -> ReplayResult:
     """Replay one log: the per-log job of the CLI, of ``--jobs`` and of ``--dask``."""
-    from companion.pipeline import Pipeline
-
     t0 = time.perf_counter()
     p = Path(path)
     kind = detect_kind(p)
-    cfg = _load_app_config(config_files, use_reference)
+    cfg = load_app_config(config_files, use_reference)
     recorder = TrackRecorder()
     pipe = Pipeline(cfg.estimator, vehicle_sysid=vehicle_sysid,
                     reference_sysid=reference_sysid, use_reference=use_reference,
@@ -298,10 +173,7 @@ def replay_file(
     if out is not None:
         write_csv(out, cols)
     summary = pipe.summary()
-    try:
-        info = {k: str(v) for k, v in pipe.est.info().items()}
-    except AttributeError:
-        info = {}
+    info = {k: str(v) for k, v in pipe.est.info().items()}
     info["config"] = cfg.source
     info["calibration"] = info.get("calibration", cfg.calibration_source)
     info["smoothed"] = str(bool(smooth))
@@ -312,29 +184,17 @@ def replay_file(
         "baro_bias_m": float(cols["baro_bias_m"][-1]),
         "max_abs_height_m": float(abs(cols["height_m"]).max()),
         "before_init": float(track.before_init),
-        "temperature_c": _temperature_c(pipe.est),
+        "temperature_c": float(pipe.est.temperature.value_c),
     }
     plot_path = None
     if plot is not None:
-        from companion import plots
-
         plot_path = str(plots.plot_replay(cols, plot, title=p.name,
                                           peer=pipe.peer_log))
     res = ReplayResult(path=str(p), kind=kind, out=str(out) if out is not None else None,
                        rows=len(track), summary=summary, read_stats=read_stats,
                        wall_s=time.perf_counter() - t0, info=info, final=final,
-                       plot=plot_path)
-    if keep_track:
-        res.info["_cols"] = cols  # type: ignore[assignment]
+                       plot=plot_path, cols=cols if keep_track else None)
     return res
-
-
-def _temperature_c(est: Any) -> float:
-    """The air temperature the estimator scaled barometric heights with (NaN: unknown)."""
-    try:
-        return float(est.temperature.value_c)
-    except (AttributeError, TypeError, ValueError):
-        return math.nan
 
 
 def _replay_job(args: tuple[str, str, dict[str, Any]]) -> ReplayResult:
@@ -381,22 +241,10 @@ def replay_fleet(
     n_jobs = min(n_jobs, len(tasks))
     if n_jobs <= 1:
         return [_replay_job(t) for t in tasks]
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
-
     ctx = mp.get_context("spawn" if sys.platform == "darwin" else "fork")
     with ProcessPoolExecutor(max_workers=n_jobs, mp_context=ctx) as ex:
-        results = list(_progress(ex.map(_replay_job, tasks), len(tasks)))
+        results = list(items(ex.map(_replay_job, tasks), len(tasks), "logs"))
     return results
-
-
-def _progress(it: Any, total: int) -> Any:
-    try:
-        from tqdm import tqdm
-    except ImportError:  # pragma: no cover
-        return it
-    return tqdm(it, total=total, desc="logs", file=sys.stderr, leave=False,
-                disable=total < 2 or not sys.stderr.isatty())
 
 
 def _run_dask(address: str, tasks: list[tuple[str, str, dict[str, Any]]]) -> list[ReplayResult]:
@@ -448,8 +296,6 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from companion import report
-
     src = Path(args.log)
     kw: dict[str, Any] = {
         "config_files": args.config,
@@ -459,7 +305,7 @@ def run(args: argparse.Namespace) -> int:
         "smooth": args.smooth,
     }
     if args.config:
-        _load_app_config(args.config, True)  # a bad config fails once, up front
+        load_app_config(args.config)  # a bad config fails once, up front
     if src.is_dir():
         plot_dir = Path(args.plot) if args.plot else None
         if plot_dir is not None:

@@ -1,21 +1,24 @@
-"""``heightfuse calibrate``: accelerometer bias and gain from static orientations.
+"""``heightfuse calibrate``: accelerometer bias and gain from static orientations (an app).
 
 From a log::
 
     heightfuse calibrate LOG [--out FILE.toml] [--latitude DEG --altitude M | --gravity G]
                              [--min-still S] [--cross-axis] [--sysid N] [--clip-g G]
 
-LOG is a MAVLink telemetry log (.tlog: HIGHRES_IMU preferred, else SCALED_IMU,
-SCALED_IMU2 or RAW_IMU, whose accelerations are in milli-g and rates in mrad/s) or an
-ArduPilot DataFlash log (.bin: the IMU message, m/s² and rad/s).
+LOG is a MAVLink telemetry log (a tlog: HIGHRES_IMU preferred, else SCALED_IMU, SCALED_IMU2,
+SCALED_IMU3 or RAW_IMU, whose accelerations are in milli-g and rates in mrad/s) or an
+ArduPilot DataFlash log (the IMU message, m/s² and rad/s), told apart by their bytes and read
+with the readers and decoders replay uses (:mod:`companion.io`, :mod:`companion.decode`).
 
 Live and guided::
 
     heightfuse calibrate --connect udpin:0.0.0.0:14550 [--min-orientations 6] [--tilted N]
                          [--timeout S] [--out FILE.toml]
 
-asks for each of the six faces in turn, waits until the vehicle is still, shows progress on
-stderr and fits once all are collected. The math is :mod:`fusion.calibration` and
+talks to the vehicle over the companion's own link (:class:`companion.link.Link`: the
+first autopilot HEARTBEAT, its IMU asked for with the ArduPilot fallbacks), asks for each
+of the six faces in turn, waits until the vehicle is still, shows progress on stderr and
+fits once all are collected. The math is :mod:`fusion.calibration` and
 :mod:`fusion.static_detect`; this module only reads data, prints and writes the TOML table
 that :func:`companion.config.load_config` reads back (``[calibration]``).
 """
@@ -23,7 +26,6 @@ that :func:`companion.config.load_config` reads back (``[calibration]``).
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import logging
 import math
@@ -35,6 +37,8 @@ from typing import Any
 
 import numpy as np
 
+from companion import decode
+from companion.apps.progress import ByteProgress
 from companion.bounds import (
     ALTITUDE_MAX_M,
     ALTITUDE_MIN_M,
@@ -46,8 +50,15 @@ from companion.bounds import (
     plausible_gravity,
     plausible_latitude,
 )
+from companion.config import LinkConfig
 from companion.errors import UsageError
-from companion.mavlink import MAV_CMD_SET_MESSAGE_INTERVAL, msg_id
+from companion.io.connect import make_backend
+from companion.io.dataflash import DataflashReader
+from companion.io.logs import DATAFLASH, detect_kind
+from companion.io.tlog import TlogReader
+from companion.link import Link
+from companion.mavlink import IMU_TYPES
+from companion.pipeline.authority import Identity
 from fusion.atmosphere import G0, normal_gravity
 from fusion.calibration import (
     ORIENTATIONS,
@@ -69,42 +80,16 @@ from fusion.static_detect import (
 
 log = logging.getLogger(__name__)
 
-IMU_TYPES = ("HIGHRES_IMU", "SCALED_IMU", "SCALED_IMU2", "RAW_IMU")  # in order of preference
-MILLI_G = G0 / 1000.0
-DATAFLASH_SUFFIXES = (".bin", ".px4log", ".log")  # .log: DataFlash text
+LIVE_IMU_RATE_HZ = 200.0  # asked of a live vehicle
+CALIBRATE_COMPID = 190  # our component while calibrating (MAV_COMP_ID_MISSIONPLANNER)
+IMU_RANK = {name: i for i, name in enumerate(IMU_TYPES)}  # order of preference
 
 
 def _usage_error(msg: str) -> Exception:
     return UsageError(msg)
 
 
-# --------------------------------------------------------------------------- decoding
-
-
-def imu_from_mavlink(msg: Any) -> tuple[float, tuple[float, float, float],
-                                        tuple[float, float, float]] | None:
-    """(t s, accel m/s² FRD, gyro rad/s) of one MAVLink IMU message, or None."""
-    kind = msg.get_type()
-    if kind == "HIGHRES_IMU":
-        return (msg.time_usec * 1e-6, (msg.xacc, msg.yacc, msg.zacc),
-                (msg.xgyro, msg.ygyro, msg.zgyro))
-    if kind in ("SCALED_IMU", "SCALED_IMU2", "RAW_IMU"):
-        t = msg.time_usec * 1e-6 if kind == "RAW_IMU" else msg.time_boot_ms * 1e-3
-        return (t, (msg.xacc * MILLI_G, msg.yacc * MILLI_G, msg.zacc * MILLI_G),
-                (msg.xgyro * 1e-3, msg.ygyro * 1e-3, msg.zgyro * 1e-3))
-    return None
-
-
-def imu_from_dataflash(msg: Any) -> tuple[float, tuple[float, float, float],
-                                          tuple[float, float, float]] | None:
-    names = getattr(msg, "_fieldnames", ())
-    if "TimeUS" in names:
-        t = msg.TimeUS * 1e-6
-    elif "TimeMS" in names:
-        t = msg.TimeMS * 1e-3
-    else:
-        return None
-    return (t, (msg.AccX, msg.AccY, msg.AccZ), (msg.GyrX, msg.GyrY, msg.GyrZ))
+# --------------------------------------------------------------------------- from a log
 
 
 @dataclass(slots=True)
@@ -116,97 +101,53 @@ class ImuSeries:
     others: list[str] = field(default_factory=list)  # IMU streams present but not used
 
 
-def _progress(total: int, desc: str) -> Any:
-    try:
-        from tqdm import tqdm
-    except ImportError:  # pragma: no cover - tqdm is a dependency
-        return None
-    return tqdm(total=total, unit="B", unit_scale=True, desc=desc, disable=None, leave=False,
-                file=sys.stderr)
-
-
-def _collect(rows: list[tuple[float, tuple, tuple]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    t = np.fromiter((r[0] for r in rows), float, len(rows))
-    a = np.asarray([r[1] for r in rows], dtype=float).reshape(-1, 3)
-    g = np.asarray([r[2] for r in rows], dtype=float).reshape(-1, 3)
-    return t, a, g
+def _imu_streams(path: Path) -> tuple[str, dict[tuple[int, str], list[decode.ImuTuple]]]:
+    """Every IMU stream of a log by (system or instance, message type), in the order first
+    heard: the readers and decoders replay uses."""
+    streams: dict[tuple[int, str], list[decode.ImuTuple]] = {}
+    kind = detect_kind(path)
+    if kind == DATAFLASH:
+        for m in DataflashReader(path).messages(("IMU",)):
+            t = decode.df_time_s(m)
+            if math.isfinite(t):
+                streams.setdefault((decode.df_instance(m), "IMU"), []).append(
+                    (t, *decode.df_imu(m)))
+        return kind, streams
+    with ByteProgress(path) as bar:
+        for m in TlogReader(path, IMU_TYPES, progress=bar.tick):
+            name = m.get_type()
+            row = decode.IMU_DECODERS[name](m)
+            if row is not None:
+                streams.setdefault((m.get_srcSystem(), name), []).append(row)
+    return kind, streams
 
 
 def read_imu_log(path: str | Path, sysid: int | None = None) -> ImuSeries:
-    """The vehicle's IMU stream from a tlog or a DataFlash .bin (see the module doc)."""
-    from pymavlink import mavutil
-
+    """The vehicle's IMU stream from a tlog or a DataFlash log (see the module doc): the
+    first system heard (or ``sysid``), its best IMU message."""
     p = Path(path)
-    if not p.is_file():
-        raise _usage_error(f"{p}: no such file")
-    if p.stat().st_size == 0:
-        raise _usage_error(f"{p}: empty file")
-    dataflash = p.suffix.lower() in DATAFLASH_SUFFIXES
-    try:
-        conn = mavutil.mavlink_connection(str(p), dialect="ardupilotmega")
-    except Exception as exc:  # pymavlink raises anything on a file of the wrong kind
-        raise _usage_error(f"{p}: cannot open as a {'DataFlash' if dataflash else 'MAVLink'} "
-                           f"log: {exc}") from exc
-    streams: dict[tuple[int, str], list] = {}
-    order: list[int] = []
-    bar = _progress(p.stat().st_size, f"reading {p.name}")
-    count = 0
-    try:
-        while True:
-            try:
-                msg = conn.recv_match(type=["IMU"] if dataflash else list(IMU_TYPES))
-            except Exception as exc:
-                raise _usage_error(f"{p}: unreadable log ({type(exc).__name__}: {exc})") from exc
-            if msg is None:
-                break
-            count += 1
-            if bar is not None and count % 4000 == 0:
-                pos = getattr(conn, "offset", None)
-                if pos is None and getattr(conn, "f", None) is not None:
-                    pos = conn.f.tell()
-                if pos is not None:
-                    bar.n = min(int(pos), bar.total)
-                    bar.refresh()
-            if dataflash:
-                inst = int(getattr(msg, "I", 0) or 0) if "I" in msg._fieldnames else 0
-                key = (inst, "IMU")
-                row = imu_from_dataflash(msg)
-            else:
-                key = (msg.get_srcSystem(), msg.get_type())
-                row = imu_from_mavlink(msg)
-            if row is None:
-                continue
-            if key[0] not in order:
-                order.append(key[0])
-            streams.setdefault(key, []).append(row)
-    finally:
-        if bar is not None:
-            bar.close()
-        with contextlib.suppress(Exception):  # closing must not mask the result
-            conn.close()
-    kinds = "IMU" if dataflash else "HIGHRES_IMU, SCALED_IMU, SCALED_IMU2 or RAW_IMU"
+    kind, streams = _imu_streams(p)
+    dataflash = kind == DATAFLASH
     if not streams:
+        kinds = "IMU" if dataflash else ", ".join(IMU_TYPES[:-1]) + " or " + IMU_TYPES[-1]
         raise _usage_error(f"{p}: no {kinds} messages (not a "
                            f"{'DataFlash' if dataflash else 'MAVLink telemetry'} log?)")
+    order = list(dict.fromkeys(s for s, _ in streams))
     if dataflash:
-        chosen_sys = min(order)
-        key = (chosen_sys, "IMU")
-        label = f"IMU instance {chosen_sys} (DataFlash)"
+        chosen = min(order)
+        key = (chosen, "IMU")
+        label = f"IMU instance {chosen} (DataFlash)"
     else:
-        if sysid is not None:
-            if sysid not in order:
-                raise _usage_error(f"{p}: no IMU messages from system {sysid} "
-                                   f"(systems with IMU: {sorted(order)})")
-            chosen_sys = sysid
-        else:
-            chosen_sys = order[0]
-        kind = next(k for k in IMU_TYPES if (chosen_sys, k) in streams)
-        key = (chosen_sys, kind)
-        label = f"{kind} from system {chosen_sys}"
+        if sysid is not None and sysid not in order:
+            raise _usage_error(f"{p}: no IMU messages from system {sysid} "
+                               f"(systems with IMU: {sorted(order)})")
+        chosen = sysid if sysid is not None else order[0]
+        key = min((k for k in streams if k[0] == chosen), key=lambda k: IMU_RANK[k[1]])
+        label = f"{key[1]} from system {chosen}"
     others = [f"{k} from {'instance' if dataflash else 'system'} {s} ({len(v)})"
               for (s, k), v in sorted(streams.items()) if (s, k) != key]
-    t, a, g = _collect(streams[key])
-    return ImuSeries(t, a, g, label, others)
+    rows = np.asarray(streams[key], dtype=float).reshape(-1, 7)
+    return ImuSeries(rows[:, 0].copy(), rows[:, 1:4].copy(), rows[:, 4:7].copy(), label, others)
 
 
 # --------------------------------------------------------------------------- options
@@ -435,16 +376,116 @@ class LiveSession:
         return f"got {label} ({len(self.faces)}/{len(ORIENTATIONS)})"
 
 
-def _request_streams(conn: Any, target: tuple[int, int], names: tuple[str, ...],
-                     rate_hz: float) -> None:
-    for name in names:
-        conn.mav.command_long_send(target[0], target[1], MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                                   msg_id(name), 1e6 / rate_hz, 0, 0, 0, 0, 0)
+class _Console:
+    """Prompts on stdout, a progress line on stderr (rewritten in place on a terminal)."""
+
+    def __init__(self) -> None:
+        self.err = sys.stderr
+        self._last_line = 0.0
+
+    def say(self, text: str) -> None:
+        if self.err.isatty():
+            self.err.write("\r\033[K")
+        print(text, flush=True)
+
+    def progress(self, now: float, line: str) -> None:
+        if now - self._last_line <= (0.25 if self.err.isatty() else 1.0):
+            return
+        self._last_line = now
+        self.err.write(("\r\033[K" + line) if self.err.isatty() else line + "\n")
+        self.err.flush()
+
+    def done(self) -> None:
+        if self.err.isatty():
+            self.err.write("\n")
+
+
+class LiveCollector:
+    """The IMU samples of a live vehicle into still segments, with prompts and progress:
+    the best IMU message the vehicle sends is used (a better one replaces it)."""
+
+    def __init__(self, session: LiveSession, still: StillConfig, repeat_run: int,
+                 console: _Console) -> None:
+        self.session = session
+        self.still = still
+        self.repeat_run = repeat_run
+        self.console = console
+        self.tracker = StillTracker(still)
+        self.stats = CleanStats()
+        self.stream: str | None = None
+        self._last_prompt = ""
+
+    def imu(self, msg: Any, now: float) -> None:
+        """One IMU message from the vehicle."""
+        kind = msg.get_type()
+        if self.stream is None or IMU_RANK[kind] < IMU_RANK[self.stream]:
+            if self.stream is not None:
+                self.tracker = StillTracker(self.still)  # switch to the preferred stream
+            self.stream = kind
+            self.console.say(f"IMU: {kind} from system {msg.get_srcSystem()}")
+            self._last_prompt = ""
+        if kind != self.stream:
+            return
+        row = decode.IMU_DECODERS[kind](msg)
+        if row is None:
+            return
+        self.stats.total += 1
+        t, acc, gyr = row[0], row[1:4], row[4:7]
+        if not all(math.isfinite(v) for v in row):
+            self.stats.nonfinite += 1
+            return
+        if t <= self.tracker.last_t:
+            self.stats.backwards += 1
+            return
+        seg = self.tracker.add(t, acc, gyr)
+        session = self.session
+        if seg is not None:
+            if seg.saturated(self.repeat_run):
+                raise _usage_error(
+                    f"refused: saturation: the pose at t={seg.t0:.1f} s has "
+                    f"{seg.clipped} samples at the clip level "
+                    f"({self.still.clip_level_mps2:.1f} m/s²) or {seg.max_repeat} identical "
+                    f"samples at its extreme")
+            self.console.say(session.offer(seg) + ("; missing: " + (
+                ", ".join(session.missing) or "none")))
+            self._last_prompt = ""
+        prompt = session.next_prompt()
+        if prompt != self._last_prompt and not session.done:
+            self.console.say(prompt)
+            self._last_prompt = prompt
+        self.console.progress(now, self._status())
+
+    def _status(self) -> str:
+        tracker, session = self.tracker, self.session
+        mean = tracker.current_mean()
+        if tracker.waiting_for_motion:
+            state = "collected: move to the next pose"
+        elif mean is not None and tracker.still_for > 0.0:
+            state = (f"still ({classify_orientation(mean)}) "
+                     f"{tracker.still_for:4.1f}/{self.still.min_duration_s:g} s")
+        else:
+            state = "moving"
+        return (f"{state} | have {len(session.faces)}/{session.min_orientations}"
+                f" | missing: {', '.join(session.missing) or 'none'}")
+
+
+def _timed_out(args: argparse.Namespace, link: Link, collector: LiveCollector) -> Exception:
+    session = collector.session
+    miss = ", ".join(session.missing) or "none"
+    head = f"timed out after {args.timeout:g} s"
+    if link.vehicle is None:
+        return _usage_error(f"{head}: no vehicle heard on {args.connect}")
+    if collector.stream is None:
+        return _usage_error(f"{head}: no IMU messages from system {link.vehicle[0]}")
+    if len(session.faces) < session.min_orientations:
+        return _usage_error(f"{head}: missing orientations {miss}")
+    return _usage_error(f"{head}: missing {session.tilted_wanted - len(session.tilted)} "
+                        f"tilted pose(s)")
 
 
 def run_live(args: argparse.Namespace) -> int:
-    from pymavlink import mavutil
-
+    """Guided calibration on a live vehicle, over the companion's own link: the vehicle is
+    the first autopilot heard (or ``--sysid``), its IMU asked for at 200 Hz."""
     g, g_source = gravity_from_args(args)
     still = still_config_from_args(args)
     if not 1 <= args.min_orientations <= 6:
@@ -453,130 +494,44 @@ def run_live(args: argparse.Namespace) -> int:
         raise _usage_error(f"--tilted {args.tilted}: expected 0 or more")
     if not (args.timeout > 0 and math.isfinite(args.timeout)):
         raise _usage_error(f"--timeout {args.timeout}: expected a positive duration")
+    lc = LinkConfig(connect=args.connect, source_system=args.source_system,
+                    source_component=CALIBRATE_COMPID, vehicle_sysid=args.sysid,
+                    imu_rate_hz=LIVE_IMU_RATE_HZ)
+    backend = make_backend("pymavlink", args.connect, args.source_system, CALIBRATE_COMPID)
     try:
-        conn = mavutil.mavlink_connection(args.connect, source_system=args.source_system,
-                                          source_component=190, dialect="ardupilotmega")
-    except Exception as exc:
+        backend.open()
+    except (OSError, ValueError) as exc:
         raise _usage_error(f"cannot connect to {args.connect}: {exc}") from exc
-    start = time.monotonic()
-    deadline = start + args.timeout
-    session = LiveSession(args.min_orientations, args.tilted)
-    tracker = StillTracker(still)
-    stats = CleanStats()
-    target: tuple[int, int] | None = None
-    stream: str | None = None
-    asked_at = -math.inf
-    asks = 0
-    last_prompt = ""
-    last_line = 0.0
-    err = sys.stderr
-
-    def say(text: str) -> None:
-        if err.isatty():
-            err.write("\r\033[K")
-        print(text, flush=True)
-
+    link = Link(backend, lc, identity=Identity(args.sysid, use_reference=False,
+                                               vehicle_from_heartbeat=True))
+    deadline = time.monotonic() + args.timeout
+    console = _Console()
+    collector = LiveCollector(LiveSession(args.min_orientations, args.tilted), still,
+                              args.repeat_run, console)
     try:
-        say(f"waiting for a vehicle on {args.connect} (timeout {args.timeout:g} s)")
-        while not session.done:
+        console.say(f"waiting for a vehicle on {args.connect} (timeout {args.timeout:g} s)")
+        while not collector.session.done:
             now = time.monotonic()
             if now >= deadline:
-                miss = ", ".join(session.missing) or "none"
-                if target is None:
-                    raise _usage_error(f"timed out after {args.timeout:g} s: no vehicle heard "
-                                       f"on {args.connect}")
-                if stream is None:
-                    raise _usage_error(f"timed out after {args.timeout:g} s: no IMU messages "
-                                       f"from system {target[0]}")
-                if len(session.faces) < session.min_orientations:
-                    raise _usage_error(f"timed out after {args.timeout:g} s: missing "
-                                       f"orientations {miss}")
-                raise _usage_error(f"timed out after {args.timeout:g} s: missing "
-                                   f"{session.tilted_wanted - len(session.tilted)} tilted "
-                                   f"pose(s)")
-            msg = conn.recv_match(type=["HEARTBEAT", *IMU_TYPES], blocking=True,
-                                  timeout=min(0.2, max(deadline - now, 0.01)))
-            if (target is not None and stream != "HIGHRES_IMU" and now - asked_at > 2.0
-                    and (stream is None or asks < 2)):
-                # ask for HIGHRES_IMU (even when an older stream already flows); unanswered
-                # for 2 s: ask again, and for RAW_IMU / SCALED_IMU; nothing at all: keep asking
-                names = (("HIGHRES_IMU",) if asks == 0
-                         else ("HIGHRES_IMU", "RAW_IMU", "SCALED_IMU"))
-                _request_streams(conn, target, names, 200.0)
-                asked_at = now
-                asks += 1
-            if msg is None:
-                continue
-            src = (msg.get_srcSystem(), msg.get_srcComponent())
-            kind = msg.get_type()
-            if kind == "HEARTBEAT":
-                if target is None and (args.sysid is None or src[0] == args.sysid) \
-                        and msg.type != mavutil.mavlink.MAV_TYPE_GCS \
-                        and msg.autopilot != mavutil.mavlink.MAV_AUTOPILOT_INVALID:
-                    target = src
-                    say(f"vehicle: system {src[0]}, component {src[1]}")
-                continue
-            if args.sysid is not None and src[0] != args.sysid:
-                continue
-            if target is None:
-                target = src
-            if src[0] != target[0]:
-                continue
-            if stream is None or (kind == "HIGHRES_IMU" and stream != kind):
-                if stream is not None:
-                    tracker = StillTracker(still)  # switch to the preferred stream
-                stream = kind
-                say(f"IMU: {kind} from system {src[0]}")
-                last_prompt = ""
-            if kind != stream:
-                continue
-            row = imu_from_mavlink(msg)
-            if row is None:
-                continue
-            stats.total += 1
-            t, acc, gyr = row
-            if not all(math.isfinite(v) for v in (t, *acc, *gyr)):
-                stats.nonfinite += 1
-                continue
-            if t <= tracker.last_t:
-                stats.backwards += 1
-                continue
-            seg = tracker.add(t, acc, gyr)
-            if seg is not None:
-                if seg.saturated(args.repeat_run):
-                    raise _usage_error(
-                        f"refused: saturation: the pose at t={seg.t0:.1f} s has "
-                        f"{seg.clipped} samples at the clip level ({still.clip_level_mps2:.1f} "
-                        f"m/s²) or {seg.max_repeat} identical samples at its extreme")
-                say(session.offer(seg) + ("; missing: " + (", ".join(session.missing) or
-                                                           "none")))
-                last_prompt = ""
-            prompt = session.next_prompt()
-            if prompt != last_prompt and not session.done:
-                say(prompt)
-                last_prompt = prompt
-            if now - last_line > (0.25 if err.isatty() else 1.0):
-                last_line = now
-                mean = tracker.current_mean()
-                if tracker.waiting_for_motion:
-                    state = "collected: move to the next pose"
-                elif mean is not None and tracker.still_for > 0.0:
-                    state = (f"still ({classify_orientation(mean)}) "
-                             f"{tracker.still_for:4.1f}/{still.min_duration_s:g} s")
-                else:
-                    state = "moving"
-                line = (f"{state} | have {len(session.faces)}/{session.min_orientations}"
-                        f" | missing: {', '.join(session.missing) or 'none'}")
-                err.write(("\r\033[K" + line) if err.isatty() else line + "\n")
-                err.flush()
+                raise _timed_out(args, link, collector)
+            for rx in backend.recv(min(0.2, max(deadline - now, 0.01))):
+                if link.handle(rx) == "vehicle" and rx.msg.get_type() in IMU_RANK:
+                    collector.imu(rx.msg, time.monotonic())
+                    if collector.session.done:
+                        break
+            link.poll()
+            for kind, _ in link.pop_events():
+                if kind == "vehicle" and link.vehicle is not None:
+                    console.say(f"vehicle: system {link.vehicle[0]}, "
+                                f"component {link.vehicle[1]}")
     finally:
-        if err.isatty():
-            err.write("\n")
-        with contextlib.suppress(Exception):  # closing must not mask the result
-            conn.close()
-    rep = assess(session.segments(), _options(args, g, g_source), None, still.min_duration_s)
-    imu = f"{stream} from system {target[0] if target else '?'} (live)"
-    return _finish(rep, args, args.connect, imu, stats, still.min_duration_s)
+        console.done()
+        backend.close()
+    rep = assess(collector.session.segments(), _options(args, g, g_source), None,
+                 still.min_duration_s)
+    target = link.vehicle[0] if link.vehicle else "?"
+    imu = f"{collector.stream} from system {target} (live)"
+    return _finish(rep, args, args.connect, imu, collector.stats, still.min_duration_s)
 
 
 # --------------------------------------------------------------------------- CLI

@@ -20,7 +20,7 @@ from typing import Any
 def plot_replay(cols: dict[str, Any], out: str | Path, title: str = "",
                 peer: list[tuple[float, float, float]] | None = None,
                 max_points: int = 20000) -> Path:
-    """Write the PNG; returns its path. ``cols`` as :func:`companion.replay.track_arrays`."""
+    """Write the PNG; returns its path. ``cols`` as :func:`companion.apps.replay.track_arrays`."""
     import matplotlib
 
     matplotlib.use("Agg", force=True)

@@ -2,7 +2,7 @@
 
 The simulated autopilot (:mod:`companion.sim_autopilot`, streaming the ``multicopter``
 scenario of :mod:`fusion.sim` with a ground reference barometer) runs in a thread; the
-companion (:class:`companion.run.Companion`, exactly what ``heightfuse run`` runs) runs in
+companion (:class:`companion.apps.run.Companion`, exactly what ``heightfuse run`` runs) runs in
 this one against it over UDP loopback. A live view prints the true height, the height the
 autopilot received from us, σ and the link state; at the end a summary and, when
 matplotlib is installed, a plot (PNG).
@@ -20,7 +20,10 @@ from typing import Any
 
 import numpy as np
 
+from companion.apps.run import Companion
+from companion.config import load_config
 from companion.errors import UsageError
+from companion.sim_autopilot import Fault, SimAutopilot, load_scenario
 
 VIEW_PERIOD_S = 0.5
 MIN_SCENARIO_S = 60.0
@@ -86,10 +89,6 @@ def plot(sim: Any, path: Path) -> Path | None:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from companion.config import load_config
-    from companion.run import Companion
-    from companion.sim_autopilot import Fault, SimAutopilot, load_scenario
-
     if not args.duration > 0:
         raise UsageError("--duration must be positive")
     if not 0.1 <= args.speed <= 10.0:

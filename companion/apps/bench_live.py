@@ -25,23 +25,26 @@ from pathlib import Path
 
 import numpy as np
 
+from companion.apps.demo import free_udp_port
+from companion.apps.run import Companion
+from companion.config import load_config
+from companion.io.transport import Received
+from companion.mavlink import dialect as mav2
+from companion.sim_autopilot import SimAutopilot, load_scenario
+
 GOAL_CPU = 5.0
 GOAL_P99_MS = 2.0
 
 
 def measure(duration_s: float = 30.0, backend: str = "pymavlink", rate_hz: float = 30.0,
             warmup_s: float = 8.0) -> dict[str, float]:
-    from companion.config import load_config
-    from companion.demo import free_udp_port
-    from companion.run import Companion
-
     port = free_udp_port()
     cfg = load_config([], {"output.rate_hz": rate_hz, "output.status_period_s": 3600.0})
     cfg.link.connect = f"udpin:127.0.0.1:{port}"
     comp = Companion(cfg, backend_name=backend, status_stream=None)
     comp.record_latency = True
     comp.open()
-    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]) + os.pathsep
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[2]) + os.pathsep
                + os.environ.get("PYTHONPATH", ""))
     sim = subprocess.Popen(
         [sys.executable, "-m", "companion.sim_autopilot", "serve", "--flavour", "px4",
@@ -91,13 +94,6 @@ def measure_offline(seconds: float = 30.0, backend: str = "pymavlink") -> dict[s
     """The companion's own cost per frame, without sockets or scheduling: the simulator's
     frames for ``seconds`` of PX4 traffic (at the rates the companion asks for) are parsed
     with pymavlink and fed through :meth:`Companion._on_rx` on a simulated clock."""
-    from pymavlink.dialects.v20 import ardupilotmega as mav2
-
-    from companion.config import load_config
-    from companion.io.transport import Received
-    from companion.run import Companion
-    from companion.sim_autopilot import SimAutopilot, load_scenario
-
     frames: list[tuple[float, bytes]] = []
     ds = load_scenario("multicopter", 1, max(60.0, seconds + 5.0))
     sim = SimAutopilot(ds, "px4", speed=1e6, sink=lambda t, b: frames.append((t, b)))

@@ -1,4 +1,4 @@
-"""Replay speed: ``python -m companion.bench_replay [LOG ...] [--synthetic-minutes N]``.
+"""Replay speed: ``heightfuse bench replay [LOG ...] [--synthetic-minutes N]``.
 
 For each log it prints
 
@@ -15,6 +15,7 @@ with pymavlink — :func:`write_synthetic_tlog`, also used by the tests) and mea
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import struct
 import tempfile
@@ -25,8 +26,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pymavlink import mavutil
 
+from companion.apps.replay import replay_file
+from companion.io.tlog import TlogReader
 from companion.mavlink import message
+from companion.pipeline import Pipeline
 
 # ------------------------------------------------------------------ synthetic tlogs
 
@@ -292,8 +297,6 @@ def _timed(fn: Callable[[], Any]) -> tuple[float, Any]:
 
 def pymavlink_parse_only(path: str | Path) -> int:
     """Iterate every message with pymavlink (the yardstick)."""
-    from pymavlink import mavutil
-
     conn = mavutil.mavlink_connection(str(path))
     n = 0
     try:
@@ -305,9 +308,6 @@ def pymavlink_parse_only(path: str | Path) -> int:
 
 
 def fast_parse_only(path: str | Path) -> int:
-    from companion.io.tlog import TlogReader
-    from companion.pipeline import Pipeline
-
     n = 0
     for _ in TlogReader(path, Pipeline.wanted_types()):
         n += 1
@@ -315,8 +315,6 @@ def fast_parse_only(path: str | Path) -> int:
 
 
 def bench_log(path: Path, out_dir: Path, repeat: int = 1) -> dict[str, Any]:
-    from companion.replay import replay_file
-
     t_pm, n_pm = min((_timed(lambda: pymavlink_parse_only(path)) for _ in range(repeat)),
                      key=lambda x: x[0])
     t_fast, n_fast = min((_timed(lambda: fast_parse_only(path)) for _ in range(repeat)),
@@ -334,14 +332,12 @@ def bench_log(path: Path, out_dir: Path, repeat: int = 1) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m companion.bench_replay", description=__doc__)
+    ap = argparse.ArgumentParser(prog="heightfuse bench replay", description=__doc__)
     ap.add_argument("logs", nargs="*", type=Path)
     ap.add_argument("--synthetic-minutes", type=float, default=10.0,
                     help="length of the synthetic log when no LOG is given")
     ap.add_argument("--repeat", type=int, default=1, help="best of N runs")
     args = ap.parse_args(argv)
-    import logging
-
     logging.basicConfig(level=logging.WARNING)
     with tempfile.TemporaryDirectory(prefix="hf-bench-") as tmp:
         tmpd = Path(tmp)

@@ -7,25 +7,29 @@
   the error budget (each error source removed in turn). ``--write`` puts the tables into
   BENCHMARKS.md between markers.
 * ``bench speed`` — the default filter's cost per IMU sample (µs, median over a long run).
-* ``bench replay`` / ``bench live`` — see :mod:`companion.bench_replay`,
-  :mod:`companion.bench_live`.
+* ``bench replay`` / ``bench live`` — see :mod:`companion.apps.bench_replay`,
+  :mod:`companion.apps.bench_live`.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import math
 import re
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from companion.apps import bench_live, bench_replay, compare
 from fusion import evaluation as ev
+from fusion.calibration import SIX_FACES, assess, simulate_static_session
+from fusion.estimator import Estimator
 from fusion.sim import SCENARIOS, ErrorSources
+from fusion.static_detect import StillConfig, clean_imu, find_still_segments
 
 BUDGET_SOURCES = (
     "inclination", "accel_bias", "gain", "wrong_g", "baro_noise", "weather", "prop_wash",
@@ -160,8 +164,6 @@ def per_sample_cost(duration: float = 1200.0) -> dict[str, float]:
     whole feed (every stream) divided by the IMU samples."""
     ds = _dataset("multicopter", 0, duration)
     est_cfg = ev.default_config(ds)
-    from fusion.estimator import Estimator
-
     est = Estimator(est_cfg)
     _, kind, idx = ev._events(ds, True)
     imu, att, baro, ref = (ds.imu.tolist(), ds.attitude.tolist(), ds.baro.tolist(),
@@ -248,9 +250,6 @@ def calibration_recovery(seeds: int = 20) -> str:
     """Bias and gain recovered by the static calibration (issue 6) from simulated bench
     sessions with known errors, over seeds: six faces + three tilted poses, and the six
     faces alone."""
-    from fusion.calibration import SIX_FACES, assess, simulate_static_session
-    from fusion.static_detect import StillConfig, clean_imu, find_still_segments
-
     bias = np.array([0.12, -0.08, 0.20])
     gain = np.array([1.002, 0.997, 1.004])
     lines = [
@@ -289,14 +288,11 @@ def _calibration_cmd(args: argparse.Namespace) -> int:
     return 0
 
 
-def _delegate(module: str):
+def _delegate(main: Callable[[list[str] | None], int]) -> Callable[[argparse.Namespace], int]:
+    """A bench with a command line of its own: the rest of the arguments go to it."""
+
     def run(args: argparse.Namespace) -> int:
-        try:
-            mod = importlib.import_module(module)
-        except ImportError as exc:
-            print(f"{module} is not available: {exc}", file=sys.stderr)
-            return 2
-        return int(mod.main(args.rest) or 0)
+        return int(main(args.rest) or 0)
 
     return run
 
@@ -322,10 +318,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--seeds", type=int, default=20)
     c.add_argument("--write", metavar="FILE")
     c.set_defaults(func=_calibration_cmd)
-    for name, module, text in (
-        ("replay", "companion.bench_replay", "replay speed against pymavlink"),
-        ("live", "companion.bench_live", "live companion CPU share and latency"),
+    for name, main, text in (
+        ("replay", bench_replay.main, "replay speed against pymavlink"),
+        ("live", bench_live.main, "live companion CPU share and latency"),
+        ("compare", compare.main, "recorded flights replayed against their truth"),
     ):
         d = bsub.add_parser(name, help=text, add_help=False)
         d.add_argument("rest", nargs=argparse.REMAINDER)
-        d.set_defaults(func=_delegate(module), pass_through=True)
+        d.set_defaults(func=_delegate(main), pass_through=True)
