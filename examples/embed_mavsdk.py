@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import queue
-import socket
 import sys
 import time
 from pathlib import Path
@@ -47,12 +46,6 @@ from companion.io.mavsdk_transport import (
 STREAMS_HZ = {105: 250.0, 27: 250.0, 30: 100.0, 29: 50.0, 32: 20.0}
 
 
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--connect", default="udpin://127.0.0.1:14540")
@@ -67,7 +60,8 @@ def main(argv: list[str] | None = None) -> int:
     sim = None
     connect = args.connect
     if args.sim:
-        from companion.sim_autopilot import SimAutopilot, load_scenario
+        from companion.simulated.autopilot import SimAutopilot, load_scenario
+        from companion.simulated.loopback import free_udp_port
 
         port = free_udp_port()
         connect = f"udpin://127.0.0.1:{port}"

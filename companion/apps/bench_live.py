@@ -25,12 +25,12 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.apps.demo import free_udp_port
 from companion.apps.run import Companion
 from companion.config import load_config
 from companion.io.transport import Received
 from companion.mavlink import dialect as mav2
-from companion.sim_autopilot import SimAutopilot, load_scenario
+from companion.simulated.autopilot import SimAutopilot, load_scenario
+from companion.simulated.loopback import free_udp_port
 
 GOAL_CPU = 5.0
 GOAL_P99_MS = 2.0
@@ -47,7 +47,7 @@ def measure(duration_s: float = 30.0, backend: str = "pymavlink", rate_hz: float
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[2]) + os.pathsep
                + os.environ.get("PYTHONPATH", ""))
     sim = subprocess.Popen(
-        [sys.executable, "-m", "companion.sim_autopilot", "serve", "--flavour", "px4",
+        [sys.executable, "-m", "companion.simulated", "serve", "--flavour", "px4",
          "--target", f"127.0.0.1:{port}", "--duration", str(warmup_s + duration_s + 2.0),
          "--seed", "1"],
         env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

@@ -1,6 +1,6 @@
 """``heightfuse demo``: a simulated autopilot and the companion, talking MAVLink on 127.0.0.1.
 
-The simulated autopilot (:mod:`companion.sim_autopilot`, streaming the ``multicopter``
+The simulated autopilot (:mod:`companion.simulated.autopilot`, streaming the ``multicopter``
 scenario of :mod:`fusion.sim` with a ground reference barometer) runs in a thread; the
 companion (:class:`companion.apps.run.Companion`, exactly what ``heightfuse run`` runs) runs in
 this one against it over UDP loopback. A live view prints the true height, the height the
@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import socket
 import sys
 import time
 from pathlib import Path
@@ -23,17 +22,11 @@ import numpy as np
 from companion.apps.run import Companion
 from companion.config import load_config
 from companion.errors import UsageError
-from companion.sim_autopilot import Fault, SimAutopilot, load_scenario
+from companion.simulated.autopilot import Fault, SimAutopilot, load_scenario
+from companion.simulated.loopback import free_udp_port
 
 VIEW_PERIOD_S = 0.5
 MIN_SCENARIO_S = 60.0
-
-
-def free_udp_port(host: str = "127.0.0.1") -> int:
-    """A UDP port nobody listens on right now (for backends that cannot bind port 0)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind((host, 0))
-        return int(s.getsockname()[1])
 
 
 def _view_line(sim: Any, comp: Any, now_wall: float) -> str:
@@ -115,7 +108,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     sim.start(duration=args.duration)
     last_view = -math.inf
     try:
-        while sim._thread is not None and sim._thread.is_alive():
+        while sim.running:
             comp.step(0.01)
             now = time.monotonic()
             if now - last_view >= VIEW_PERIOD_S:

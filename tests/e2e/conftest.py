@@ -29,7 +29,7 @@ def backend_name(request: pytest.FixtureRequest) -> str:
 
 @dataclass
 class Session:
-    sim: Any  # companion.sim_autopilot.SimAutopilot, finished
+    sim: Any  # companion.simulated.autopilot.SimAutopilot, finished
     comp: Any  # companion.apps.run.Companion, closed
     wall_s: float
 
@@ -39,7 +39,7 @@ _DATASETS: dict[tuple[int, float], Any] = {}
 
 def dataset(seed: int = 3, duration_s: float = 60.0) -> Any:
     """The multicopter scenario (cached: the sim never modifies it, reference aside)."""
-    from companion.sim_autopilot import load_scenario
+    from companion.simulated.autopilot import load_scenario
 
     key = (seed, duration_s)
     if key not in _DATASETS:
@@ -61,10 +61,10 @@ def run_session(
     """Stream ``duration`` dataset seconds to a companion on a free port; both stop after."""
     import copy
 
-    from companion.apps.demo import free_udp_port
     from companion.apps.run import Companion
     from companion.config import load_config
-    from companion.sim_autopilot import SimAutopilot
+    from companion.simulated.autopilot import SimAutopilot
+    from companion.simulated.loopback import free_udp_port
 
     ds = copy.copy(dataset())
     if not reference:

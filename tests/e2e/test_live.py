@@ -20,7 +20,8 @@ import pytest
 from conftest import dataset, run_session
 
 from companion.mavlink import MAV_TYPE_ONBOARD_CONTROLLER
-from companion.sim_autopilot import AcceptanceChecker, Fault, SimAutopilot
+from companion.simulated.acceptance import AcceptanceChecker
+from companion.simulated.autopilot import Fault, SimAutopilot
 
 pytestmark = pytest.mark.e2e
 
@@ -202,7 +203,7 @@ def test_checker_flags_the_wrong_clock():
 
 def test_cli_run_and_sigterm(tmp_path: Path):
     """``python -m companion run`` against the simulator; SIGTERM ends it cleanly."""
-    from companion.apps.demo import free_udp_port
+    from companion.simulated.loopback import free_udp_port
 
     port = free_udp_port()
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[2]))

@@ -222,7 +222,7 @@ def test_fields_checked_before_sending() -> None:
 @pytest.mark.e2e
 @pytest.mark.parametrize("example", ["embed_pymavlink.py", "embed_mavsdk.py"])
 def test_example_runs_against_the_simulated_autopilot(example: str) -> None:
-    """The examples, briefly, against companion.sim_autopilot: heights are printed, sent,
+    """The examples, briefly, against companion.simulated: heights are printed, sent,
     and accepted by the simulated autopilot's acceptance rules."""
     if example == "embed_mavsdk.py":
         pytest.importorskip("mavsdk")

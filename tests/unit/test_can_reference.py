@@ -26,11 +26,11 @@ from companion.io.can_reference import (  # noqa: E402
     CanUrl,
     CanUrlError,
     ReferenceReading,
-    SimulatedStaticPressureNode,
     is_can_url,
     parse_can_url,
     scaled_pressure_message,
 )
+from companion.simulated.can_node import SimulatedStaticPressureNode  # noqa: E402
 
 
 @pytest.fixture
@@ -348,9 +348,9 @@ def test_live_companion_with_a_can_reference(channel: str, monkeypatch: pytest.M
     import threading
 
     from companion.apps import run as run_mod
-    from companion.apps.demo import free_udp_port
     from companion.config import load_config
-    from companion.sim_autopilot import SimAutopilot, load_scenario
+    from companion.simulated.autopilot import SimAutopilot, load_scenario
+    from companion.simulated.loopback import free_udp_port
 
     original = run_mod.make_backend
 

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import math
 import os
-import socket
 import time
 from collections.abc import Callable, Iterator
 from typing import Any
@@ -18,18 +17,13 @@ pytest.importorskip("mavsdk")
 from companion.io.connect import make_backend
 from companion.io.mavsdk_transport import MavsdkBackend, mavsdk_url
 from companion.io.transport import Received
+from companion.simulated.loopback import free_udp_port
 
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 NAN = float("nan")
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def same(a: Any, b: Any) -> bool:

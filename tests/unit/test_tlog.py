@@ -12,10 +12,10 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.generator import mavcrc
 
-from companion.apps.bench_replay import write_synthetic_tlog
 from companion.io import tlog
 from companion.mavlink import message
 from companion.pipeline import Pipeline
+from companion.simulated.synthetic import mavlink_encoder, write_synthetic_tlog
 
 SHARED = Path(__file__).resolve().parents[2] / ".." / "shared"
 TYPES = Pipeline.wanted_types() | {"SIM_STATE", "HIL_STATE_QUATERNION", "SYS_STATUS"}
@@ -119,9 +119,7 @@ def test_equal_to_pymavlink_on_synthetic(synth_dir: Path, flight: object, kw: di
 
 
 def _frame(msg_name: str, version: int = 2, **fields: object) -> bytes:
-    from companion.apps.bench_replay import _mavlink
-
-    mav, dialect = _mavlink(version, 7, 1)
+    mav, dialect = mavlink_encoder(version, 7, 1)
     return message(msg_name, module=dialect, **fields).pack(mav)
 
 

@@ -1,9 +1,9 @@
-"""A simulated autopilot: a :class:`fusion.sim.dataset.Dataset` streamed as real MAVLink.
+"""The simulated autopilot: a :class:`fusion.sim.dataset.Dataset` streamed as real MAVLink.
 
 The simulator plays one flight controller — PX4 or ArduPilot — and a ground reference
 barometer (a second system, :data:`REFERENCE_SYSID`) over one UDP socket, in real time or
 at a speed factor, and behaves towards the companion the way the real autopilots were seen
-to behave (``../shared/sitl_logs/README.md``):
+to behave on their SITL:
 
 PX4 (autopilot 12): HIGHRES_IMU, ATTITUDE / ATTITUDE_QUATERNION, SCALED_PRESSURE (each new
 barometer sample once), LOCAL_POSITION_NED from boot, TIMESYNC requests (tc1 = 0) at
@@ -12,12 +12,11 @@ ArduPilot (autopilot 3): RAW_IMU / SCALED_IMU in milli-g and mrad/s (HIGHRES_IMU
 ``highres=True``, otherwise the request is refused), a 10 Hz barometer sent as
 SCALED_PRESSURE at up to 20 Hz (every second message a repeat with a new time_boot_ms),
 ATTITUDE, LOCAL_POSITION_NED once the "EKF origin" is set (:data:`ARDUPILOT_ORIGIN_S`).
+The messages are encoded by :mod:`companion.simulated.messages`.
 
-What the companion sends back is checked by :class:`AcceptanceChecker`, a mirror of the
-acceptance rules: finite x/y, frames and estimator type per autopilot, the covariance the
-autopilot would read, time_usec on the clock of our TIMESYNC replies (PX4: once its
-TIMESYNC has converged a sample in the future poisons EKF2 — the checker then refuses every
-later one, as PX4 does), staleness, and the height against the truth.
+What the companion sends back is checked by
+:class:`~companion.simulated.acceptance.AcceptanceChecker`, a mirror of the autopilots'
+acceptance rules.
 
 Faults (:class:`Fault`): ``link_drop`` (silence both ways), ``reboot`` (the autopilot clock
 restarts, rates fall back to their defaults, TIMESYNC starts over), ``reference_silence``,
@@ -27,14 +26,13 @@ garbage datagrams), ``baro_spike`` (``value`` Pa added to the barometer), ``stra
 
 Everything that crosses the link is written to a tlog (8-byte big-endian µs time, then the
 frame); the tlog clock is the *simulated* one (``epoch + vehicle time``) so a time-compressed
-recording reads like a real-time one. ``python -m companion.sim_autopilot record`` makes the
-fixtures in ``sitl_fixtures/`` (tlog + truth CSV), ``serve`` streams for a companion
-started separately.
+recording reads like a real-time one. ``python -m companion.apps.record`` makes the
+fixtures in ``sitl_fixtures/`` (tlog + truth CSV); ``python -m companion.simulated serve``
+streams for a companion started separately.
 """
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import csv
 import inspect
@@ -42,8 +40,6 @@ import logging
 import math
 import random
 import socket
-import struct
-import sys
 import threading
 import time
 from collections import deque
@@ -52,27 +48,25 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 import numpy as np
-from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from companion.mavlink import (
     MAV_AUTOPILOT_ARDUPILOTMEGA,
     MAV_AUTOPILOT_INVALID,
     MAV_AUTOPILOT_PX4,
     MAV_CMD_SET_MESSAGE_INTERVAL,
-    MAV_ESTIMATOR_TYPE_VIO,
-    MAV_ESTIMATOR_TYPE_VISION,
-    MAV_FRAME_BODY_FRD,
-    MAV_FRAME_LOCAL_ENU,
-    MAV_FRAME_LOCAL_FRD,
-    MAV_FRAME_LOCAL_NED,
     MAV_RESULT_ACCEPTED,
     MAV_RESULT_FAILED,
-    MAV_SENSOR_ROTATION_PITCH_270,
+    MAV_STATE_ACTIVE,
+    MAV_STATE_STANDBY,
     MAV_TYPE_GENERIC,
-    MAV_TYPE_QUADROTOR,
+    PX4,
+    dialect,
     msg_name,
 )
-from fusion.atmosphere import G0
+from companion.simulated import messages as msgs
+from companion.simulated.acceptance import AcceptanceChecker
+from fusion.sim import scenarios
+from fusion.sim.dataset import Dataset
 
 log = logging.getLogger(__name__)
 
@@ -90,9 +84,6 @@ ARDUPILOT_BARO_HZ = 10.0
 ARDUPILOT_MAX_PRESSURE_HZ = 20.0
 REBOOT_SILENCE_S = 1.5
 LPN_NOISE_M = 0.05
-STALE_S = 0.5
-FUTURE_TOL_S = 0.02
-MG = G0 * 1e-3
 UNIX_EPOCH0 = 1.8e9  # tlog time of dataset t = 0
 
 STREAMED = ("SCALED_IMU", "RAW_IMU", "SCALED_PRESSURE", "ATTITUDE", "ATTITUDE_QUATERNION",
@@ -138,128 +129,6 @@ class Fault:
             return cls(kind.strip(), float(start), float(dur) if dur else 0.0, value)
         except ValueError as exc:
             raise ValueError(f"bad fault {text!r}: {exc}") from exc
-
-
-# --------------------------------------------------------------------------------------------
-# acceptance rules (what the autopilot would do with our messages)
-# --------------------------------------------------------------------------------------------
-@dataclass(slots=True)
-class HeightRecord:
-    """One height message as the autopilot would read it."""
-
-    recv_wall: float  # time.monotonic() at arrival
-    t_vehicle: float  # the sample time on the dataset axis (mapped time_usec, or arrival)
-    height_m: float
-    sigma_m: float
-    truth_m: float
-    mapped: bool  # t_vehicle came from time_usec through TIMESYNC (else: arrival)
-    name: str
-
-
-@dataclass
-class AcceptanceChecker:
-    """A mirror of the PX4 / ArduPilot acceptance rules for our height messages."""
-
-    autopilot: str
-    violations: dict[str, int] = field(default_factory=dict)
-    accepted: list[HeightRecord] = field(default_factory=list)
-    counts: dict[str, int] = field(default_factory=dict)
-    poisoned: bool = False  # PX4 EKF2 got a sample from the future: rejects all later ones
-    clamped: int = 0
-
-    def _bad(self, why: str) -> None:
-        self.violations[why] = self.violations.get(why, 0) + 1
-        log.debug("height message refused: %s", why)
-
-    def check(self, msg: Any, now_v: float, to_vehicle: Any, truth_at: Any,
-              tilt_cos: float, recv_wall: float) -> HeightRecord | None:
-        """Check one ODOMETRY / VISION_POSITION_ESTIMATE / DISTANCE_SENSOR.
-
-        ``now_v``: the vehicle time now (dataset axis); ``to_vehicle(time_usec)``: the
-        time_usec mapped through the autopilot's TIMESYNC offset, or None while it has not
-        converged (then arrival time is used, as PX4 does); ``truth_at(t)``: true height.
-        """
-        name = msg.get_type()
-        self.counts[name] = self.counts.get(name, 0) + 1
-        if name == "DISTANCE_SENSOR":
-            return self._distance(msg, now_v, truth_at, tilt_cos, recv_wall)
-        x, y, z = msg.x, msg.y, msg.z
-        if not (math.isfinite(x) and math.isfinite(y)):
-            self._bad("x/y not finite (whole message dropped)")
-            return None
-        if not math.isfinite(z):
-            self._bad("z not finite")
-            return None
-        cov = list(msg.pose_covariance if name == "ODOMETRY" else msg.covariance)
-        if name == "ODOMETRY":
-            frame, child, est = msg.frame_id, msg.child_frame_id, msg.estimator_type
-            if self.autopilot == "ardupilot":
-                if frame != MAV_FRAME_LOCAL_FRD or child != MAV_FRAME_BODY_FRD:
-                    self._bad(f"ODOMETRY frames {frame}/{child} (ArduPilot needs 20/12)")
-                    return None
-            else:
-                if frame not in (MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_FRD, MAV_FRAME_LOCAL_ENU):
-                    self._bad(f"ODOMETRY frame {frame} not used by EKF2")
-                    return None
-                if est not in (0, MAV_ESTIMATOR_TYPE_VISION, MAV_ESTIMATOR_TYPE_VIO):
-                    self._bad(f"ODOMETRY estimator_type {est} not used by EKF2")
-                    return None
-        if self.autopilot == "px4":
-            if not all(math.isfinite(cov[i]) for i in (0, 6, 11)) or cov[11] <= 0:
-                self._bad("covariance 0/6/11 not finite: EKF2_EVP_NOISE used")
-                return None
-            sigma = math.sqrt(cov[11])
-        else:
-            if not math.isfinite(cov[0]):
-                self._bad("covariance[0] NaN: VISO_POS_M_NSE used")
-                return None
-            sigma = (cov[0] ** 2 + cov[6] ** 2 + cov[11] ** 2) ** (1.0 / 3.0)
-        if not (math.isfinite(sigma) and sigma > 0):
-            self._bad("covariance gives no finite noise")
-            return None
-        usec = msg.time_usec if name == "ODOMETRY" else msg.usec
-        t_v = to_vehicle(usec) if to_vehicle is not None else None
-        mapped = t_v is not None
-        if self.poisoned:
-            self._bad("after a future sample EKF2 rejects every sample")
-            return None
-        if t_v is None:
-            t_v = now_v
-        elif t_v > now_v + FUTURE_TOL_S:
-            if self.autopilot == "px4":
-                self.poisoned = True
-            self._bad(f"time_usec in the future by {t_v - now_v:.3f} s")
-            return None
-        elif now_v - t_v > STALE_S:
-            self._bad(f"time_usec stale by {now_v - t_v:.3f} s")
-            return None
-        h = -z
-        rec = HeightRecord(recv_wall, t_v, h, sigma, float(truth_at(t_v)), mapped, name)
-        self.accepted.append(rec)
-        return rec
-
-    def _distance(self, msg: Any, now_v: float, truth_at: Any, tilt_cos: float,
-                  recv_wall: float) -> HeightRecord | None:
-        if msg.orientation != MAV_SENSOR_ROTATION_PITCH_270:
-            self._bad(f"DISTANCE_SENSOR orientation {msg.orientation} (needs 25)")
-            return None
-        lo, hi, cur = msg.min_distance, msg.max_distance, msg.current_distance
-        if not lo < hi:
-            self._bad("DISTANCE_SENSOR min >= max")
-            return None
-        if not lo <= cur <= hi:
-            self._bad("DISTANCE_SENSOR out of range")
-            return None
-        if msg.signal_quality == 1:
-            self.clamped += 1
-        h = cur / 100.0 * tilt_cos
-        rec = HeightRecord(recv_wall, now_v, h, 0.0, float(truth_at(now_v)), False,
-                           "DISTANCE_SENSOR")
-        self.accepted.append(rec)
-        return rec
-
-    def errors(self, after_v: float = -math.inf) -> np.ndarray:
-        return np.array([r.height_m - r.truth_m for r in self.accepted if r.t_vehicle >= after_v])
 
 
 # --------------------------------------------------------------------------------------------
@@ -339,11 +208,11 @@ class SimAutopilot:
         self._sock.bind(bind)
         self._sock.setblocking(False)
         out = _Out(self)
-        self.mav = mavlink2.MAVLink(out, srcSystem=VEHICLE_SYSID, srcComponent=VEHICLE_COMPID)
-        self.mav_ref = mavlink2.MAVLink(_Out(self, reference_target), srcSystem=REFERENCE_SYSID,
+        self.mav = dialect.MAVLink(out, srcSystem=VEHICLE_SYSID, srcComponent=VEHICLE_COMPID)
+        self.mav_ref = dialect.MAVLink(_Out(self, reference_target), srcSystem=REFERENCE_SYSID,
                                         srcComponent=REFERENCE_COMPID)
-        self.mav_str = mavlink2.MAVLink(out, srcSystem=STRANGER_SYSID, srcComponent=1)
-        self.parser = mavlink2.MAVLink(None)
+        self.mav_str = dialect.MAVLink(out, srcSystem=STRANGER_SYSID, srcComponent=1)
+        self.parser = dialect.MAVLink(None)
         self.parser.robust_parsing = True
         for m in (self.mav, self.mav_ref, self.mav_str):
             m.robust_parsing = True
@@ -400,8 +269,7 @@ class SimAutopilot:
 
     def _record(self, buf: bytes, t: float) -> None:
         if self._tlog is not None:
-            us = int((UNIX_EPOCH0 + t) * 1e6)
-            self._tlog.write(struct.pack(">Q", us) + buf)
+            self._tlog.write(msgs.tlog_record(UNIX_EPOCH0 + t, buf))
 
     def _send(self, mav: Any, name: str, **fields: Any) -> None:
         msg = getattr(mav, name.lower() + "_encode")(**fields)
@@ -488,6 +356,11 @@ class SimAutopilot:
         self._thread.start()
         return self._thread
 
+    @property
+    def running(self) -> bool:
+        """Streaming on its thread (started and not finished)."""
+        return self._thread is not None and self._thread.is_alive()
+
     def stop(self) -> None:
         self._stop.set()
 
@@ -555,14 +428,13 @@ class SimAutopilot:
         return bool(a[j, 1]) if j >= 0 else False
 
     def _emit_heartbeat(self, t: float) -> None:
-        ap = MAV_AUTOPILOT_PX4 if self.flavour == "px4" else MAV_AUTOPILOT_ARDUPILOTMEGA
-        base = 1 | (128 if self._armed(t) else 0)
-        self._send(self.mav, "HEARTBEAT", type=MAV_TYPE_QUADROTOR, autopilot=ap, base_mode=base,
-                   custom_mode=0, system_status=4 if self._armed(t) else 3, mavlink_version=3)
+        ap = MAV_AUTOPILOT_PX4 if self.flavour == PX4 else MAV_AUTOPILOT_ARDUPILOTMEGA
+        armed = self._armed(t)
+        self._send(self.mav, "HEARTBEAT", **msgs.heartbeat_fields(
+            ap, armed, MAV_STATE_ACTIVE if armed else MAV_STATE_STANDBY))
         if self.use_reference and not self._faulty("reference_silence", t):
-            self._send(self.mav_ref, "HEARTBEAT", type=MAV_TYPE_GENERIC,
-                       autopilot=MAV_AUTOPILOT_INVALID, base_mode=0, custom_mode=0,
-                       system_status=4, mavlink_version=3)
+            self._send(self.mav_ref, "HEARTBEAT", **msgs.heartbeat_fields(
+                MAV_AUTOPILOT_INVALID, False, MAV_STATE_ACTIVE, MAV_TYPE_GENERIC, base_mode=0))
 
     def _emit_imu(self, i: int, t: float) -> None:
         row = self.ds.imu[i]
@@ -570,43 +442,29 @@ class SimAutopilot:
         drop = self._faulty("imu_drop", t)
         if drop is not None and i % max(2, int(drop.value or 4)) != 0:
             return
-        vt = self.vclock(t)
-        ax, ay, az, gx, gy, gz = (float(v) for v in row[1:7])
-        send_highres = self.flavour == "px4" or self._rates.get("HIGHRES_IMU", 0) > 0
+        us = round(self.vclock(t) * 1e6)
+        sample = tuple(float(v) for v in row[1:7])
+        send_highres = self.flavour == PX4 or self._rates.get("HIGHRES_IMU", 0) > 0
         if send_highres and self.highres and self._due("HIGHRES_IMU", t):
             p = self._last_baro
-            self._send(self.mav, "HIGHRES_IMU", time_usec=round(vt * 1e6),
-                       xacc=ax, yacc=ay, zacc=az, xgyro=gx, ygyro=gy, zgyro=gz,
-                       xmag=0.2, ymag=0.0, zmag=0.4,
-                       abs_pressure=p[1] / 100.0 if p else 0.0, diff_pressure=0.0,
-                       pressure_alt=0.0, temperature=p[2] if p else 20.0,
-                       fields_updated=0x1E3F if p else 0x003F, id=0)
-        if self.flavour == "ardupilot":
-            mg = [max(-32768, min(32767, round(v / MG))) for v in (ax, ay, az)]
-            mr = [max(-32768, min(32767, round(v * 1000.0))) for v in (gx, gy, gz)]
-            if self._due("RAW_IMU", t):
-                self._send(self.mav, "RAW_IMU", time_usec=round(vt * 1e6),
-                           xacc=mg[0], yacc=mg[1], zacc=mg[2], xgyro=mr[0], ygyro=mr[1],
-                           zgyro=mr[2], xmag=0, ymag=0, zmag=0, id=0, temperature=2500)
-            if self._due("SCALED_IMU", t):
-                self._send(self.mav, "SCALED_IMU", time_boot_ms=int(vt * 1000) & 0xFFFFFFFF,
-                           xacc=mg[0], yacc=mg[1], zacc=mg[2], xgyro=mr[0], ygyro=mr[1],
-                           zgyro=mr[2], xmag=0, ymag=0, zmag=0, temperature=2500)
+            self._send(self.mav, "HIGHRES_IMU", **msgs.imu_fields(
+                "HIGHRES_IMU", us, *sample, pressure_pa=p[1] if p else None,
+                temperature_c=p[2] if p else 20.0))
+        if self.flavour != PX4:
+            for name in ("RAW_IMU", "SCALED_IMU"):
+                if self._due(name, t):
+                    self._send(self.mav, name, **msgs.imu_fields(name, us, *sample))
 
     def _emit_attitude(self, i: int, t: float) -> None:
         _, roll, pitch, yaw = (float(v) for v in self.ds.attitude[i])
         self._last_att = (roll, pitch, yaw)
-        ms = int(self.vclock(t) * 1000) & 0xFFFFFFFF
-        gx, gy, gz = self._last_gyro
+        ms = int(self.vclock(t) * 1000)
         if self._due("ATTITUDE", t):
-            self._send(self.mav, "ATTITUDE", time_boot_ms=ms, roll=roll, pitch=pitch, yaw=yaw,
-                       rollspeed=gx, pitchspeed=gy, yawspeed=gz)
+            self._send(self.mav, "ATTITUDE", **msgs.attitude_fields(
+                "ATTITUDE", ms, roll, pitch, yaw, self._last_gyro))
         if self._rates.get("ATTITUDE_QUATERNION", 0) > 0 and self._due("ATTITUDE_QUATERNION", t):
-            from fusion.frames import quaternion_from_euler
-
-            w, x, y, z = quaternion_from_euler(roll, pitch, yaw)
-            self._send(self.mav, "ATTITUDE_QUATERNION", time_boot_ms=ms, q1=w, q2=x, q3=y,
-                       q4=z, rollspeed=gx, pitchspeed=gy, yawspeed=gz)
+            self._send(self.mav, "ATTITUDE_QUATERNION", **msgs.attitude_fields(
+                "ATTITUDE_QUATERNION", ms, roll, pitch, yaw, self._last_gyro))
 
     def _baro_value(self, i: int, t: float) -> tuple[float, float, float]:
         _, p, temp = (float(v) for v in self.ds.baro[i])
@@ -618,7 +476,7 @@ class SimAutopilot:
     def _emit_baro(self, i: int, t: float) -> None:
         val = self._baro_value(i, t)
         self._last_baro = val
-        if self.flavour == "px4":
+        if self.flavour == PX4:
             if self._due("SCALED_PRESSURE", t):
                 self._send_pressure(self.mav, self.vclock(t), val[1], val[2])
         elif t - self._ap_baro_t >= 1.0 / ARDUPILOT_BARO_HZ - 1e-3:
@@ -636,9 +494,7 @@ class SimAutopilot:
         self._send_pressure(self.mav, self.vclock(t), self._ap_baro[1], self._ap_baro[2])
 
     def _send_pressure(self, mav: Any, vt: float, p: float, temp: float) -> None:
-        self._send(mav, "SCALED_PRESSURE", time_boot_ms=int(vt * 1000) & 0xFFFFFFFF,
-                   press_abs=p / 100.0, press_diff=0.0, temperature=round(temp * 100),
-                   temperature_press_diff=0)
+        self._send(mav, "SCALED_PRESSURE", **msgs.pressure_fields(int(vt * 1000), p, temp))
 
     def _emit_reference(self, i: int, t: float) -> None:
         if self._faulty("reference_silence", t):
@@ -656,7 +512,7 @@ class SimAutopilot:
         vz = float(np.interp(t, self.ds.truth[:, 0], self.ds.truth[:, 2]))
         x, y = 0.3 * math.sin(0.05 * t), 0.2 * math.cos(0.05 * t)
         ms = int(self.vclock(t) * 1000) & 0xFFFFFFFF
-        if self.flavour == "px4" and (round(t * 50) % 5) == 0:
+        if self.flavour == PX4 and (round(t * 50) % 5) == 0:
             nan = math.nan
             self._send(self.mav, "ODOMETRY", time_usec=ms * 1000, frame_id=1, child_frame_id=1,
                        x=x, y=y, z=-(h + self._lpn_err), q=[1.0, 0.0, 0.0, 0.0], vx=0.0,
@@ -671,8 +527,8 @@ class SimAutopilot:
         if not self._due("LOCAL_POSITION_NED", t):
             return
         self._lpn_err = 0.98 * self._lpn_err + 0.02 * self.np_rng.normal(0.0, LPN_NOISE_M * 5)
-        self._send(self.mav, "LOCAL_POSITION_NED", time_boot_ms=ms, x=x, y=y,
-                   z=-(h + self._lpn_err), vx=0.0, vy=0.0, vz=-vz)
+        self._send(self.mav, "LOCAL_POSITION_NED", **msgs.local_position_fields(
+            ms, x, y, h + self._lpn_err, vz))
 
     def _emit_timesync(self, t: float) -> None:
         ts1 = int(self.vclock(self.now_dataset()) * 1e9)
@@ -685,13 +541,10 @@ class SimAutopilot:
         if not self._faulty("stranger", t):
             return
         if int(t * 20) % 20 == 0:
-            self._send(self.mav_str, "HEARTBEAT", type=MAV_TYPE_QUADROTOR,
-                       autopilot=MAV_AUTOPILOT_PX4, base_mode=129, custom_mode=0,
-                       system_status=4, mavlink_version=3)
-        self._send(self.mav_str, "HIGHRES_IMU", time_usec=int(t * 1e6) + 7_000_000,
-                   xacc=3.0, yacc=-2.0, zacc=5.0, xgyro=1.0, ygyro=0.0, zgyro=0.0, xmag=0.0,
-                   ymag=0.0, zmag=0.0, abs_pressure=900.0, diff_pressure=0.0,
-                   pressure_alt=0.0, temperature=20.0, fields_updated=0x3F, id=0)
+            self._send(self.mav_str, "HEARTBEAT", **msgs.heartbeat_fields(
+                MAV_AUTOPILOT_PX4, True, MAV_STATE_ACTIVE))
+        self._send(self.mav_str, "HIGHRES_IMU", **msgs.imu_fields(
+            "HIGHRES_IMU", int(t * 1e6) + 7_000_000, 3.0, -2.0, 5.0, 1.0, 0.0, 0.0))
         self._send_pressure(self.mav_str, t + 99.0, 90000.0, 20.0)
 
     # -- what the companion sends -----------------------------------------------------------
@@ -805,11 +658,7 @@ class SimAutopilot:
 def load_scenario(name: str, seed: int | None = None, duration: float | None = None) -> Any:
     """A dataset from :data:`fusion.sim.scenarios.SCENARIOS` (or a saved ``.npz``)."""
     if name.endswith(".npz"):
-        from fusion.sim.dataset import Dataset
-
         return Dataset.from_npz(name)
-    from fusion.sim import scenarios
-
     table = scenarios.SCENARIOS
     if name not in table:
         raise KeyError(f"unknown scenario {name!r}; known: {', '.join(sorted(table))}")
@@ -849,91 +698,3 @@ def write_truth_csv(dataset: Any, path: str | Path, rate_hz: float = 50.0,
             w.writerow([f"{ti + BOOT_OFFSET_S - shift:.3f}", f"{hi:.4f}", epoch])
 
 
-def record(args: argparse.Namespace) -> int:
-    """Stream a scenario over 127.0.0.1 with the companion answering; keep the tlog."""
-    from companion.apps.run import Companion
-    from companion.config import load_config
-
-    # the whole scenario is recorded: take-off to landing and rest
-    ds = load_scenario(args.scenario, args.seed,
-                       None if args.duration is None else max(60.0, args.duration))
-    if not args.reference:
-        ds.reference = None
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    faults = [Fault.parse(f) for f in args.fault or []]
-    cfg = load_config(args.config, {"output.rate_hz": args.rate})
-    cfg.link.connect = "udpin:127.0.0.1:0"
-    comp = Companion(cfg, backend_name="pymavlink")
-    comp.open()
-    port = comp.local_port()
-    sim = SimAutopilot(ds, flavour=args.flavour, target=("127.0.0.1", port), speed=args.speed,
-                       reference=args.reference, faults=faults, tlog=out.with_suffix(".tlog"),
-                       seed=args.seed or 1)
-    sim.start()
-    try:
-        comp.run(stop=lambda: sim._thread is not None and not sim._thread.is_alive())
-    finally:
-        comp.close()
-        sim.close()
-    write_truth_csv(ds, out.parent / f"{out.name}_truth.csv", faults=faults)
-    print(f"{out.with_suffix('.tlog')}: {out.with_suffix('.tlog').stat().st_size / 1e6:.2f} MB, "
-          f"sent {sum(sim.stats.sent.values())} frames, heights accepted "
-          f"{len(sim.checker.accepted)}, refused {sim.checker.violations}", file=sys.stderr)
-    return 0
-
-
-def _scenario_length(duration: float | None) -> float | None:
-    """The scenario's own length for a stream of ``duration`` s (the flight needs ≥ 60 s)."""
-    return None if duration is None else max(60.0, duration + 5.0)
-
-
-def serve(args: argparse.Namespace) -> int:
-    ds = load_scenario(args.scenario, args.seed, _scenario_length(args.duration))
-    host, _, port = args.target.rpartition(":")
-    sim = SimAutopilot(ds, flavour=args.flavour, target=(host or "127.0.0.1", int(port)),
-                       speed=args.speed, reference=args.reference,
-                       faults=[Fault.parse(f) for f in args.fault or []],
-                       tlog=args.tlog, highres=args.highres, seed=args.seed or 1)
-    try:
-        sim.run(duration=args.duration)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        sim.close()
-    c = sim.checker
-    errs = c.errors()
-    rms = float(np.sqrt(np.mean(errs**2))) if errs.size else math.nan
-    print(f"heights accepted {len(c.accepted)} (RMS error {rms:.3f} m), refused "
-          f"{c.violations}; requests {sim.stats.requests}", file=sys.stderr)
-    return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m companion.sim_autopilot",
-                                description="A simulated PX4/ArduPilot over MAVLink/UDP.")
-    sub = p.add_subparsers(dest="cmd", required=True)
-    for name in ("serve", "record"):
-        s = sub.add_parser(name)
-        s.add_argument("--scenario", default="multicopter")
-        s.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4")
-        s.add_argument("--speed", type=float, default=1.0)
-        s.add_argument("--seed", type=int, default=None)
-        s.add_argument("--duration", type=float, default=None)
-        s.add_argument("--no-reference", dest="reference", action="store_false")
-        s.add_argument("--fault", action="append", help="kind@start[+duration][=value]")
-    sub.choices["serve"].add_argument("--target", default="127.0.0.1:14540")
-    sub.choices["serve"].add_argument("--tlog", default=None)
-    sub.choices["serve"].add_argument("--highres", action="store_true")
-    sub.choices["record"].add_argument("--out", required=True, help="sitl_fixtures/<name>")
-    sub.choices["record"].add_argument("--rate", type=float, default=None)
-    sub.choices["record"].add_argument("--config", default=None)
-    args = p.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    if args.cmd == "record" and args.config is None:
-        args.config = []
-    return record(args) if args.cmd == "record" else serve(args)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
