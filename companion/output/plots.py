@@ -16,18 +16,19 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from fusion.samples import Health
+
 
 def plot_replay(cols: dict[str, Any], out: str | Path, title: str = "",
                 peer: list[tuple[float, float, float]] | None = None,
                 max_points: int = 20000) -> Path:
-    """Write the PNG; returns its path. ``cols`` as :func:`companion.apps.replay.track_arrays`."""
-    import matplotlib
+    """Write the PNG; returns its path. ``cols`` as :func:`companion.output.track.track_arrays`."""
+    import matplotlib  # the optional plots extra
 
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt
-    import numpy as np
-
-    from fusion.samples import Health
 
     t = np.asarray(cols["time_s"])
     n = len(t)

@@ -17,13 +17,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import dataset, run_session
+from conftest import ROOT
+from sessions import dataset, run_session
 
 from companion.mavlink import MAV_TYPE_ONBOARD_CONTROLLER
 from companion.simulated.acceptance import AcceptanceChecker
 from companion.simulated.autopilot import Fault, SimAutopilot
 
-pytestmark = pytest.mark.e2e
+pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
 RATE_HZ = 20.0
 CONVERGED_MIN_S = 3.0  # fusion.config.FilterConfig.converged_min_time_s
@@ -206,7 +207,7 @@ def test_cli_run_and_sigterm(tmp_path: Path):
     from companion.simulated.loopback import free_udp_port
 
     port = free_udp_port()
-    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[2]))
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen(
         [sys.executable, "-m", "companion", "run", "--connect", f"udpin:127.0.0.1:{port}",
          "--rate", "10", "--duration", "60"],

@@ -32,6 +32,7 @@ def test_paper_experiments_beat_the_paper_and_stay_near_the_oracle(name: str, bo
         assert est.stats.zupt_updates > 0
 
 
+@pytest.mark.slow
 def test_staircase_top_floor() -> None:
     tops = []
     for seed in (0, 1, 2):
@@ -74,6 +75,7 @@ def test_flight_without_unobservable_baro_errors_is_near_the_goal() -> None:
     assert ev.metrics(ds, track).rms < 0.16
 
 
+@pytest.mark.slow
 def test_reference_removes_the_weather_front() -> None:
     ds = multicopter_flight(seed=2, duration_s=240.0, front_pa=-200.0)
     with_ref, _ = ev.run_default(ds, ev.default_config(ds), with_reference=True)

@@ -10,10 +10,10 @@ import os
 import subprocess
 import sys
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import pytest
+from conftest import EXAMPLES, ROOT
 
 from companion.api import HeightFuse
 from companion.config import AppConfig
@@ -22,8 +22,6 @@ from fusion.samples import Health
 
 os.environ["MAVLINK20"] = "1"
 from pymavlink.dialects.v20 import ardupilotmega as mav
-
-ROOT = Path(__file__).resolve().parents[2]
 
 
 def _hdr(m: Any, sysid: int = 1, compid: int = 1) -> Any:
@@ -219,6 +217,7 @@ def test_fields_checked_before_sending() -> None:
                                                    yawspeed=0.0, repr_offset_q=[0.0] * 5))
 
 
+@pytest.mark.slow
 @pytest.mark.e2e
 @pytest.mark.parametrize("example", ["embed_pymavlink.py", "embed_mavsdk.py"])
 def test_example_runs_against_the_simulated_autopilot(example: str) -> None:
@@ -228,7 +227,7 @@ def test_example_runs_against_the_simulated_autopilot(example: str) -> None:
         pytest.importorskip("mavsdk")
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.run(
-        [sys.executable, str(ROOT / "examples" / example), "--sim", "--duration", "7",
+        [sys.executable, str(EXAMPLES / example), "--sim", "--duration", "7",
          "--send"], capture_output=True, text=True, timeout=90, env=env, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr[-2000:]
     lines = proc.stdout.splitlines()

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 from companion.apps.bench import write_section
 from companion.apps.cli import main
 
@@ -32,6 +34,7 @@ def test_write_section_appends_and_replaces(tmp_path: Path) -> None:
     assert "two" in text and "one" not in text
 
 
+@pytest.mark.slow
 def test_bench_calibration_prints_recovery(capsys) -> None:
     assert main(["bench", "calibration", "--seeds", "2"]) == 0
     out = capsys.readouterr().out

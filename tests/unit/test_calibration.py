@@ -110,6 +110,7 @@ def test_a_time_gap_splits_a_still_segment():
     assert det.segments[0].t1 < t[1000] - 0.5 and det.segments[1].t0 >= t[1000]
 
 
+@pytest.mark.slow
 def test_streaming_tracker_matches_the_batch_detector():
     sess = simulate_static_session(seed=7)
     tracker = StillTracker(StillConfig())

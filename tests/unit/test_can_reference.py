@@ -340,6 +340,7 @@ def test_can_reference_feeds_the_pipeline(channel: str) -> None:
     assert pipe.counters.reference_rejected == 0
 
 
+@pytest.mark.slow
 @pytest.mark.e2e
 def test_live_companion_with_a_can_reference(channel: str, monkeypatch: pytest.MonkeyPatch) -> None:
     """``heightfuse run --reference can:virtual:CH:42``: the simulated autopilot (no MAVLink

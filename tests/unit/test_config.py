@@ -6,20 +6,19 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from conftest import CONFIG
 
 from companion.config import AppConfig, load_config
 from companion.configdoc import render
 from companion.errors import ConfigError
 
-ROOT = Path(__file__).resolve().parents[2]
-
 
 def test_default_toml_is_rendered_from_the_code() -> None:
-    assert (ROOT / "config" / "default.toml").read_text(encoding="utf-8") == render()
+    assert (CONFIG / "default.toml").read_text(encoding="utf-8") == render()
 
 
 def test_default_toml_loads_to_the_defaults() -> None:
-    cfg = load_config(ROOT / "config" / "default.toml")
+    cfg = load_config(CONFIG / "default.toml")
     ref = AppConfig()
     assert cfg.estimator == ref.estimator
     assert cfg.link == ref.link
@@ -28,7 +27,7 @@ def test_default_toml_loads_to_the_defaults() -> None:
 
 @pytest.mark.parametrize("name", ["px4.toml", "ardupilot.toml", "calibration.example.toml"])
 def test_shipped_configs_load(name: str) -> None:
-    path = ROOT / "config" / name
+    path = CONFIG / name
     if not path.exists():
         pytest.skip(f"{name} not shipped")
     load_config(path)

@@ -165,6 +165,7 @@ def _weather(tr: Track, pa_per_hour: float) -> np.ndarray:
     return pa_per_hour / 3600.0 * tr.t
 
 
+@pytest.mark.slow
 def test_reference_removes_weather_ramp() -> None:
     """+190 Pa/h (the paper's experiment 1) on both barometers over 5 min at rest."""
     tr = track(rest(300.0))

@@ -67,6 +67,7 @@ def test_double_integration_reproduces_truth(ideal, name):
     assert np.ptp(ds.truth[:, 1]) > 1.5
 
 
+@pytest.mark.slow
 def test_full_flight_double_integration_is_millimetric():
     ds = multicopter_flight(2, ErrorSources.none(), duration_s=1200.0)
     v = _trapezoid(ds.t, _vertical_from_imu(ds, G0), 0.0)
@@ -214,6 +215,7 @@ def test_onboard_baro_temperature_is_not_air(full):
     np.testing.assert_allclose(ds.reference[:, 2], air, atol=0.3)
 
 
+@pytest.mark.slow
 def test_multicopter_baro_error_sizes():
     ds = multicopter_flight(8, duration_s=1200.0)
     ex = ds.extras
@@ -324,6 +326,7 @@ def test_exp1_profile(ideal):
     assert first[1] >= 10.0 and last[1] - last[0] >= 10.0
 
 
+@pytest.mark.slow
 def test_multicopter_profile():
     ds = multicopter_flight(1, ErrorSources.none(), duration_s=1200.0)
     h = ds.truth[:, 1]

@@ -9,6 +9,7 @@ import struct
 from pathlib import Path
 
 import pytest
+from conftest import fixture_tlogs, shared_sitl_tlogs
 from pymavlink import mavutil
 from pymavlink.generator import mavcrc
 
@@ -17,7 +18,6 @@ from companion.mavlink import message
 from companion.pipeline import Pipeline
 from companion.simulated.synthetic import mavlink_encoder, write_synthetic_tlog
 
-SHARED = Path(__file__).resolve().parents[2] / ".." / "shared"
 TYPES = Pipeline.wanted_types() | {"SIM_STATE", "HIL_STATE_QUATERNION", "SYS_STATUS"}
 
 
@@ -229,14 +229,9 @@ def test_looks_like_tlog(tmp_path: Path) -> None:
 
 # ------------------------------------------------------------------ shared recordings
 
-def _shared_tlogs() -> list[Path]:
-    d = SHARED / "sitl_logs"
-    if not d.is_dir():
-        return []
-    return sorted(d.glob("*.tlog")) + sorted((d / "px4").glob("*.tlog"))
-
-
-@pytest.mark.parametrize("path", _shared_tlogs() or [None], ids=lambda p: p.name if p else "none")
+@pytest.mark.parametrize("path", shared_sitl_tlogs() or [None],
+                         ids=lambda p: p.name if p else "none")
+@pytest.mark.slow
 def test_equal_to_pymavlink_on_shared_logs(path: Path | None, tmp_path: Path) -> None:
     """The first MB of every shared log (cut mid-record: a truncated tail as well)."""
     if path is None:
@@ -250,7 +245,7 @@ def test_equal_to_pymavlink_on_shared_logs(path: Path | None, tmp_path: Path) ->
 
 @pytest.mark.slow
 def test_equal_to_pymavlink_on_a_whole_shared_log() -> None:
-    logs = [p for p in _shared_tlogs() if p.name == "flight1_baseline.tlog"]
+    logs = [p for p in shared_sitl_tlogs() if p.name == "flight1_baseline.tlog"]
     if not logs:
         pytest.skip("shared PX4 log absent")
     assert assert_same_as_pymavlink(logs[0]) > 30000
@@ -277,13 +272,9 @@ def test_set_plan_switches_to_header_only_records_mid_stream() -> None:
     assert list(reader) == [] and reader.stats.frames == 10
 
 
-def _fixture_tlogs() -> list[Path]:
-    d = Path(__file__).resolve().parents[2] / "sitl_fixtures"
-    return sorted(d.glob("*.tlog")) if d.is_dir() else []
-
-
-@pytest.mark.parametrize("path", _fixture_tlogs() or [None],
+@pytest.mark.parametrize("path", fixture_tlogs() or [None],
                          ids=lambda p: p.name if p else "none")
+@pytest.mark.slow
 def test_equal_to_pymavlink_on_fixtures(path: Path | None) -> None:
     """Every recorded fixture, whole (each is under 3 MB)."""
     if path is None:

@@ -1,30 +1,21 @@
-"""End-to-end fixtures: the simulated autopilot and the companion over 127.0.0.1.
+"""End-to-end sessions: the simulated autopilot and the companion over 127.0.0.1.
 
-``backend_name`` runs every live test on the pymavlink backend, and on the MAVSDK backend
-too when ``companion.io.mavsdk_transport`` imports.
+The ``backend_name`` fixture (the one conftest) runs every live test on the pymavlink
+backend, and on the MAVSDK backend too when it imports.
 """
 
 from __future__ import annotations
 
+import copy
 import threading
 import time
 from dataclasses import dataclass
 from typing import Any
 
-import pytest
-
-BACKENDS = ["pymavlink"]
-try:
-    import companion.io.mavsdk_transport  # noqa: F401
-
-    BACKENDS.append("mavsdk")
-except ImportError:
-    pass
-
-
-@pytest.fixture(params=BACKENDS, scope="module")
-def backend_name(request: pytest.FixtureRequest) -> str:
-    return request.param
+from companion.apps.run import Companion
+from companion.config import load_config
+from companion.simulated.autopilot import SimAutopilot, load_scenario
+from companion.simulated.loopback import free_udp_port
 
 
 @dataclass
@@ -39,8 +30,6 @@ _DATASETS: dict[tuple[int, float], Any] = {}
 
 def dataset(seed: int = 3, duration_s: float = 60.0) -> Any:
     """The multicopter scenario (cached: the sim never modifies it, reference aside)."""
-    from companion.simulated.autopilot import load_scenario
-
     key = (seed, duration_s)
     if key not in _DATASETS:
         _DATASETS[key] = load_scenario("multicopter", seed, duration_s)
@@ -59,13 +48,6 @@ def run_session(
     separate_reference: bool = False,
 ) -> Session:
     """Stream ``duration`` dataset seconds to a companion on a free port; both stop after."""
-    import copy
-
-    from companion.apps.run import Companion
-    from companion.config import load_config
-    from companion.simulated.autopilot import SimAutopilot
-    from companion.simulated.loopback import free_udp_port
-
     ds = copy.copy(dataset())
     if not reference:
         ds.reference = None
