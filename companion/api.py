@@ -52,7 +52,8 @@ import time
 from typing import Any
 
 from companion.config import AppConfig
-from companion.io.mavsdk_json import message_from_fields
+from companion.io.mavsdk_json import MavlinkDirectMessage, message_from_fields
+from companion.mavlink import Message
 from companion.output.encode import Encoded, EncodeError
 from companion.output.gate import OutputGate
 from companion.pipeline import Pipeline
@@ -113,7 +114,8 @@ class HeightFuse:
         """The :class:`fusion.estimator.Estimator` (read-only use, please)."""
         return self.pipeline.est
 
-    def feed(self, msg: Any, t: float | None = None, *, sysid: int | None = None,
+    def feed(self, msg: Message | MavlinkDirectMessage | dict[str, Any],
+             t: float | None = None, *, sysid: int | None = None,
              compid: int | None = None) -> Estimate | None:
         """One received message; returns the new estimate when it carried a new IMU sample
         that the estimator used, else None.
@@ -127,11 +129,12 @@ class HeightFuse:
         """
         t = time.monotonic() if t is None else float(t)
         if isinstance(msg, dict):
-            msg = self._from_dict(msg, sysid, compid)
-        elif hasattr(msg, "fields_json") and hasattr(msg, "message_name"):
+            decoded = self._from_dict(msg, sysid, compid)
+            if decoded is None:
+                return None
+            msg = decoded
+        elif isinstance(msg, MavlinkDirectMessage):
             return self.feed_mavsdk(msg, t)
-        if msg is None:
-            return None
         self.messages += 1
         if not self.pipeline.feed(t, msg):
             return None
@@ -152,7 +155,8 @@ class HeightFuse:
         data["message_name"] = name
         return self.feed(data, t, sysid=sysid, compid=compid)
 
-    def feed_mavsdk(self, message: Any, t: float | None = None) -> Estimate | None:
+    def feed_mavsdk(self, message: MavlinkDirectMessage, t: float | None = None
+                    ) -> Estimate | None:
         """A ``mavsdk.plugins.mavlink_direct.MavlinkMessage`` (as its subscription gives)."""
         return self.feed_json(message.message_name, message.fields_json, message.system_id,
                               message.component_id, t)
@@ -166,7 +170,7 @@ class HeightFuse:
         return self.pipeline.reference_at_receive(float(t), float(pressure_pa), temperature_c)
 
     def _from_dict(self, data: dict[str, Any], sysid: int | None,
-                   compid: int | None) -> Any:
+                   compid: int | None) -> Message | None:
         name = data.get("message_name") or data.get("mavpackettype")
         if not isinstance(name, str):
             self.undecodable += 1

@@ -114,7 +114,8 @@ def calibration_from_table(table: dict[str, Any]) -> AccelCalibration:
         gravity = float(table.get("gravity_mps2", 9.80665))
         if len(bias) != 3 or len(gain) != 3:
             raise ConfigError("calibration: accel_bias_mps2 and accel_gain need 3 values")
-        return AccelCalibration(bias=bias, gain=gain, gravity=gravity,  # type: ignore[arg-type]
+        return AccelCalibration(bias=(bias[0], bias[1], bias[2]),
+                                gain=(gain[0], gain[1], gain[2]), gravity=gravity,
                                 source=str(table.get("source", "config")))
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"calibration: {exc}") from exc

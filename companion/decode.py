@@ -38,8 +38,8 @@ EKF1 / XKF1                   PD, VD down (core ``C`` 0): the autopilot's own he
 from __future__ import annotations
 
 import math
-from typing import Any
 
+from companion.io.dataflash import DataflashMessage
 from companion.mavlink import (
     CDEG_TO_DEG,
     HIGHRES_IMU_UPDATED_ACCEL,
@@ -47,6 +47,7 @@ from companion.mavlink import (
     MAV_MODE_FLAG_SAFETY_ARMED,
     MG_TO_MPS2,
     MRAD_TO_RAD,
+    Message,
     is_autopilot,
 )
 from fusion.frames import down_to_up
@@ -54,7 +55,7 @@ from fusion.frames import down_to_up
 ImuTuple = tuple[float, float, float, float, float, float, float]
 
 
-def imu_highres(msg: Any) -> ImuTuple | None:
+def imu_highres(msg: Message) -> ImuTuple | None:
     """HIGHRES_IMU → (t, ax, ay, az, gx, gy, gz); None when accel was not updated."""
     fu = msg.fields_updated
     if fu and not fu & HIGHRES_IMU_UPDATED_ACCEL:
@@ -63,14 +64,14 @@ def imu_highres(msg: Any) -> ImuTuple | None:
             msg.xgyro, msg.ygyro, msg.zgyro)
 
 
-def imu_scaled(msg: Any) -> ImuTuple:
+def imu_scaled(msg: Message) -> ImuTuple:
     """SCALED_IMU/2/3 → (t, ax, ay, az, gx, gy, gz): milli-g and mrad/s to SI."""
     return (msg.time_boot_ms * 1.0e-3,
             msg.xacc * MG_TO_MPS2, msg.yacc * MG_TO_MPS2, msg.zacc * MG_TO_MPS2,
             msg.xgyro * MRAD_TO_RAD, msg.ygyro * MRAD_TO_RAD, msg.zgyro * MRAD_TO_RAD)
 
 
-def imu_raw(msg: Any) -> ImuTuple:
+def imu_raw(msg: Message) -> ImuTuple:
     """RAW_IMU (ArduPilot: milli-g, mrad/s like SCALED_IMU, µs time) → SI."""
     return (msg.time_usec * 1.0e-6,
             msg.xacc * MG_TO_MPS2, msg.yacc * MG_TO_MPS2, msg.zacc * MG_TO_MPS2,
@@ -86,33 +87,33 @@ IMU_DECODERS = {
 }
 
 
-def attitude_euler(msg: Any) -> tuple[float, float, float, float]:
+def attitude_euler(msg: Message) -> tuple[float, float, float, float]:
     """ATTITUDE → (t, roll, pitch, yaw) in rad."""
     return (msg.time_boot_ms * 1.0e-3, msg.roll, msg.pitch, msg.yaw)
 
 
-def attitude_quaternion(msg: Any) -> tuple[float, float, float, float, float]:
+def attitude_quaternion(msg: Message) -> tuple[float, float, float, float, float]:
     """ATTITUDE_QUATERNION → (t, w, x, y, z)."""
     return (msg.time_boot_ms * 1.0e-3, msg.q1, msg.q2, msg.q3, msg.q4)
 
 
-def baro_scaled_pressure(msg: Any) -> tuple[float, float, float]:
+def baro_scaled_pressure(msg: Message) -> tuple[float, float, float]:
     """SCALED_PRESSURE/2/3 → (t, pressure Pa, temperature °C)."""
     return (msg.time_boot_ms * 1.0e-3, msg.press_abs * HPA_TO_PA,
             msg.temperature * CDEG_TO_DEG)
 
 
-def heartbeat(msg: Any) -> tuple[bool, int, int]:
+def heartbeat(msg: Message) -> tuple[bool, int, int]:
     """HEARTBEAT → (armed, autopilot, type)."""
     return (bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED), msg.autopilot, msg.type)
 
 
-def is_autopilot_heartbeat(msg: Any) -> bool:
+def is_autopilot_heartbeat(msg: Message) -> bool:
     """A HEARTBEAT from a flight controller (not a GCS, a companion or a script)."""
     return is_autopilot(msg.autopilot, msg.type)
 
 
-def local_position_up(msg: Any) -> tuple[float, float, float]:
+def local_position_up(msg: Message) -> tuple[float, float, float]:
     """LOCAL_POSITION_NED → (t, height up m, vertical speed up m/s)."""
     return (msg.time_boot_ms * 1.0e-3, down_to_up(msg.z), down_to_up(msg.vz))
 
@@ -123,18 +124,18 @@ DF_EV_DISARMED = 11
 DEG_TO_RAD = math.pi / 180.0
 
 
-def df_time_s(m: Any) -> float:
+def df_time_s(m: DataflashMessage) -> float:
     """Boot time of a DataFlash message: TimeUS (µs) or TimeMS (ms); NaN without either."""
     t = getattr(m, "TimeUS", None)
     if t is not None:
-        return t * 1.0e-6
+        return float(t) * 1.0e-6
     t = getattr(m, "TimeMS", None)
     if t is not None:
-        return t * 1.0e-3
+        return float(t) * 1.0e-3
     return math.nan
 
 
-def df_instance(m: Any) -> int:
+def df_instance(m: DataflashMessage) -> int:
     """The sensor instance ``I`` of a DataFlash IMU/BARO message (0 when absent)."""
     try:
         return int(getattr(m, "I", 0))
@@ -142,22 +143,22 @@ def df_instance(m: Any) -> int:
         return 0
 
 
-def df_imu(m: Any) -> tuple[float, float, float, float, float, float]:
+def df_imu(m: DataflashMessage) -> tuple[float, float, float, float, float, float]:
     """IMU → (ax, ay, az, gx, gy, gz) in m/s² and rad/s (already SI)."""
     return (m.AccX, m.AccY, m.AccZ, m.GyrX, m.GyrY, m.GyrZ)
 
 
-def df_baro(m: Any) -> tuple[float, float | None]:
+def df_baro(m: DataflashMessage) -> tuple[float, float | None]:
     """BARO → (pressure Pa, temperature °C or None)."""
     return (m.Press, getattr(m, "Temp", None))
 
 
-def df_attitude(m: Any) -> tuple[float, float, float]:
+def df_attitude(m: DataflashMessage) -> tuple[float, float, float]:
     """ATT → (roll, pitch, yaw) in rad."""
     return (m.Roll * DEG_TO_RAD, m.Pitch * DEG_TO_RAD, m.Yaw * DEG_TO_RAD)
 
 
-def df_armed(m: Any) -> bool | None:
+def df_armed(m: DataflashMessage) -> bool | None:
     """EV → True (armed), False (disarmed), None (another event)."""
     ev = getattr(m, "Id", None)
     if ev == DF_EV_ARMED:
@@ -167,7 +168,7 @@ def df_armed(m: Any) -> bool | None:
     return None
 
 
-def df_ekf_height(m: Any) -> tuple[float, float] | None:
+def df_ekf_height(m: DataflashMessage) -> tuple[float, float] | None:
     """EKF1 / XKF1 of the primary core → (height up m, vertical speed up m/s); None for
     another core."""
     if getattr(m, "C", 0) not in (0, None):

@@ -11,12 +11,22 @@ logs and the tests all use it).
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as dialect
 
 DIALECT_NAME = "ardupilotmega"
-Message = dialect.MAVLink_message
+
+
+class Message(Protocol):
+    """What the companion reads of a received message: its type, who sent it, and the
+    MAVLink fields as attributes in MAVLink's units (a pymavlink message object, a tlog
+    record of :mod:`companion.io.tlog`, or one built by :func:`message`)."""
+
+    def get_type(self) -> str: ...
+    def get_srcSystem(self) -> int: ...  # noqa: N802 - pymavlink's names
+    def get_srcComponent(self) -> int: ...  # noqa: N802
+    def __getattr__(self, name: str) -> Any: ...  # the fields
 
 # HEARTBEAT
 MAV_AUTOPILOT_GENERIC: int = dialect.MAV_AUTOPILOT_GENERIC

@@ -28,7 +28,9 @@ from companion.apps import bench_live, bench_replay, compare
 from fusion import evaluation as ev
 from fusion.calibration import SIX_FACES, assess, simulate_static_session
 from fusion.estimator import Estimator
+from fusion.imu_model import AccelCalibration
 from fusion.sim import SCENARIOS, ErrorSources
+from fusion.sim.dataset import Dataset
 from fusion.static_detect import StillConfig, clean_imu, find_still_segments
 
 BUDGET_SOURCES = (
@@ -49,12 +51,13 @@ class Run:
     plateau: float = math.nan
 
 
-def _dataset(name: str, seed: int, duration: float, errors: ErrorSources | None = None):
+def _dataset(name: str, seed: int, duration: float, errors: ErrorSources | None = None
+             ) -> Dataset:
     kw = {"duration_s": duration} if name == "multicopter" else {}
     return SCENARIOS[name](seed=seed, errors=errors, **kw)
 
 
-def _calibration(name: str, ds, seed: int):
+def _calibration(name: str, ds: Dataset, seed: int) -> AccelCalibration | None:
     # the paper calibrated before each experiment; the flight uses the autopilot's data as is
     return ev.static_calibration(ds, seed) if name.startswith("paper") else None
 
@@ -104,10 +107,10 @@ def accuracy_table(
         for label, key in (("default", "default"), ("PaperFilter", "paper"), ("oracle", "oracle")):
             ms = [getattr(r, key) for r in runs]
             ratio = np.mean([m.rms for m in ms]) / o_rms
-            nees = _ms([m.nees for m in ms]) if key == "default" else ""
+            nees_text = _ms([m.nees for m in ms]) if key == "default" else ""
             lines.append(
                 f"| {name} | {label} | {_ms([m.rms for m in ms])} | {_ms([m.p95 for m in ms])} "
-                f"| {_ms([m.max for m in ms])} | {ratio:.2f} | {nees} |"
+                f"| {_ms([m.max for m in ms])} | {ratio:.2f} | {nees_text} |"
             )
         d_rms = np.mean([r.default.rms for r in runs])
         p_rms = np.mean([r.paper.rms for r in runs])
@@ -166,6 +169,7 @@ def per_sample_cost(duration: float = 1200.0) -> dict[str, float]:
     est_cfg = ev.default_config(ds)
     est = Estimator(est_cfg)
     _, kind, idx = ev._events(ds, True)
+    assert ds.reference is not None  # the multicopter flight has a ground reference
     imu, att, baro, ref = (ds.imu.tolist(), ds.attitude.tolist(), ds.baro.tolist(),
                            ds.reference.tolist())
     times = np.empty(len(imu))
@@ -297,7 +301,7 @@ def _delegate(main: Callable[[list[str] | None], int]) -> Callable[[argparse.Nam
     return run
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("bench", help="benchmarks that print measured figures")
     bsub = p.add_subparsers(dest="bench", metavar="BENCH", required=True)
     a = bsub.add_parser("accuracy", help="accuracy on simulated scenarios vs the noise limit")

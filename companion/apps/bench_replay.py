@@ -20,7 +20,7 @@ import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from pymavlink import mavutil
 
@@ -31,7 +31,10 @@ from companion.simulated.synthetic import write_synthetic_tlog
 
 # ------------------------------------------------------------------ benchmark
 
-def _timed(fn: Callable[[], Any]) -> tuple[float, Any]:
+T = TypeVar("T")
+
+
+def _timed(fn: Callable[[], T]) -> tuple[float, T]:
     t0 = time.perf_counter()
     r = fn()
     return time.perf_counter() - t0, r

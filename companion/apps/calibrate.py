@@ -31,6 +31,7 @@ import logging
 import math
 import sys
 import time
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -57,7 +58,7 @@ from companion.io.dataflash import DataflashReader
 from companion.io.logs import DATAFLASH, detect_kind
 from companion.io.tlog import TlogReader
 from companion.link import Link
-from companion.mavlink import IMU_TYPES
+from companion.mavlink import IMU_TYPES, Message
 from companion.pipeline.authority import Identity
 from fusion.atmosphere import G0, normal_gravity
 from fusion.calibration import (
@@ -200,7 +201,7 @@ def still_config_from_args(args: argparse.Namespace) -> StillConfig:
 # --------------------------------------------------------------------------- output
 
 
-def _vec(v: Any, digits: int = 4) -> str:
+def _vec(v: Iterable[float], digits: int = 4) -> str:
     return "(" + ", ".join(f"{float(x):+.{digits}f}" for x in v) + ")"
 
 
@@ -248,7 +249,7 @@ def _toml_str(s: str) -> str:
     return json.dumps(s, ensure_ascii=False)  # a JSON string is a TOML basic string
 
 
-def _toml_array(vals: Any, fmt: Any = _toml_float) -> str:
+def _toml_array(vals: Iterable[Any], fmt: Callable[[Any], str] = _toml_float) -> str:
     return "[" + ", ".join(fmt(v) for v in vals) + "]"
 
 
@@ -415,7 +416,7 @@ class LiveCollector:
         self.stream: str | None = None
         self._last_prompt = ""
 
-    def imu(self, msg: Any, now: float) -> None:
+    def imu(self, msg: Message, now: float) -> None:
         """One IMU message from the vehicle."""
         kind = msg.get_type()
         if self.stream is None or IMU_RANK[kind] < IMU_RANK[self.stream]:
@@ -543,7 +544,8 @@ def run(args: argparse.Namespace) -> int:
     return run_live(args) if args.connect else run_log(args)
 
 
-def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]
+               ) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "calibrate",
         help="accelerometer bias and gain from static orientations",

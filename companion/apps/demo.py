@@ -15,7 +15,6 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -29,7 +28,7 @@ VIEW_PERIOD_S = 0.5
 MIN_SCENARIO_S = 60.0
 
 
-def _view_line(sim: Any, comp: Any, now_wall: float) -> str:
+def _view_line(sim: SimAutopilot, comp: Companion, now_wall: float) -> str:
     t = sim.now_dataset()
     truth = float(np.interp(t, sim.ds.truth[:, 0], sim.ds.truth[:, 1]))
     acc = sim.checker.accepted
@@ -44,7 +43,7 @@ def _view_line(sim: Any, comp: Any, now_wall: float) -> str:
             f"baro {s['baro_hz']:2.0f} ref {s['ref_hz']:2.0f} | out {s['out_hz']:4.1f} Hz")
 
 
-def plot(sim: Any, path: Path) -> Path | None:
+def plot(sim: SimAutopilot, path: Path) -> Path | None:
     """Truth, what the autopilot received (with ±2σ) and the error, as a PNG."""
     try:
         import matplotlib
@@ -129,7 +128,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return _summary(sim, comp, args)
 
 
-def _summary(sim: Any, comp: Any, args: argparse.Namespace) -> int:
+def _summary(sim: SimAutopilot, comp: Companion, args: argparse.Namespace) -> int:
     c = sim.checker
     acc = c.accepted
     print(f"\nthe autopilot accepted {len(acc)} height messages "
@@ -152,7 +151,8 @@ def _summary(sim: Any, comp: Any, args: argparse.Namespace) -> int:
     return 0 if acc else 1
 
 
-def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]
+               ) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "demo",
         help="a simulated autopilot and the companion over UDP loopback",

@@ -20,8 +20,8 @@ import multiprocessing as mp
 import os
 import sys
 import time
+from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +33,7 @@ from companion.io.dataflash import DataflashReader
 from companion.io.logs import TLOG, detect_kind, find_logs
 from companion.io.tlog import TlogReader
 from companion.output import plots, report
+from companion.output.report import ReplayResult
 from companion.output.track import TrackRecorder, track_arrays, write_csv
 from companion.pipeline import Pipeline
 
@@ -43,27 +44,10 @@ DATAFLASH_TYPES = ("IMU", "BARO", "ATT", "EV")
 
 # ------------------------------------------------------------------------ one log
 
-@dataclass(slots=True)
-class ReplayResult:
-    """What one replay produced (picklable: it crosses process boundaries)."""
-
-    path: str
-    kind: str
-    out: str | None
-    rows: int
-    summary: dict[str, Any]
-    read_stats: dict[str, Any]
-    wall_s: float
-    info: dict[str, Any] = field(default_factory=dict)
-    final: dict[str, float] = field(default_factory=dict)
-    plot: str | None = None
-    error: str | None = None
-    cols: dict[str, Any] | None = None  # the track's columns (keep_track=True)
-
-
-def load_app_config(config_files: list[str] | None, use_reference: bool = True) -> AppConfig:
+def load_app_config(config_files: Sequence[str | Path] | None, use_reference: bool = True
+                    ) -> AppConfig:
     """The configuration of a replay (``use_reference=False``: the reference disabled)."""
-    cfg = load_config(config_files or [])
+    cfg = load_config(list(config_files or []))
     if not use_reference:
         cfg.estimator.reference.enabled = False
     return cfg
@@ -260,14 +244,16 @@ def _run_dask(address: str, tasks: list[tuple[str, str, dict[str, Any]]]) -> lis
         raise UsageError(f"cannot connect to the Dask scheduler at {address}: {exc}") from exc
     try:
         futures = client.map(_replay_job, tasks, pure=False)
-        return client.gather(futures)
+        results: list[ReplayResult] = client.gather(futures)
+        return results
     finally:
         client.close()
 
 
 # ------------------------------------------------------------------------ CLI
 
-def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]
+               ) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "replay", help="replay a tlog / DataFlash log (or a directory of them) to a CSV",
         description=__doc__.split("\n\n")[0],

@@ -54,7 +54,7 @@ from dronecan import transport
 
 from companion.bounds import plausible_pressure, plausible_temperature_k
 from companion.io.transport import Backend, Received
-from companion.mavlink import CDEG_TO_DEG, HPA_TO_PA, message
+from companion.mavlink import CDEG_TO_DEG, HPA_TO_PA, Message, message
 
 log = logging.getLogger(__name__)
 
@@ -421,7 +421,7 @@ class CanReference:
         return True
 
 
-def scaled_pressure_message(reading: ReferenceReading, sysid: int = 0) -> Any:
+def scaled_pressure_message(reading: ReferenceReading, sysid: int = 0) -> Message:
     """A CAN reading as the SCALED_PRESSURE of a reference system (component = the node id),
     so it takes the very path a MAVLink reference barometer takes: decoded by
     :func:`companion.decode.baro_scaled_pressure`, its arrival mapped onto the vehicle clock.
@@ -434,9 +434,10 @@ def scaled_pressure_message(reading: ReferenceReading, sysid: int = 0) -> Any:
     """
     temperature = (reading.temperature_c / CDEG_TO_DEG if reading.temperature_c is not None
                    else math.nan)
-    return message("SCALED_PRESSURE", sysid, reading.node_id,
-                   time_boot_ms=int(reading.t * 1000.0),
-                   press_abs=reading.pressure_pa / HPA_TO_PA, temperature=temperature)
+    msg: Message = message("SCALED_PRESSURE", sysid, reading.node_id,
+                           time_boot_ms=int(reading.t * 1000.0),
+                           press_abs=reading.pressure_pa / HPA_TO_PA, temperature=temperature)
+    return msg
 
 
 class CanReferenceBackend(Backend):

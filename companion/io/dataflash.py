@@ -18,13 +18,20 @@ import sys
 import tempfile
 from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol, TextIO
 
 from pymavlink import DFReader
 
 from companion.errors import UsageError
 
 log = logging.getLogger(__name__)
+
+
+class DataflashMessage(Protocol):
+    """A DataFlash message as DFReader gives it: its type and its fields as attributes."""
+
+    def get_type(self) -> str: ...
+    def __getattr__(self, name: str) -> Any: ...  # the fields
 
 
 class _Chatter(io.TextIOBase):
@@ -47,7 +54,7 @@ class _Chatter(io.TextIOBase):
 
 
 @contextlib.contextmanager
-def _logging_to(stream: Any) -> Iterator[None]:
+def _logging_to(stream: TextIO) -> Iterator[None]:
     """The companion's own log lines keep reaching the terminal (``stream``) while file
     descriptor 2 is captured: they are no complaint of the reader."""
     swapped = []
@@ -88,7 +95,7 @@ def _quiet(chatter: _Chatter) -> Iterator[None]:
                 chatter.write(data)
 
 
-def open_dataflash(path: str | Path) -> Any:
+def open_dataflash(path: str | Path) -> DFReader.DFReader_binary:
     """pymavlink's DFReader on ``path``; UsageError when it cannot read it."""
     try:
         return DFReader.DFReader_binary(str(path), zero_time_base=False)
@@ -96,7 +103,8 @@ def open_dataflash(path: str | Path) -> Any:
         raise UsageError(f"{path}: not a readable DataFlash log ({type(exc).__name__})") from exc
 
 
-def iter_messages(reader: Any, types: Iterable[str]) -> Iterator[Any]:
+def iter_messages(reader: DFReader.DFReader_binary, types: Iterable[str]
+                  ) -> Iterator[DataflashMessage]:
     """The log's messages of ``types`` in file order; stops quietly at a corrupt tail."""
     wanted = set(types)
     while True:
@@ -130,7 +138,7 @@ class DataflashReader:
     def first_complaint(self) -> str:
         return self._chatter.first
 
-    def messages(self, types: Iterable[str]) -> Iterator[Any]:
+    def messages(self, types: Iterable[str]) -> Iterator[DataflashMessage]:
         """Open the log and yield its messages of ``types`` (UsageError: unreadable)."""
         with _quiet(self._chatter):
             reader = open_dataflash(self.path)

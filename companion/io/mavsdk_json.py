@@ -19,9 +19,9 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cache
-from typing import Any
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
-from companion.mavlink import dialect, message
+from companion.mavlink import Message, dialect, message
 
 # --------------------------------------------------------------------------------------------
 FLOAT32_MAX = 3.4028234663852886e38
@@ -54,8 +54,21 @@ def message_spec(name: str) -> tuple[type, tuple[FieldSpec, ...]] | None:
     return cls, tuple(specs)
 
 
+@runtime_checkable
+class MavlinkDirectMessage(Protocol):
+    """MAVSDK's ``mavsdk.plugins.mavlink_direct.MavlinkMessage``, as its subscription gives."""
+
+    message_name: str
+    system_id: int
+    component_id: int
+    fields_json: str
+
+
 class DirectMessage:
     """A message pymavlink's dialect does not know: same accessors, fields as attributes."""
+
+    if TYPE_CHECKING:
+        def __getattr__(self, name: str) -> Any: ...  # the fields
 
     def __init__(self, name: str, msg_id: int, sysid: int, compid: int,
                  fields: dict[str, Any]) -> None:
@@ -127,7 +140,7 @@ def _in_converters(name: str) -> tuple[type, tuple[tuple[str, Callable[[Any], An
 
 
 def message_from_fields(name: str, sysid: int, compid: int, data: dict[str, Any],
-                        wall_time: float | None = None) -> Any:
+                        wall_time: float | None = None) -> Message:
     """MAVLink fields (MavlinkDirect's names and units; None = NaN) → a pymavlink message
     object of the ardupilotmega dialect, or a :class:`DirectMessage` for a message that
     dialect does not know. Extra keys (``message_id``, ``message_name``, fields newer than
@@ -144,13 +157,14 @@ def message_from_fields(name: str, sysid: int, compid: int, data: dict[str, Any]
         kwargs = {f: c(get(f)) for f, c in fields}
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{name}: bad field value: {exc}") from exc
-    msg = message(name, sysid, compid, **kwargs)
-    msg._timestamp = time.time() if wall_time is None else wall_time
+    built = message(name, sysid, compid, **kwargs)
+    built._timestamp = time.time() if wall_time is None else wall_time
+    msg: Message = built
     return msg
 
 
 def message_from_json(name: str, sysid: int, compid: int, fields_json: str,
-                      wall_time: float | None = None) -> Any:
+                      wall_time: float | None = None) -> Message:
     """One MavlinkDirect message (its JSON fields) → a pymavlink message object (see
     :func:`message_from_fields`). Raises ValueError for JSON that does not parse."""
     try:

@@ -25,29 +25,29 @@ the same code.
 
 from __future__ import annotations
 
+import binascii
 import logging
 import mmap
 import operator
 import struct
-from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+from companion.bounds import plausible_receive_time_us
+from companion.mavlink import dialect, msg_id
+
+_mcrf4xx_fast: Callable[[bytes, int], int] | None
 try:  # pymavlink's own CRC backend (a pymavlink dependency)
     from fastcrc.crc16 import mcrf4xx as _mcrf4xx_fast
 except ImportError:  # pragma: no cover - exercised only without fastcrc
     _mcrf4xx_fast = None
 
-import binascii
-
 try:
     from collections import _tuplegetter  # type: ignore[attr-defined]
 except ImportError:  # pragma: no cover
     _tuplegetter = None
-
-from companion.bounds import plausible_receive_time_us
-from companion.mavlink import dialect, msg_id
 
 log = logging.getLogger(__name__)
 
@@ -84,7 +84,7 @@ def crc_mcrf4xx_slow(data: bytes, crc: int = 0xFFFF) -> int:
     return crc
 
 
-def _crc_fn():
+def _crc_fn() -> Callable[[bytes, int], int]:
     if _mcrf4xx_fast is not None:
         return _mcrf4xx_fast
     return lambda data, crc: _rev16(binascii.crc_hqx(data.translate(_REV8), _rev16(crc)))
@@ -92,11 +92,13 @@ def _crc_fn():
 
 # --------------------------------------------------------------------------- records
 
-class _RecordBase(tuple):
+class _RecordBase(tuple[Any, ...]):
     """A decoded message: the fields in pymavlink's order, then sysid, compid, seq and the
     receive time. Attribute access and the ``get_*`` methods mirror pymavlink's objects."""
 
     __slots__ = ()
+    if TYPE_CHECKING:  # the fields' getters are made per message type at run time
+        def __getattr__(self, name: str) -> Any: ...
     _NAME = ""
     _MSGID = -1
     _FIELDNAMES: tuple[str, ...] = ()
@@ -108,14 +110,15 @@ class _RecordBase(tuple):
     def get_msgId(self) -> int:  # noqa: N802 - pymavlink's names
         return self._MSGID
 
+    # the ids are ints by construction; no int() per call on the hot path
     def get_srcSystem(self) -> int:  # noqa: N802
-        return self[self._NF]
+        return self[self._NF]  # type: ignore[no-any-return]
 
     def get_srcComponent(self) -> int:  # noqa: N802
-        return self[self._NF + 1]
+        return self[self._NF + 1]  # type: ignore[no-any-return]
 
     def get_seq(self) -> int:
-        return self[self._NF + 2]
+        return self[self._NF + 2]  # type: ignore[no-any-return]
 
     def get_fieldnames(self) -> tuple[str, ...]:
         return self._FIELDNAMES
@@ -153,7 +156,8 @@ def header_record_class(name_or_id: str | int) -> type:
     return cls
 
 
-def _getter(i: int, doc: str):
+def _getter(i: int, doc: str) -> Any:
+    """A fast read-only attribute for item ``i`` of a record (what namedtuple uses)."""
     if _tuplegetter is not None:
         return _tuplegetter(i, doc)
     return property(operator.itemgetter(i), doc=doc)  # pragma: no cover
@@ -168,11 +172,14 @@ class MessageSpec:
     crc_extra: int
     unpacker: struct.Struct
     size: int
-    reorder: Any  # callable(tuple) -> tuple in fieldnames order (arrays as lists)
+    reorder: Reorder | None  # wire order -> fieldnames order (arrays as lists); None: same
     record: type
 
 
-def _make_reorder(cls: Any):
+Reorder = Callable[[tuple[Any, ...]], tuple[Any, ...]]
+
+
+def _make_reorder(cls: Any) -> Reorder | None:
     orders, lengths = list(cls.orders), list(cls.lengths)
     if all(n == 1 for n in lengths):
         if orders == list(range(len(orders))):
@@ -220,9 +227,11 @@ def _make_spec(cls: Any) -> MessageSpec:
     if has_strings:  # pymavlink strips trailing NULs from char[] fields (none of ours)
         base_reorder = _make_reorder(cls)
 
-        def reorder(t: tuple, _r=base_reorder) -> tuple:
+        def strip(t: tuple[Any, ...], _r: Reorder | None = base_reorder) -> tuple[Any, ...]:
             t = _r(t) if _r is not None else t
             return tuple(x.rstrip(b"\x00") if isinstance(x, bytes) else x for x in t)
+
+        reorder: Reorder | None = strip
     else:
         reorder = _make_reorder(cls)
     return MessageSpec(cls.id, name, cls.crc_extra, cls.unpacker, cls.unpacker.size,
@@ -267,13 +276,17 @@ class ReadStats:
     truncated_tail: int = 0  # bytes of an incomplete last record
 
     def as_dict(self) -> dict[str, Any]:
-        d = {k: getattr(self, k) for k in self.__slots__}  # type: ignore[attr-defined]
+        d = asdict(self)
         return d
 
 
 # --------------------------------------------------------------------------- reader
 
-def _open_buffer(source: str | Path | bytes | bytearray | memoryview) -> tuple[Any, Any]:
+Buffer = bytes | mmap.mmap
+
+
+def _open_buffer(source: str | Path | bytes | bytearray | memoryview
+                 ) -> tuple[Buffer, Callable[[], None] | None]:
     """(buffer, closer) for a path (memory-mapped) or an in-memory bytes object."""
     if isinstance(source, bytes | bytearray | memoryview):
         return bytes(source), None
@@ -317,7 +330,7 @@ class TlogReader:
         self,
         source: str | Path | bytes | bytearray,
         types: Iterable[str] | None = None,
-        progress: Any = None,
+        progress: Callable[[int], None] | None = None,
     ) -> None:
         self.source = source
         self.wanted: dict[int, MessageSpec] = {}
@@ -354,7 +367,7 @@ class TlogReader:
             if closer is not None:
                 closer()
 
-    def _scan(self, buf: Any) -> Iterator[_RecordBase]:
+    def _scan(self, buf: Buffer) -> Iterator[_RecordBase]:
         st = self.stats
         n = len(buf)
         st.bytes_total = n

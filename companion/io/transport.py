@@ -12,6 +12,8 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Any
 
+from companion.mavlink import Message
+
 
 @dataclass(slots=True)
 class Received:
@@ -24,7 +26,7 @@ class Received:
     """
 
     t: float
-    msg: Any
+    msg: Message
 
 
 class Backend(ABC):

@@ -36,7 +36,7 @@ from collections.abc import Callable
 from companion.config import LinkConfig
 from companion.io.transport import Backend, Received
 from companion.link.statustext import StatusTexts
-from companion.link.streams import IMU_FALLBACK, RateMeter, StreamRequests
+from companion.link.streams import IMU_FALLBACK, RateMeter, StreamRequest, StreamRequests
 from companion.link.timesync import Timesync
 from companion.mavlink import (
     BARO_TYPES,
@@ -44,6 +44,7 @@ from companion.mavlink import (
     MAV_SEVERITY_INFO,
     MAV_STATE_ACTIVE,
     MAV_TYPE_ONBOARD_CONTROLLER,
+    Message,
 )
 from companion.pipeline.authority import Epoch, Identity, VehicleClock
 
@@ -110,7 +111,7 @@ class Link:
         return self._src
 
     @property
-    def requests(self) -> list:
+    def requests(self) -> list[StreamRequest]:
         return self.streams.requests
 
     def _set_source(self, src: tuple[int, int]) -> None:
@@ -147,7 +148,7 @@ class Link:
         self.ignored += 1
         return None
 
-    def _heartbeat(self, t: float, msg: object, sysid: int, compid: int) -> str | None:
+    def _heartbeat(self, t: float, msg: Message, sysid: int, compid: int) -> str | None:
         """The vehicle's HEARTBEAT goes on to the pipeline (armed state): "vehicle"."""
         ident = self.identity
         known = ident.vehicle is not None
@@ -170,7 +171,7 @@ class Link:
             self._regained(t)
         return "vehicle"
 
-    def _vehicle_message(self, rx: Received, kind: str, msg: object) -> str | None:
+    def _vehicle_message(self, rx: Received, kind: str, msg: Message) -> str | None:
         self.last_message = rx.t
         if not self.connected:
             self._regained(rx.t)

@@ -16,7 +16,6 @@ import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 from companion.config import LinkConfig
 from companion.io.transport import Backend
@@ -24,6 +23,7 @@ from companion.mavlink import (
     ARDUPILOT,
     MAV_CMD_SET_MESSAGE_INTERVAL,
     MAV_RESULT_ACCEPTED,
+    Message,
     msg_id,
 )
 
@@ -165,7 +165,7 @@ class StreamRequests:
         req.tries, req.acked = 0, None
         return True
 
-    def ack(self, msg: Any, t: float) -> None:
+    def ack(self, msg: Message, t: float) -> None:
         """A COMMAND_ACK: the command in flight was accepted or refused."""
         if getattr(msg, "command", None) != MAV_CMD_SET_MESSAGE_INTERVAL:
             return

@@ -12,9 +12,9 @@ from __future__ import annotations
 import collections
 import math
 from collections.abc import Callable
-from typing import Any
 
 from companion.io.transport import Backend
+from companion.mavlink import Message
 
 PERIOD_S = 0.5  # our own requests
 MAX_PENDING = 20
@@ -51,7 +51,7 @@ class Timesync:
         self.rtt_ns, self.offset_ns = min(self._samples)
         self.replies += 1
 
-    def handle(self, msg: Any) -> None:
+    def handle(self, msg: Message) -> None:
         """A TIMESYNC from the autopilot: its request, or the reply to one of ours."""
         tc1, ts1 = int(msg.tc1), int(msg.ts1)
         if tc1 == 0:

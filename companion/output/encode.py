@@ -113,7 +113,7 @@ def ardupilot_pose_covariance(sigma_m: float) -> list[float]:
 
 def ardupilot_noise_from_covariance(cov: list[float]) -> float:
     """ArduPilot's reading of a pose covariance (AP_VisualOdom): cbrt(cov0² + cov6² + cov11²)."""
-    return (cov[0] ** 2 + cov[6] ** 2 + cov[11] ** 2) ** (1.0 / 3.0)
+    return float((cov[0] ** 2 + cov[6] ** 2 + cov[11] ** 2) ** (1.0 / 3.0))
 
 
 def pose_covariance(autopilot: str, sigma_m: float) -> list[float]:

@@ -1,4 +1,4 @@
-"""The replay summary printed on stdout, and the fleet table.
+"""What a replay produced (ReplayResult), its summary printed on stdout, and the fleet table.
 
 One replay: duration, the messages used per type and source with their rates, corrupt and
 dropped counts, gaps, rejected barometer samples, reference coverage, the final bias
@@ -9,7 +9,26 @@ used. A fleet: one line per log.
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass, field
 from typing import Any
+
+
+@dataclass(slots=True)
+class ReplayResult:
+    """What one replay produced (picklable: it crosses process boundaries)."""
+
+    path: str
+    kind: str
+    out: str | None
+    rows: int
+    summary: dict[str, Any]
+    read_stats: dict[str, Any]
+    wall_s: float
+    info: dict[str, Any] = field(default_factory=dict)
+    final: dict[str, float] = field(default_factory=dict)
+    plot: str | None = None
+    error: str | None = None
+    cols: dict[str, Any] | None = None  # the track's columns (keep_track=True)
 
 
 def _fmt_counts(d: dict[str, Any], keys: list[str] | None = None) -> str:
@@ -19,8 +38,8 @@ def _fmt_counts(d: dict[str, Any], keys: list[str] | None = None) -> str:
         or "none"
 
 
-def format_report(res: Any) -> str:
-    """The summary of one :class:`companion.apps.replay.ReplayResult`."""
+def format_report(res: ReplayResult) -> str:
+    """The summary of one replay."""
     s = res.summary
     rs = res.read_stats
     c = s.get("counters", {})
@@ -106,7 +125,7 @@ def format_report(res: Any) -> str:
     return "\n".join(lines)
 
 
-def fleet_table(results: list[Any], wall_s: float | None = None) -> str:
+def fleet_table(results: list[ReplayResult], wall_s: float | None = None) -> str:
     """One line per log: what it was, what was used, how it ended."""
     head = (f"{'log':<32} {'kind':<9} {'dur s':>7} {'rows':>7} {'IMU':<12} {'baro':<16} "
             f"{'ref':>5} {'crc':>5} {'h end':>7} {'σ end':>6} {'bias':>7} {'wall s':>6}  status")

@@ -91,7 +91,7 @@ def track_arrays(track: Track) -> dict[str, Any]:
     }
 
 
-def _finite_fill(a: Any, fill: float = 0.0) -> Any:
+def _finite_fill(a: np.ndarray, fill: float = 0.0) -> np.ndarray:
     """Non-finite entries replaced by the previous finite value (``fill`` at the start)."""
     bad = ~np.isfinite(a)
     if not bad.any():

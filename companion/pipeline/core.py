@@ -38,10 +38,11 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from companion import decode, mavlink
+from companion.mavlink import Message
 from companion.pipeline.authority import Epoch, Identity, VehicleClock
 from companion.pipeline.select import (
     CURRENT,
@@ -89,7 +90,7 @@ class Counters:
     max_imu_gap_s: float = 0.0
 
     def as_dict(self) -> dict[str, Any]:
-        return {k: getattr(self, k) for k in self.__slots__}  # type: ignore[attr-defined]
+        return asdict(self)
 
 
 @dataclass(slots=True, frozen=True)
@@ -162,15 +163,15 @@ class Pipeline:
         # selection window
         self._selecting = True
         self._select_deadline: float | None = None
-        self._held: list[tuple[float | None, Any]] = []
+        self._held: list[tuple[float | None, Message]] = []
         # state of the streams in use
         self._last_baro: tuple[float, float] | None = None
         self._last_ref: tuple[Key, float, float] | None = None
         self._last_ref_t = -math.inf
         self._ref_covered_s = 0.0
         self._ref_timeout_s = self.config.reference.timeout_s
-        self._imu_decoder: Callable[[Any], decode.ImuTuple | None] | None = None
-        self._handlers: dict[str, Callable[[float | None, Any], bool]] = {}
+        self._imu_decoder: Callable[[Message], decode.ImuTuple | None] = decode.imu_highres
+        self._handlers: dict[str, Callable[[float | None, Message], bool]] = {}
         for name in mavlink.IMU_TYPES:
             self._handlers[name] = self._on_imu_msg
         for name in mavlink.BARO_TYPES:
@@ -195,7 +196,7 @@ class Pipeline:
                          self.attitude.current, ident.reference if ident.use_reference else None,
                          ident.autopilot, ident.vehicle_type, list(self.imu_history))
 
-    def feed(self, recv_t: float | None, msg: Any) -> bool:
+    def feed(self, recv_t: float | None, msg: Message) -> bool:
         """One message as it arrived. True when the estimator used a new IMU sample."""
         try:
             name = msg.get_type()
@@ -218,7 +219,7 @@ class Pipeline:
             self.counters.undecodable += 1
             return False
 
-    def feed_reference_link(self, recv_t: float, msg: Any) -> bool:
+    def feed_reference_link(self, recv_t: float, msg: Message) -> bool:
         """A message from a link that carries only the reference barometer (``--reference
         URL``, a CAN bus): its SCALED_PRESSURE is the reference, whatever its ids."""
         try:
@@ -274,7 +275,7 @@ class Pipeline:
             s.last_recv = recv_t
         return s
 
-    def _hold(self, recv_t: float | None, msg: Any, name: str) -> bool:
+    def _hold(self, recv_t: float | None, msg: Message, name: str) -> bool:
         """Selection window: keep messages until the best IMU stream is known."""
         self._held.append((recv_t, msg))
         ident = self.identity
@@ -348,7 +349,7 @@ class Pipeline:
 
     # ------------------------------------------------------------------ handlers
 
-    def _on_imu_msg(self, recv_t: float | None, msg: Any) -> bool:
+    def _on_imu_msg(self, recv_t: float | None, msg: Message) -> bool:
         name = msg.get_type()
         key = (name, msg.get_srcSystem(), msg.get_srcComponent())
         stream = self._stream(key, recv_t)
@@ -370,7 +371,7 @@ class Pipeline:
                 return False
         else:
             self.imu.offer(key, recv_t)
-        s = self._imu_decoder(msg)  # type: ignore[misc]
+        s = self._imu_decoder(msg)
         if s is None:
             self.counters.imu_not_updated += 1
             return False
@@ -401,7 +402,7 @@ class Pipeline:
         if self.on_imu is not None:
             self.on_imu(self)
 
-    def _on_baro_msg(self, recv_t: float | None, msg: Any) -> bool:
+    def _on_baro_msg(self, recv_t: float | None, msg: Message) -> bool:
         name = msg.get_type()
         sysid = msg.get_srcSystem()
         key = (name, sysid, msg.get_srcComponent())
@@ -431,7 +432,7 @@ class Pipeline:
             self.counters.baro_rejected += 1
         return False
 
-    def _on_reference(self, recv_t: float | None, msg: Any, key: Key,
+    def _on_reference(self, recv_t: float | None, msg: Message, key: Key,
                       stream: StreamInfo) -> bool:
         if not self.identity.is_reference(key):
             self.counters.reference_ignored += 1
@@ -446,7 +447,7 @@ class Pipeline:
             return False
         return self.reference_at_receive(recv_t, p, temp, stream)
 
-    def _on_attitude_msg(self, recv_t: float | None, msg: Any) -> bool:
+    def _on_attitude_msg(self, recv_t: float | None, msg: Message) -> bool:
         name = msg.get_type()
         sysid = msg.get_srcSystem()
         key = (name, sysid, msg.get_srcComponent())
@@ -484,7 +485,7 @@ class Pipeline:
                 stream.used += 1
         return False
 
-    def _on_heartbeat(self, recv_t: float | None, msg: Any) -> bool:
+    def _on_heartbeat(self, recv_t: float | None, msg: Message) -> bool:
         sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
         stream = self._stream(("HEARTBEAT", sysid, compid), recv_t)
         armed, autopilot, mav_type = decode.heartbeat(msg)
@@ -496,7 +497,7 @@ class Pipeline:
         self.armed_sample(armed)
         return False
 
-    def _on_local_position(self, recv_t: float | None, msg: Any) -> bool:
+    def _on_local_position(self, recv_t: float | None, msg: Message) -> bool:
         sysid = msg.get_srcSystem()
         stream = self._stream(("LOCAL_POSITION_NED", sysid, msg.get_srcComponent()), recv_t)
         if not self.identity.is_vehicle(sysid):

@@ -15,7 +15,6 @@ import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
@@ -29,6 +28,7 @@ from companion.mavlink import (
     MAV_FRAME_LOCAL_NED,
     MAV_SENSOR_ROTATION_PITCH_270,
     PX4,
+    Message,
 )
 
 log = logging.getLogger(__name__)
@@ -65,7 +65,7 @@ class AcceptanceChecker:
         self.violations[why] = self.violations.get(why, 0) + 1
         log.debug("height message refused: %s", why)
 
-    def check(self, msg: Any, now_v: float, to_vehicle: Callable[[int], float | None] | None,
+    def check(self, msg: Message, now_v: float, to_vehicle: Callable[[int], float | None] | None,
               truth_at: Callable[[float], float], tilt_cos: float,
               recv_wall: float) -> HeightRecord | None:
         """Check one ODOMETRY / VISION_POSITION_ESTIMATE / DISTANCE_SENSOR.
@@ -133,7 +133,7 @@ class AcceptanceChecker:
         self.accepted.append(rec)
         return rec
 
-    def _distance(self, msg: Any, now_v: float, truth_at: Callable[[float], float],
+    def _distance(self, msg: Message, now_v: float, truth_at: Callable[[float], float],
                   tilt_cos: float, recv_wall: float) -> HeightRecord | None:
         if msg.orientation != MAV_SENSOR_ROTATION_PITCH_270:
             self._bad(f"DISTANCE_SENSOR orientation {msg.orientation} (needs 25)")

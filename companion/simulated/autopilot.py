@@ -43,6 +43,7 @@ import socket
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -60,6 +61,7 @@ from companion.mavlink import (
     MAV_STATE_STANDBY,
     MAV_TYPE_GENERIC,
     PX4,
+    Message,
     dialect,
     msg_name,
 )
@@ -169,7 +171,7 @@ class SimAutopilot:
 
     def __init__(
         self,
-        dataset: Any,
+        dataset: Dataset,
         flavour: str = "px4",
         target: tuple[str, int] = ("127.0.0.1", 14540),
         speed: float = 1.0,
@@ -179,7 +181,7 @@ class SimAutopilot:
         highres: bool = False,
         seed: int = 1,
         bind: tuple[str, int] = ("127.0.0.1", 0),
-        sink: Any = None,
+        sink: Callable[[float, bytes], None] | None = None,
         reference_target: tuple[str, int] | None = None,
     ) -> None:
         if flavour not in ("px4", "ardupilot"):
@@ -290,7 +292,7 @@ class SimAutopilot:
     def _events(self) -> list[tuple[np.ndarray, str]]:
         ds = self.ds
         ev = [(ds.imu[:, 0], "imu"), (ds.attitude[:, 0], "att"), (ds.baro[:, 0], "baro")]
-        if self.use_reference:
+        if self.use_reference and ds.reference is not None:
             ev.append((ds.reference[:, 0], "ref"))
         span = np.arange(self._t0, self._t_end, 1.0)
         ev.append((span, "hb"))
@@ -443,17 +445,18 @@ class SimAutopilot:
         if drop is not None and i % max(2, int(drop.value or 4)) != 0:
             return
         us = round(self.vclock(t) * 1e6)
-        sample = tuple(float(v) for v in row[1:7])
+        ax, ay, az, gx, gy, gz = (float(v) for v in row[1:7])
         send_highres = self.flavour == PX4 or self._rates.get("HIGHRES_IMU", 0) > 0
         if send_highres and self.highres and self._due("HIGHRES_IMU", t):
             p = self._last_baro
             self._send(self.mav, "HIGHRES_IMU", **msgs.imu_fields(
-                "HIGHRES_IMU", us, *sample, pressure_pa=p[1] if p else None,
+                "HIGHRES_IMU", us, ax, ay, az, gx, gy, gz, pressure_pa=p[1] if p else None,
                 temperature_c=p[2] if p else 20.0))
         if self.flavour != PX4:
             for name in ("RAW_IMU", "SCALED_IMU"):
                 if self._due(name, t):
-                    self._send(self.mav, name, **msgs.imu_fields(name, us, *sample))
+                    self._send(self.mav, name, **msgs.imu_fields(name, us, ax, ay, az, gx, gy,
+                                                                  gz))
 
     def _emit_attitude(self, i: int, t: float) -> None:
         _, roll, pitch, yaw = (float(v) for v in self.ds.attitude[i])
@@ -497,9 +500,10 @@ class SimAutopilot:
         self._send(mav, "SCALED_PRESSURE", **msgs.pressure_fields(int(vt * 1000), p, temp))
 
     def _emit_reference(self, i: int, t: float) -> None:
-        if self._faulty("reference_silence", t):
+        ref = self.ds.reference
+        if ref is None or self._faulty("reference_silence", t):
             return
-        _, p, temp = (float(v) for v in self.ds.reference[i])
+        _, p, temp = (float(v) for v in ref[i])
         self._send_pressure(self.mav_ref, t + REFERENCE_CLOCK_OFFSET_S, p, temp)
 
     def _emit_lpn(self, t: float) -> None:
@@ -583,7 +587,7 @@ class SimAutopilot:
         offset += (self.speed - 1.0) * (tu - tc)
         return tu + offset - BOOT_OFFSET_S + self._reboot_shift
 
-    def _handle(self, msg: Any, now_t: float) -> None:
+    def _handle(self, msg: Message, now_t: float) -> None:
         kind = msg.get_type()
         if kind == "BAD_DATA":
             self.stats.bad_replies += 1
@@ -614,7 +618,7 @@ class SimAutopilot:
     def _truth_at(self, t: float) -> float:
         return float(np.interp(t, self.ds.truth[:, 0], self.ds.truth[:, 1]))
 
-    def _set_interval(self, msg: Any) -> None:
+    def _set_interval(self, msg: Message) -> None:
         mid, interval_us = int(msg.param1), float(msg.param2)
         name = msg_name(mid)
         ok = name in STREAMED
@@ -633,7 +637,7 @@ class SimAutopilot:
                    result_param2=0, target_system=msg.get_srcSystem(),
                    target_component=msg.get_srcComponent())
 
-    def _timesync(self, msg: Any, now_t: float) -> None:
+    def _timesync(self, msg: Message, now_t: float) -> None:
         now_ns = int(self.vclock(now_t) * 1e9)
         if msg.tc1 == 0:
             self._send(self.mav, "TIMESYNC", tc1=now_ns, ts1=msg.ts1)
@@ -655,7 +659,8 @@ class SimAutopilot:
 # --------------------------------------------------------------------------------------------
 # entry points
 # --------------------------------------------------------------------------------------------
-def load_scenario(name: str, seed: int | None = None, duration: float | None = None) -> Any:
+def load_scenario(name: str, seed: int | None = None, duration: float | None = None
+                  ) -> Dataset:
     """A dataset from :data:`fusion.sim.scenarios.SCENARIOS` (or a saved ``.npz``)."""
     if name.endswith(".npz"):
         return Dataset.from_npz(name)
@@ -672,7 +677,7 @@ def load_scenario(name: str, seed: int | None = None, duration: float | None = N
     return make(**kwargs)
 
 
-def write_truth_csv(dataset: Any, path: str | Path, rate_hz: float = 50.0,
+def write_truth_csv(dataset: Dataset, path: str | Path, rate_hz: float = 50.0,
                     faults: list[Fault] | None = None) -> None:
     """``time_s`` (the autopilot's boot clock, as in its messages), ``height_m`` (up, from
     the start height) and ``epoch`` (0; +1 after each simulated reboot, whose clock

@@ -28,6 +28,7 @@ from companion.mavlink import (
     message,
 )
 from companion.simulated import messages as msgs
+from fusion.sim.dataset import Dataset
 from fusion.sim.scenarios import multicopter_flight
 
 HEARTBEAT_BASE_MODE = 81  # custom mode, stabilise, manual input (an ArduCopter in STABILIZE)
@@ -79,7 +80,7 @@ def write_synthetic_tlog(
     jitter_s: float = 0.002,
     faults: Iterable[str] = (),
     other_traffic: bool = True,
-    dataset: Any = None,
+    dataset: Dataset | None = None,
     crop_s: float | None = None,
 ) -> SynthResult:
     """Encode a simulated flight (``fusion.sim.scenarios.multicopter_flight``) as a tlog.
@@ -97,11 +98,11 @@ def write_synthetic_tlog(
         seed, duration_s=max(duration_s, 60.0))
     crop = crop_s if crop_s is not None else math.inf
 
-    def cut(a: Any) -> Any:
-        return None if a is None else a[a[:, 0] < crop]
+    def cut(a: np.ndarray) -> np.ndarray:
+        return a[a[:, 0] < crop]
 
-    imu_a, att_a, baro_a, ref_a, truth_a = (cut(ds.imu), cut(ds.attitude), cut(ds.baro),
-                                            cut(ds.reference), cut(ds.truth))
+    imu_a, att_a, baro_a, truth_a = cut(ds.imu), cut(ds.attitude), cut(ds.baro), cut(ds.truth)
+    ref_a = cut(ds.reference) if ds.reference is not None else None
     faults = set(faults)
     unknown = faults - {"nan", "dup_time", "backwards", "baro_spike", "baro_stuck",
                         "baro_dropout", "imu_gap", "reference_silent", "reboot",
