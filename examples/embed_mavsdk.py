@@ -60,8 +60,9 @@ def main(argv: list[str] | None = None) -> int:
     sim = None
     connect = args.connect
     if args.sim:
-        from companion.simulated.autopilot import SimAutopilot, load_scenario
+        from companion.simulated.autopilot import SimAutopilot
         from companion.simulated.loopback import free_udp_port
+        from companion.simulated.scenario import load_scenario
 
         port = free_udp_port()
         connect = f"udpin://127.0.0.1:{port}"

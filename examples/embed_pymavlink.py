@@ -49,7 +49,8 @@ def main(argv: list[str] | None = None) -> int:
                                       dialect="ardupilotmega")
     sim = None
     if args.sim:
-        from companion.simulated.autopilot import SimAutopilot, load_scenario
+        from companion.simulated.autopilot import SimAutopilot
+        from companion.simulated.scenario import load_scenario
 
         port = conn.port.getsockname()[1]
         sim = SimAutopilot(load_scenario("multicopter", 1, max(60.0, args.duration + 5)),

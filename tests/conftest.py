@@ -1,9 +1,9 @@
 """The one conftest: the paths the tests read, the skips when the shared recordings are
 absent, and the backend parameter of the live tests.
 
-The shared recordings (ArduCopter/PX4 SITL and a real flight) live beside the checkout
-(``<checkout>/../shared``) and are not ours to commit: a test that needs one skips when it
-is absent. Import the names below with ``from conftest import ...``.
+The shared recordings (ArduCopter/PX4 SITL and a real flight) live in a folder ``shared``
+beside the checkout and are not ours to commit: a test that needs one skips when it is
+absent. Import the names below with ``from conftest import ...``.
 """
 
 from __future__ import annotations

@@ -37,7 +37,7 @@ BUDGET_SOURCES = (
     "inclination", "accel_bias", "gain", "wrong_g", "baro_noise", "weather", "prop_wash",
     "thermal_drift", "vibration", "bias_instability",
 )
-# the goals of the accuracy benchmark (issue 2)
+# the goals of the accuracy benchmark
 GOAL_RATIO = 1.3
 GOAL_STAIR_M = 0.05
 GOAL_FLIGHT_RMS_M = 0.15
@@ -251,7 +251,7 @@ def _speed(args: argparse.Namespace) -> int:
 
 
 def calibration_recovery(seeds: int = 20) -> str:
-    """Bias and gain recovered by the static calibration (issue 6) from simulated bench
+    """Bias and gain recovered by the static calibration from simulated bench
     sessions with known errors, over seeds: six faces + three tilted poses, and the six
     faces alone."""
     bias = np.array([0.12, -0.08, 0.20])

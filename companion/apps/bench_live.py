@@ -10,7 +10,7 @@ once the companion is sending:
 * latency = from the arrival of the IMU message (the time stamped by the backend before
   the frame is parsed) to the return of the send of the estimate propagated to it, p50/p99.
 
-Goals (issue 4): ≤ 5 % of one core, p99 ≤ 2 ms. Printed, never asserted.
+Goals: ≤ 5 % of one core, p99 ≤ 2 ms. Printed, never asserted.
 """
 
 from __future__ import annotations
@@ -29,8 +29,9 @@ from companion.apps.run import Companion
 from companion.config import load_config
 from companion.io.transport import Received
 from companion.mavlink import dialect as mav2
-from companion.simulated.autopilot import SimAutopilot, load_scenario
+from companion.simulated.autopilot import SimAutopilot
 from companion.simulated.loopback import free_udp_port
+from companion.simulated.scenario import load_scenario
 
 GOAL_CPU = 5.0
 GOAL_P99_MS = 2.0

@@ -1,16 +1,17 @@
-"""Accuracy against the truth: our height next to the autopilot's own EKF height.
+"""``heightfuse bench compare``: recorded flights replayed against their truth and the EKF.
 
-``heightfuse bench compare [--shared DIR] [--smooth]`` replays every shared
-SITL log (``<checkout>/../shared/sitl_logs``, ``.../px4``) and the real DataFlash log, and
-prints one table row per log (the table BENCHMARKS.md carries).
+``heightfuse bench compare [--shared DIR] [--smooth]`` replays every shared SITL log (the
+recordings beside the checkout, not part of it: ``sitl_logs/`` and ``sitl_logs/px4/``),
+the recorded fixtures and the real DataFlash log, and prints one table row per log (the
+tables BENCHMARKS.md carries).
 
-Method (the sitl_logs README's): the truth is SIM_STATE.alt − ground altitude (ArduPilot)
-or HIL_STATE_QUATERNION.alt (PX4), both on the tlog receive clock; the peer is the
-autopilot's EKF, −LOCAL_POSITION_NED.z; the raw barometer is each new SCALED_PRESSURE
+Method (that of the recordings' own notes): the truth is SIM_STATE.alt − ground altitude
+(ArduPilot) or HIL_STATE_QUATERNION.alt (PX4), both on the tlog receive clock; the peer is
+the autopilot's EKF, −LOCAL_POSITION_NED.z; the raw barometer is each new SCALED_PRESSURE
 turned into a height (hypsometric, at the air temperature the estimator used, or the
 configured ``[site] air_temperature_c``). The EKF origin is set when LOCAL_POSITION_NED
-starts. Every series is referred to its own mean over the
-5 s after that (the vehicle still on the ground), and the RMS error against the truth
+starts. Every series is referred to its own mean over the 5 s after that (the vehicle
+still on the ground), and the RMS error against the truth
 (linearly interpolated at the series' receive times) is taken from 5 s after the origin to
 the end. Our height is placed on the receive clock by the receive time of the IMU message
 that produced each row.
@@ -256,7 +257,7 @@ def default_shared() -> Path:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="heightfuse bench compare", description=__doc__)
     ap.add_argument("--shared", type=Path, default=default_shared(),
-                    help="the shared recordings (default: <checkout>/../shared)")
+                    help="the shared recordings (default: the folder 'shared' beside the checkout)")
     ap.add_argument("--smooth", action="store_true", help="compare the smoothed track too")
     ap.add_argument("--config", action="append", metavar="FILE",
                     help="TOML config for the replays (e.g. a [site] air temperature)")

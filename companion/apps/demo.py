@@ -21,8 +21,9 @@ import numpy as np
 from companion.apps.run import Companion
 from companion.config import load_config
 from companion.errors import UsageError
-from companion.simulated.autopilot import Fault, SimAutopilot, load_scenario
+from companion.simulated.autopilot import SimAutopilot
 from companion.simulated.loopback import free_udp_port
+from companion.simulated.scenario import Fault, load_scenario
 
 VIEW_PERIOD_S = 0.5
 MIN_SCENARIO_S = 60.0

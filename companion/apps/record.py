@@ -16,8 +16,9 @@ from pathlib import Path
 
 from companion.apps.run import Companion
 from companion.config import load_config
-from companion.simulated.autopilot import Fault, SimAutopilot, load_scenario, write_truth_csv
+from companion.simulated.autopilot import SimAutopilot
 from companion.simulated.cli import add_scenario_args
+from companion.simulated.scenario import Fault, load_scenario, write_truth_csv
 
 MIN_FLIGHT_S = 60.0
 

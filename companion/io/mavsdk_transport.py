@@ -398,10 +398,7 @@ class MavsdkBackend(Backend):
             log.debug("MAVSDK: no system heard yet, %s not sent", name)
             return
         try:
-            via_mocap = (
-                (name == "ODOMETRY" and self._mocap_odometry(att, fields))
-                or (name == "VISION_POSITION_ESTIMATE" and self._mocap_vision(att, fields)))
-            if not via_mocap:
+            if not self._via_mocap(att, name, fields):
                 target_sys = int(fields.get("target_system", 0) or 0)
                 target_comp = int(fields.get("target_component", 0) or 0)
                 att.direct.send_message(MavlinkMessage(name, self._src[0], self._src[1],
@@ -416,21 +413,21 @@ class MavsdkBackend(Backend):
             att.mocap = Mocap(att.system)
         return att.mocap
 
-    def _mocap_odometry(self, att: _Attached, f: dict[str, Any]) -> bool:
-        """ODOMETRY through Mocap.set_odometry when Mocap reproduces it exactly."""
-        odo = mocap_odometry(f)
-        if odo is None:
+    def _via_mocap(self, att: _Attached, name: str, f: dict[str, Any]) -> bool:
+        """ODOMETRY / VISION_POSITION_ESTIMATE through the Mocap plugin, when Mocap
+        reproduces the fields exactly (else False: MavlinkDirect sends them)."""
+        if name == "ODOMETRY":
+            odo = mocap_odometry(f)
+            if odo is None:
+                return False
+            self._mocap(att).set_odometry(odo)
+        elif name == "VISION_POSITION_ESTIMATE":
+            vpe = mocap_vision_position_estimate(f)
+            if vpe is None:
+                return False
+            self._mocap(att).set_vision_position_estimate(vpe)
+        else:
             return False
-        self._mocap(att).set_odometry(odo)
-        self.sent_mocap += 1
-        return True
-
-    def _mocap_vision(self, att: _Attached, f: dict[str, Any]) -> bool:
-        """VISION_POSITION_ESTIMATE through Mocap.set_vision_position_estimate."""
-        vpe = mocap_vision_position_estimate(f)
-        if vpe is None:
-            return False
-        self._mocap(att).set_vision_position_estimate(vpe)
         self.sent_mocap += 1
         return True
 

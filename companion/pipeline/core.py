@@ -38,7 +38,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Any
 
 from companion import decode, mavlink
@@ -49,48 +49,17 @@ from companion.pipeline.select import (
     OTHER,
     SWITCHED,
     Key,
+    SelectionWindow,
     StreamInfo,
     StreamSelector,
 )
+from companion.pipeline.summary import Counters, summarize
 from fusion.config import EstimatorConfig
 from fusion.estimator import Estimator
 from fusion.samples import Health
 
 log = logging.getLogger(__name__)
 
-HOLD_MAX = 20_000  # messages held in the selection window at most ...
-HOLD_MAX_WITHOUT_IMU = 200_000  # ... and while no vehicle IMU has appeared at all
-
-
-@dataclass(slots=True)
-class Counters:
-    """What the pipeline skipped, and why."""
-
-    other_system_imu: int = 0  # IMU messages from a system that is not the vehicle
-    other_imu_stream: int = 0  # vehicle IMU messages of a stream not selected
-    imu_not_updated: int = 0  # HIGHRES_IMU whose fields_updated has no accel bits
-    imu_rejected: int = 0  # IMU samples the estimator refused (non-finite values)
-    other_baro_stream: int = 0
-    baro_repeats: int = 0  # identical pressure and temperature repeated
-    baro_rejected: int = 0  # samples the estimator did not use (gate, invalid, ...)
-    other_attitude_stream: int = 0
-    reference_repeats: int = 0
-    reference_ignored: int = 0  # other reference systems, or the reference disabled
-    reference_before_clock: int = 0  # arrived before the clock map existed
-    reference_rejected: int = 0
-    reference_revoked: int = 0  # a reference system that turned out to be a vehicle
-    time_dropped: int = 0  # barometer/attitude samples that did not fit the vehicle clock
-    imu_switches: int = 0
-    baro_switches: int = 0
-    attitude_switches: int = 0
-    epochs: int = 0  # reboots / time jumps
-    undecodable: int = 0  # messages whose fields could not be read
-    header_only: int = 0  # the first message of a stream switched to, read header-only
-    imu_gaps: int = 0  # consecutive used IMU samples more than gap_s apart
-    max_imu_gap_s: float = 0.0
-
-    def as_dict(self) -> dict[str, Any]:
-        return asdict(self)
 
 
 @dataclass(slots=True, frozen=True)
@@ -140,7 +109,6 @@ class Pipeline:
         self.imu = StreamSelector("IMU", mavlink.IMU_TYPES, failover_s)
         self.baro = StreamSelector("barometer", mavlink.BARO_TYPES, baro_failover_s)
         self.attitude = StreamSelector("attitude", mavlink.ATTITUDE_TYPES, failover_s)
-        self.select_window_s = select_window_s
         self.gap_s = gap_s
         self.on_imu = on_imu
         # a reader that can skip payloads (companion.io.tlog.TlogReader.set_plan) is told
@@ -160,10 +128,7 @@ class Pipeline:
         self.last_recv: float | None = None
         self.first_t: float | None = None  # first continuous vehicle time used
         self.last_t: float | None = None
-        # selection window
-        self._selecting = True
-        self._select_deadline: float | None = None
-        self._held: list[tuple[float | None, Message]] = []
+        self._window = SelectionWindow(select_window_s)
         # state of the streams in use
         self._last_baro: tuple[float, float] | None = None
         self._last_ref: tuple[Key, float, float] | None = None
@@ -211,7 +176,7 @@ class Pipeline:
             if self.first_recv is None:
                 self.first_recv = recv_t
             self.last_recv = recv_t
-        if self._selecting:
+        if self._window.open:
             return self._hold(recv_t, msg, name)
         try:
             return handler(recv_t, msg)
@@ -235,7 +200,7 @@ class Pipeline:
     def end_of_input(self) -> None:
         """No more messages: decide the selection and process what was held (a log shorter
         than the selection window)."""
-        if self._selecting:
+        if self._window.open:
             self._decide()
 
     def decode_plan(self) -> tuple[set[str], set[str]]:
@@ -244,7 +209,7 @@ class Pipeline:
         full = self.wanted_types()
         header: set[str] = set()
         imu, att = self.imu.current, self.attitude.current
-        if imu is not None and not self._selecting:
+        if imu is not None and not self._window.open:
             header |= {n for n in mavlink.IMU_TYPES if n != imu[0]}
             if att is not None:
                 header |= {n for n in mavlink.ATTITUDE_TYPES if n != att[0]}
@@ -277,55 +242,25 @@ class Pipeline:
 
     def _hold(self, recv_t: float | None, msg: Message, name: str) -> bool:
         """Selection window: keep messages until the best IMU stream is known."""
-        self._held.append((recv_t, msg))
         ident = self.identity
         if name in mavlink.IMU_TYPES:
             if ident.vehicle is None:
                 ident.imu(msg.get_srcSystem(), msg.get_srcComponent())
-            if ident.vehicle is not None and self._select_deadline is None:
-                self._select_deadline = (recv_t if recv_t is not None else 0.0) \
-                    + self.select_window_s
-        deadline = self._select_deadline
-        if deadline is not None and ((recv_t is not None and recv_t >= deadline)
-                                     or len(self._held) >= HOLD_MAX):
-            return self._decide()
-        if len(self._held) >= HOLD_MAX_WITHOUT_IMU:
-            self._decide()
-        return False
+            if ident.vehicle is not None:
+                self._window.start(recv_t)
+        return self._decide() if self._window.hold(recv_t, msg) else False
 
     def _decide(self) -> bool:
         """End of the window: the first choice of each stream, then the held messages."""
-        self._selecting = False
         vehicle = self.identity.vehicle
-        counts: dict[str, dict[Key, int]] = {"imu": {}, "baro": {}, "att": {}}
-        for _, msg in self._held:
-            name = msg.get_type()
-            key = (name, msg.get_srcSystem(), msg.get_srcComponent())
-            if vehicle is None or key[1] != vehicle[0]:
-                continue
-            if name in mavlink.IMU_TYPES:
-                if key[2] != vehicle[1]:
-                    continue
-                kind = "imu"
-            elif name in mavlink.BARO_TYPES:
-                kind = "baro"
-            elif name in mavlink.ATTITUDE_TYPES:
-                kind = "att"
-            else:
-                continue
-            counts[kind][key] = counts[kind].get(key, 0) + 1
-        held, self._held = self._held, []
+        counts, started, held = self._window.close(vehicle)
         # the chosen streams count as heard at the window's start (no instant failover)
-        t_first = (self._select_deadline - self.select_window_s
-                   if self._select_deadline is not None else None)
-        if held and held[-1][0] is not None and t_first is None:
-            t_first = held[-1][0]
         compid = vehicle[1] if vehicle is not None else None
-        imu = self.imu.choose(counts["imu"], compid, t_first)
+        imu = self.imu.choose(counts["imu"], compid, started)
         if imu is not None:
             self._imu_chosen(imu, math.nan)
-        self.baro.choose(counts["baro"], compid, t_first)
-        self.attitude.choose(counts["att"], compid, t_first)
+        self.baro.choose(counts["baro"], compid, started)
+        self.attitude.choose(counts["attitude"], compid, started)
         self._update_plan()
         used = False
         for recv_t, msg in held:
@@ -339,7 +274,7 @@ class Pipeline:
     def _imu_chosen(self, key: Key, t: float) -> None:
         self._imu_decoder = decode.IMU_DECODERS[key[0]]
         self.imu_history.append((t, key[0]))
-        if not self._selecting:
+        if not self._window.open:
             self._update_plan()
 
     def _on_epoch(self, epoch: Epoch) -> None:
@@ -467,22 +402,17 @@ class Pipeline:
             if getattr(msg, "_HEADER_ONLY", False):
                 self.counters.header_only += 1
                 return False
-        if name == "ATTITUDE":
-            t_raw, roll, pitch, yaw = decode.attitude_euler(msg)
-            t = self.clock.follow(t_raw, recv_t)
-            if t is None:
-                self.counters.time_dropped += 1
-                return False
-            if self.est.attitude(t, roll, pitch, yaw):
-                stream.used += 1
-        else:
-            t_raw, w, x, y, z = decode.attitude_quaternion(msg)
-            t = self.clock.follow(t_raw, recv_t)
-            if t is None:
-                self.counters.time_dropped += 1
-                return False
-            if self.est.attitude_quaternion(t, w, x, y, z):
-                stream.used += 1
+        euler = name == "ATTITUDE"
+        t_raw, *att = (decode.attitude_euler(msg) if euler
+                       else decode.attitude_quaternion(msg))
+        t = self.clock.follow(t_raw, recv_t)
+        if t is None:
+            self.counters.time_dropped += 1
+            return False
+        used = (self.est.attitude(t, *att) if euler
+                else self.est.attitude_quaternion(t, *att))
+        if used:
+            stream.used += 1
         return False
 
     def _on_heartbeat(self, recv_t: float | None, msg: Message) -> bool:
@@ -521,7 +451,7 @@ class Pipeline:
                    gx: float = 0.0, gy: float = 0.0, gz: float = 0.0,
                    source: str = "IMU") -> bool:
         """An IMU sample already in SI units on the vehicle clock (DataFlash logs)."""
-        self._selecting = False
+        self._window.open = False  # samples of a log: no window, the reader chose
         key = (source, 0, 0)
         if self.imu.offer(key, None) != CURRENT:
             self.imu_history.append((t_raw, source))
@@ -620,41 +550,4 @@ class Pipeline:
 
     def summary(self) -> dict[str, Any]:
         """Everything the report prints (plain data, JSON-friendly)."""
-        est = self.est
-        sel = self.sel
-        streams = []
-        for key, s in sorted(self.streams.items(), key=lambda kv: (-kv[1].count, kv[0])):
-            streams.append({"type": key[0], "sysid": key[1], "compid": key[2],
-                            "count": s.count, "used": s.used, "rate_hz": s.rate_hz()})
-        recv_span = (self.last_recv - self.first_recv) if (
-            self.first_recv is not None and self.last_recv is not None) else 0.0
-        counters = self.counters.as_dict()
-        clock = self.clock
-        # IMU samples the timeline held or dropped, and those not later than the last
-        counters["time_dropped"] += clock.stats.held
-        counters["imu_backwards"] = clock.stats.backwards
-        return {
-            "duration_s": self.duration_s,
-            "receive_span_s": recv_span,
-            "vehicle": sel.vehicle,
-            "autopilot": mavlink.autopilot_label(sel.autopilot),
-            "imu": sel.imu[0] if sel.imu else None,
-            "imu_history": sel.imu_history,
-            "baro": sel.baro[0] if sel.baro else None,
-            "attitude": sel.attitude[0] if sel.attitude else None,
-            "reference": (f"{sel.reference[0]} sys {sel.reference[1]}"
-                          if sel.reference else None),
-            "reference_enabled": self.identity.use_reference,
-            "reference_coverage": self.reference_coverage,
-            "clock_skew": clock.skew,
-            "clock": {"samples": clock.map_stats.samples,
-                      "outliers": clock.map_stats.outliers,
-                      "resets": clock.map_stats.resets},
-            "streams": streams,
-            "counters": counters,
-            "timeline_dropped": clock.timeline.stats.dropped,
-            "ignored_types": self.ignored_types,
-            "estimator": est.stats.as_dict(),
-            "accel_bias_mps2": est.accel_bias,
-            "baro_bias_m": est.baro_bias,
-        }
+        return summarize(self)

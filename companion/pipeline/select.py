@@ -1,5 +1,8 @@
 """Stream selection: which IMU, barometer and attitude stream feeds the filter, and failover.
 
+The selection window (:class:`SelectionWindow`) holds the first messages until every
+stream on offer has been seen.
+
 A vehicle often sends one quantity in several streams (HIGHRES_IMU and RAW_IMU, a second
 barometer, ATTITUDE and ATTITUDE_QUATERNION). Exactly one stream of each kind feeds the
 estimator; :class:`StreamSelector` makes that choice for one kind, once for all three:
@@ -20,9 +23,16 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
+from companion.mavlink import ATTITUDE_TYPES, BARO_TYPES, IMU_TYPES, Message
+
 log = logging.getLogger(__name__)
 
 Key = tuple[str, int, int]  # (message type, sysid, compid)
+KIND = {**dict.fromkeys(IMU_TYPES, "imu"), **dict.fromkeys(BARO_TYPES, "baro"),
+        **dict.fromkeys(ATTITUDE_TYPES, "attitude")}
+Held = tuple[float | None, Message]  # (receive time, message)
+HOLD_MAX = 20_000  # messages held in the selection window at most ...
+HOLD_MAX_WITHOUT_IMU = 200_000  # ... and while no vehicle IMU has appeared at all
 
 OTHER_COMPONENT_RANK = 10  # a stream from another component of the vehicle ranks after all own
 
@@ -113,3 +123,55 @@ class StreamSelector:
             self._last_current = recv_t
         if self._since:
             self._since.clear()
+
+
+class SelectionWindow:
+    """The first ``window_s`` of a stream: every message is held from the vehicle's first
+    IMU message until the window has passed (receive time) or :data:`HOLD_MAX` messages
+    are held, so that the first choice sees every stream on offer; then the held messages
+    are processed in order. Without any vehicle IMU, holding stops after
+    :data:`HOLD_MAX_WITHOUT_IMU` messages."""
+
+    __slots__ = ("deadline", "held", "open", "window_s")
+
+    def __init__(self, window_s: float) -> None:
+        self.window_s = window_s
+        self.open = True
+        self.deadline: float | None = None
+        self.held: list[Held] = []
+
+    def start(self, recv_t: float | None) -> None:
+        """The vehicle's first IMU message arrived: the window runs from here."""
+        if self.deadline is None:
+            self.deadline = (recv_t if recv_t is not None else 0.0) + self.window_s
+
+    def hold(self, recv_t: float | None, msg: Message) -> bool:
+        """Hold one message; True when the window is over (decide now)."""
+        self.held.append((recv_t, msg))
+        n = len(self.held)
+        if self.deadline is not None and ((recv_t is not None and recv_t >= self.deadline)
+                                          or n >= HOLD_MAX):
+            return True
+        return n >= HOLD_MAX_WITHOUT_IMU
+
+    def close(self, vehicle: tuple[int, int] | None
+              ) -> tuple[dict[str, dict[Key, int]], float | None, list[Held]]:
+        """End the window: the vehicle's streams heard per kind ("imu", "baro", "attitude";
+        messages per stream, in the order first heard; an IMU only from the vehicle's own
+        component), when the window started, and the held messages."""
+        self.open = False
+        counts: dict[str, dict[Key, int]] = {"imu": {}, "baro": {}, "attitude": {}}
+        for _, msg in self.held:
+            name = msg.get_type()
+            key = (name, msg.get_srcSystem(), msg.get_srcComponent())
+            if vehicle is None or key[1] != vehicle[0]:
+                continue
+            kind = KIND.get(name)
+            if kind is None or (kind == "imu" and key[2] != vehicle[1]):
+                continue
+            counts[kind][key] = counts[kind].get(key, 0) + 1
+        held, self.held = self.held, []
+        started = self.deadline - self.window_s if self.deadline is not None else None
+        if started is None and held and held[-1][0] is not None:
+            started = held[-1][0]
+        return counts, started, held

@@ -34,8 +34,6 @@ streams for a companion started separately.
 from __future__ import annotations
 
 import contextlib
-import csv
-import inspect
 import logging
 import math
 import random
@@ -67,7 +65,7 @@ from companion.mavlink import (
 )
 from companion.simulated import messages as msgs
 from companion.simulated.acceptance import AcceptanceChecker
-from fusion.sim import scenarios
+from companion.simulated.scenario import BOOT_OFFSET_S, REBOOT_SILENCE_S, Fault
 from fusion.sim.dataset import Dataset
 
 log = logging.getLogger(__name__)
@@ -77,14 +75,12 @@ VEHICLE_COMPID = 1
 REFERENCE_SYSID = 2
 REFERENCE_COMPID = 1
 STRANGER_SYSID = 7
-BOOT_OFFSET_S = 5.0  # the autopilot has been up this long when the dataset starts
 REFERENCE_CLOCK_OFFSET_S = 1234.5  # the reference barometer's own boot clock
 TIMESYNC_REQUEST_HZ = 20.0
 TIMESYNC_CONVERGED_AFTER = 10  # replies before PX4 maps time_usec through the offset
 ARDUPILOT_ORIGIN_S = 3.0  # LOCAL_POSITION_NED starts this long after the dataset start
 ARDUPILOT_BARO_HZ = 10.0
 ARDUPILOT_MAX_PRESSURE_HZ = 20.0
-REBOOT_SILENCE_S = 1.5
 LPN_NOISE_M = 0.05
 UNIX_EPOCH0 = 1.8e9  # tlog time of dataset t = 0
 
@@ -98,43 +94,8 @@ DEFAULT_RATES_HZ = {
     "ardupilot": {"RAW_IMU": 10.0, "ATTITUDE": 10.0, "SCALED_PRESSURE": 5.0,
                   "LOCAL_POSITION_NED": 3.0},
 }
-FAULT_KINDS = ("link_drop", "reboot", "reference_silence", "imu_drop", "malformed",
-               "baro_spike", "stranger")
 
 
-@dataclass(slots=True, frozen=True)
-class Fault:
-    """One fault on the dataset's time axis: ``kind`` from ``start`` for ``duration`` s."""
-
-    kind: str
-    start: float
-    duration: float = 0.0
-    value: float = 0.0
-
-    def __post_init__(self) -> None:
-        if self.kind not in FAULT_KINDS:
-            raise ValueError(f"unknown fault {self.kind!r} (one of {', '.join(FAULT_KINDS)})")
-
-    def active(self, t: float) -> bool:
-        return self.start <= t < self.start + max(self.duration, 0.0)
-
-    @classmethod
-    def parse(cls, text: str) -> Fault:
-        """``kind@start[+duration][=value]``, e.g. ``link_drop@30+5``, ``imu_drop@20+10=4``."""
-        kind, _, rest = text.partition("@")
-        value = 0.0
-        if "=" in rest:
-            rest, _, v = rest.partition("=")
-            value = float(v)
-        start, _, dur = rest.partition("+")
-        try:
-            return cls(kind.strip(), float(start), float(dur) if dur else 0.0, value)
-        except ValueError as exc:
-            raise ValueError(f"bad fault {text!r}: {exc}") from exc
-
-
-# --------------------------------------------------------------------------------------------
-# the simulator
 # --------------------------------------------------------------------------------------------
 class _Out:
     """File-like sink for pymavlink's MAVLink.send: sends datagrams, records them."""
@@ -654,52 +615,3 @@ class SimAutopilot:
         self._ts_samples.append((rtt, offset, msg.tc1 * 1e-9))
         self._ts_count += 1
         self.stats.timesync_replies += 1
-
-
-# --------------------------------------------------------------------------------------------
-# entry points
-# --------------------------------------------------------------------------------------------
-def load_scenario(name: str, seed: int | None = None, duration: float | None = None
-                  ) -> Dataset:
-    """A dataset from :data:`fusion.sim.scenarios.SCENARIOS` (or a saved ``.npz``)."""
-    if name.endswith(".npz"):
-        return Dataset.from_npz(name)
-    table = scenarios.SCENARIOS
-    if name not in table:
-        raise KeyError(f"unknown scenario {name!r}; known: {', '.join(sorted(table))}")
-    make = table[name]
-    kwargs: dict[str, Any] = {}
-    if seed is not None:
-        kwargs["seed"] = seed
-    params = inspect.signature(make).parameters
-    if duration is not None and "duration_s" in params:
-        kwargs["duration_s"] = duration
-    return make(**kwargs)
-
-
-def write_truth_csv(dataset: Dataset, path: str | Path, rate_hz: float = 50.0,
-                    faults: list[Fault] | None = None) -> None:
-    """``time_s`` (the autopilot's boot clock, as in its messages), ``height_m`` (up, from
-    the start height) and ``epoch`` (0; +1 after each simulated reboot, whose clock
-    restarts at 0.3 s after :data:`REBOOT_SILENCE_S` of silence)."""
-    tr = dataset.truth
-    t = np.arange(tr[0, 0], tr[-1, 0], 1.0 / rate_hz)
-    h = np.interp(t, tr[:, 0], tr[:, 1])
-    reboots = sorted(f.start for f in faults or [] if f.kind == "reboot")
-    with Path(path).open("w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["time_s", "height_m", "epoch"])
-        for ti, hi in zip(t, h, strict=True):
-            epoch, shift = 0, 0.0
-            silent = False
-            for r in reboots:
-                if ti >= r + REBOOT_SILENCE_S:
-                    epoch += 1
-                    shift = r + REBOOT_SILENCE_S + BOOT_OFFSET_S - 0.3
-                elif ti >= r:
-                    silent = True
-            if silent:
-                continue  # the autopilot is rebooting: no clock to put it on
-            w.writerow([f"{ti + BOOT_OFFSET_S - shift:.3f}", f"{hi:.4f}", epoch])
-
-

@@ -16,7 +16,8 @@ import sys
 import numpy as np
 
 from companion.mavlink import AUTOPILOTS, PX4
-from companion.simulated.autopilot import Fault, SimAutopilot, load_scenario
+from companion.simulated.autopilot import SimAutopilot
+from companion.simulated.scenario import Fault, load_scenario
 
 
 def add_scenario_args(p: argparse.ArgumentParser) -> None:

@@ -14,8 +14,9 @@ from typing import Any
 
 from companion.apps.run import Companion
 from companion.config import load_config
-from companion.simulated.autopilot import SimAutopilot, load_scenario
+from companion.simulated.autopilot import SimAutopilot
 from companion.simulated.loopback import free_udp_port
+from companion.simulated.scenario import load_scenario
 
 
 @dataclass

@@ -22,7 +22,8 @@ from sessions import dataset, run_session
 
 from companion.mavlink import MAV_TYPE_ONBOARD_CONTROLLER
 from companion.simulated.acceptance import AcceptanceChecker
-from companion.simulated.autopilot import Fault, SimAutopilot
+from companion.simulated.autopilot import SimAutopilot
+from companion.simulated.scenario import Fault
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 

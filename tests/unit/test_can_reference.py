@@ -350,8 +350,9 @@ def test_live_companion_with_a_can_reference(channel: str, monkeypatch: pytest.M
 
     from companion.apps import run as run_mod
     from companion.config import load_config
-    from companion.simulated.autopilot import SimAutopilot, load_scenario
+    from companion.simulated.autopilot import SimAutopilot
     from companion.simulated.loopback import free_udp_port
+    from companion.simulated.scenario import load_scenario
 
     original = run_mod.make_backend
 
