@@ -103,7 +103,6 @@ class Companion:
         self._new_imu = False
         self._next_out = -math.inf
         self._last_status = -math.inf
-        self._started = clock()
         self._healthy_since: float | None = None
         self._last_check = -math.inf
         self._last_poll = -math.inf
@@ -126,8 +125,7 @@ class Companion:
 
     def local_port(self) -> int | None:
         """The UDP port we listen on (``udpin:...:0`` picks a free one)."""
-        fn = getattr(self.backend, "local_port", None)
-        return fn() if fn else None
+        return self.backend.local_port()
 
     def stop(self) -> None:
         self._stop = True

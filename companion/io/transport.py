@@ -55,6 +55,11 @@ class Backend(ABC):
     def set_source(self, sysid: int, compid: int) -> None:
         """Our own system and component id for what we send from now on."""
 
+    def local_port(self) -> int | None:
+        """The local port we listen on, for transports that have one (``udpin:...:0`` binds
+        a free one); None otherwise."""
+        return None
+
     def __enter__(self) -> Backend:
         self.open()
         return self
