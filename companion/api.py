@@ -26,14 +26,14 @@ Plain dicts work too (``{"message_name": "HIGHRES_IMU", ...}`` or pymavlink's
 What it runs is the companion's own pipeline (:class:`companion.pipeline.Pipeline`: source
 selection, clocks, the estimator), so the height is the one ``heightfuse run`` and
 ``heightfuse replay`` would compute from the same messages, and :meth:`HeightFuse.output`
-applies the same rules before anything may go to an autopilot (converged, no time-outs,
-finite, x/y finite, the datum taken from the autopilot's LOCAL_POSITION_NED, covariance
-encoded per autopilot — :mod:`companion.encode`).
+goes through the same output gate as ``heightfuse run`` before anything may go to an
+autopilot (:class:`companion.output.gate.OutputGate`: converged, no time-outs, finite,
+x/y finite, the datum taken from the autopilot's LOCAL_POSITION_NED, covariance encoded
+per autopilot).
 
-The conversions between MavlinkDirect's JSON and pymavlink message objects live here too
-(:func:`message_from_json`, :func:`message_from_fields`, :func:`fields_to_json`, the latter
-checking and typing fields against pymavlink's definition, since libmav silently zeroes a
-field it cannot set); the MAVSDK backend uses them, and so can a MAVSDK program.
+The conversions between MavlinkDirect's JSON and pymavlink message objects are
+:mod:`companion.io.mavsdk_json` (the MAVSDK transport uses them, and so can a MAVSDK
+program: ``fields_to_json`` checks an outgoing message before MavlinkDirect sends it).
 
 Clocks. ``t`` is the arrival on a monotonic clock of yours (``time.monotonic()`` when
 omitted). :meth:`output` stamps the message with the estimate's time on that clock, in µs:
@@ -45,27 +45,24 @@ pass ``time_usec`` yourself.
 
 from __future__ import annotations
 
-import inspect
 import json
 import logging
 import math
-import os
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
-from functools import cache
 from typing import Any
 
 from companion.config import AppConfig
-from companion.encode import AUTOPILOTS, OUTPUTS, Encoded, EncodeError, VehicleContext, encode
-from companion.encode import default_output as _default_output
+from companion.io.mavsdk_json import MavlinkDirectMessage, message_from_fields
+from companion.mavlink import Message
+from companion.output.encode import Encoded, EncodeError
+from companion.output.gate import OutputGate
+from companion.pipeline import Pipeline
 from fusion.config import EstimatorConfig
+from fusion.estimator import Estimator
 from fusion.samples import Estimate, Health
 
 log = logging.getLogger(__name__)
 
-_AUTOPILOT_NAMES = {3: "ardupilot", 12: "px4"}
-DATUM_MAX_AGE_S = 1.0
 
 
 class HeightFuse:
@@ -89,8 +86,6 @@ class HeightFuse:
         use_reference: bool | None = None,
         record: bool = False,
     ) -> None:
-        from companion.pipeline import Pipeline
-
         if isinstance(config, AppConfig):
             app = config
         else:
@@ -99,15 +94,7 @@ class HeightFuse:
                 app.estimator = config
             elif config is not None:
                 raise TypeError("config must be an AppConfig, an EstimatorConfig or None")
-        if autopilot is not None and autopilot not in AUTOPILOTS:
-            raise ValueError(f"autopilot must be one of {AUTOPILOTS}, not {autopilot!r}")
-        if output is not None and output not in OUTPUTS:
-            raise ValueError(f"output must be one of {OUTPUTS}, not {output!r}")
         self.config = app
-        self._autopilot = autopilot or (app.output.autopilot
-                                        if app.output.autopilot in AUTOPILOTS else None)
-        self._output = output or (app.output.message if app.output.message in OUTPUTS
-                                  else None)
         self.pipeline = Pipeline(
             app.estimator,
             vehicle_sysid=vehicle_sysid if vehicle_sysid is not None else app.link.vehicle_sysid,
@@ -117,21 +104,18 @@ class HeightFuse:
                            else use_reference),
             record=record,
         )
+        self.gate = OutputGate(self.pipeline, app.output, autopilot=autopilot, output=output)
         self.messages = 0  # fed
         self.undecodable = 0  # dicts / JSON that could not be turned into a message
-        self._last_imu_t: float | None = None  # arrival of the newest IMU sample used
-        self._xy: tuple[float, float] | None = None
-        self._attitude: tuple[float, float, float] | None = None
-        self._datum_set = False
-        self._epochs = 0
 
     # -- input ---------------------------------------------------------------------------------
     @property
-    def estimator(self) -> Any:
+    def estimator(self) -> Estimator:
         """The :class:`fusion.estimator.Estimator` (read-only use, please)."""
         return self.pipeline.est
 
-    def feed(self, msg: Any, t: float | None = None, *, sysid: int | None = None,
+    def feed(self, msg: Message | MavlinkDirectMessage | dict[str, Any],
+             t: float | None = None, *, sysid: int | None = None,
              compid: int | None = None) -> Estimate | None:
         """One received message; returns the new estimate when it carried a new IMU sample
         that the estimator used, else None.
@@ -145,25 +129,16 @@ class HeightFuse:
         """
         t = time.monotonic() if t is None else float(t)
         if isinstance(msg, dict):
-            msg = self._from_dict(msg, sysid, compid)
-        elif hasattr(msg, "fields_json") and hasattr(msg, "message_name"):
+            decoded = self._from_dict(msg, sysid, compid)
+            if decoded is None:
+                return None
+            msg = decoded
+        elif isinstance(msg, MavlinkDirectMessage):
             return self.feed_mavsdk(msg, t)
-        if msg is None:
-            return None
         self.messages += 1
-        kind = msg.get_type() if hasattr(msg, "get_type") else None
-        if kind == "LOCAL_POSITION_NED" and self._is_vehicle(msg):
-            x, y = getattr(msg, "x", math.nan), getattr(msg, "y", math.nan)
-            if math.isfinite(x) and math.isfinite(y):
-                self._xy = (x, y)
-        elif kind == "ATTITUDE" and self._is_vehicle(msg):
-            self._attitude = (msg.roll, msg.pitch, msg.yaw)
         if not self.pipeline.feed(t, msg):
             return None
-        self._last_imu_t = t
-        if self.pipeline.counters.epochs != self._epochs:  # autopilot rebooted
-            self._epochs = self.pipeline.counters.epochs
-            self._datum_set = False
+        self.gate.imu_used(t)
         return self.pipeline.est.estimate()
 
     def feed_json(self, name: str, fields_json: str, sysid: int, compid: int,
@@ -180,7 +155,8 @@ class HeightFuse:
         data["message_name"] = name
         return self.feed(data, t, sysid=sysid, compid=compid)
 
-    def feed_mavsdk(self, message: Any, t: float | None = None) -> Estimate | None:
+    def feed_mavsdk(self, message: MavlinkDirectMessage, t: float | None = None
+                    ) -> Estimate | None:
         """A ``mavsdk.plugins.mavlink_direct.MavlinkMessage`` (as its subscription gives)."""
         return self.feed_json(message.message_name, message.fields_json, message.system_id,
                               message.component_id, t)
@@ -188,17 +164,13 @@ class HeightFuse:
     def reference(self, t: float, pressure_pa: float,
                   temperature_c: float | None = None) -> bool:
         """A reference (ground) barometer reading from elsewhere (your own link, a CAN bus —
-        see :class:`companion.can_reference.CanReference`): ``t`` its arrival on your
+        see :class:`companion.io.can_reference.CanReference`): ``t`` its arrival on your
         clock, mapped onto the vehicle clock like the pipeline's MAVLink reference. False
         when it could not be used yet (no vehicle clock yet, invalid value)."""
-        v = self.pipeline.clock.to_vehicle(float(t))
-        if v is None:
-            self.pipeline.counters.reference_before_clock += 1
-            return False
-        return self.pipeline.reference_sample(v, float(pressure_pa), temperature_c)
+        return self.pipeline.reference_at_receive(float(t), float(pressure_pa), temperature_c)
 
     def _from_dict(self, data: dict[str, Any], sysid: int | None,
-                   compid: int | None) -> Any:
+                   compid: int | None) -> Message | None:
         name = data.get("message_name") or data.get("mavpackettype")
         if not isinstance(name, str):
             self.undecodable += 1
@@ -212,10 +184,6 @@ class HeightFuse:
             self.undecodable += 1
             log.debug("undecodable %s: %s", name, exc)
             return None
-
-    def _is_vehicle(self, msg: Any) -> bool:
-        v = self.pipeline.sel.vehicle
-        return v is not None and msg.get_srcSystem() == v[0]
 
     # -- output --------------------------------------------------------------------------------
     @property
@@ -236,26 +204,16 @@ class HeightFuse:
     @property
     def autopilot(self) -> str | None:
         """"px4" / "ardupilot": as configured, else from the vehicle's HEARTBEAT."""
-        if self._autopilot is not None:
-            return self._autopilot
-        return _AUTOPILOT_NAMES.get(self.pipeline.sel.autopilot)  # type: ignore[arg-type]
+        return self.gate.autopilot
 
     @property
     def output_type(self) -> str | None:
-        if self._output is not None:
-            return self._output
-        ap = self.autopilot
-        return _default_output(ap) if ap else None
+        return self.gate.output_type
 
     def why_silent(self, now: float | None = None) -> str | None:
-        """None when an estimate may be sent now, else the reason (like ``heightfuse run``)."""
-        now = time.monotonic() if now is None else now
-        if self.output_type is None:
-            return "autopilot type unknown (no HEARTBEAT yet)"
-        if self._last_imu_t is None or \
-                now - self._last_imu_t > self.config.estimator.filter.imu_timeout_s:
-            return "no IMU data"
-        return self.pipeline.why_silent(now)
+        """None when an estimate may be sent now, else the reason (the output gate's, as in
+        ``heightfuse run``)."""
+        return self.gate.why_silent(time.monotonic() if now is None else now)
 
     def output(self, time_usec: int | None = None, now: float | None = None) -> Encoded | None:
         """The message for the autopilot (``Encoded.name`` and ``.fields`` in pymavlink's
@@ -266,35 +224,11 @@ class HeightFuse:
         :meth:`feed`, in µs, never later than that sample's arrival."""
         if self.why_silent(now) is not None:
             return None
-        if not self._datum_set:
-            self._take_datum()
-        est = self.pipeline.est
-        e = est.estimate()
-        if time_usec is None:
-            t_rx = self.pipeline.clock.to_receive(e.t)
-            assert t_rx is not None and self._last_imu_t is not None
-            time_usec = int(min(t_rx, self._last_imu_t) * 1e6)
-        ap, out = self.autopilot, self.output_type
-        assert ap is not None and out is not None
-        xy = self._xy if (self._xy and self.config.output.echo_local_xy) else (0.0, 0.0)
-        ctx = VehicleContext(x=xy[0], y=xy[1], attitude=self._attitude)
-        oc = self.config.output
         try:
-            return encode(e, ap, out, int(time_usec), ctx, quality=oc.quality,
-                          distance_min_cm=oc.distance_min_cm, distance_max_cm=oc.distance_max_cm)
+            return self.gate.encode(time_usec)
         except EncodeError as exc:
             log.debug("not encodable: %s", exc)
             return None
-
-    def _take_datum(self) -> None:
-        """Before the first output: our zero = the autopilot's own height (no step)."""
-        est = self.pipeline.est
-        peer = self.pipeline.peer
-        if self.config.output.datum_from_autopilot and peer is not None \
-                and abs(est.t - peer[0]) <= DATUM_MAX_AGE_S and math.isfinite(peer[1]):
-            est.set_datum(peer[1])
-            log.info("datum from autopilot: %.2f m", peer[1])
-        self._datum_set = True
 
     def summary(self) -> dict[str, Any]:
         """Selection, counters and the estimator's statistics (plain data)."""
@@ -305,213 +239,3 @@ class HeightFuse:
     def smooth(self) -> dict[str, Any]:
         """The RTS-smoothed history (needs ``record=True``)."""
         return self.pipeline.est.smooth()
-
-
-# --------------------------------------------------------------------------------------------
-# MAVLink messages as JSON / dicts (MAVSDK's MavlinkDirect) <-> pymavlink message objects.
-# Used by HeightFuse for dict/JSON input and by the MAVSDK backend both ways.
-# --------------------------------------------------------------------------------------------
-FLOAT32_MAX = 3.4028234663852886e38
-
-
-@cache
-def _dialect() -> Any:
-    os.environ["MAVLINK20"] = "1"
-    from pymavlink.dialects.v20 import ardupilotmega
-
-    return ardupilotmega
-
-
-@dataclass(slots=True, frozen=True)
-class FieldSpec:
-    name: str
-    kind: str  # "float", "int", "char"
-    length: int  # 0: scalar
-    required: bool  # not a MAVLink 2 extension field
-
-
-@cache
-def message_spec(name: str) -> tuple[type, tuple[FieldSpec, ...]] | None:
-    """pymavlink's class and field layout for message ``name`` (None: unknown)."""
-    cls = getattr(_dialect(), f"MAVLink_{name.lower()}_message", None)
-    if cls is None:
-        return None
-    types = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
-    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))
-    params = inspect.signature(cls.__init__).parameters
-    specs = []
-    for f in cls.fieldnames:
-        t = types[f]
-        kind = "float" if t in ("float", "double") else ("char" if t == "char" else "int")
-        p = params.get(f)
-        required = p is None or p.default is inspect.Parameter.empty
-        specs.append(FieldSpec(f, kind, lengths.get(f, 0), required))
-    return cls, tuple(specs)
-
-
-class DirectMessage:
-    """A message pymavlink's dialect does not know: same accessors, fields as attributes."""
-
-    def __init__(self, name: str, msg_id: int, sysid: int, compid: int,
-                 fields: dict[str, Any]) -> None:
-        self.__dict__.update(fields)
-        self._type = name
-        self._id = msg_id
-        self._src = (sysid, compid)
-
-    def get_type(self) -> str:
-        return self._type
-
-    def get_msgId(self) -> int:  # noqa: N802 - pymavlink's name
-        return self._id
-
-    def get_srcSystem(self) -> int:  # noqa: N802 - pymavlink's name
-        return self._src[0]
-
-    def get_srcComponent(self) -> int:  # noqa: N802 - pymavlink's name
-        return self._src[1]
-
-    def to_dict(self) -> dict[str, Any]:
-        d = {k: v for k, v in self.__dict__.items() if not k.startswith("_")}
-        d["mavpackettype"] = self._type
-        return d
-
-
-def _in_float(v: Any) -> float:
-    return math.nan if v is None else float(v)
-
-
-def _in_int(v: Any) -> int:
-    return 0 if v is None else int(v)
-
-
-def _in_char(v: Any) -> str:
-    return "" if v is None else (v if isinstance(v, str) else str(v))
-
-
-_IN_SCALAR: dict[str, Callable[[Any], Any]] = {"float": _in_float, "int": _in_int,
-                                               "char": _in_char}
-
-
-def _in_converter(spec: FieldSpec) -> Callable[[Any], Any]:
-    """JSON value → pymavlink's Python value for one field (null → NaN / 0; arrays are
-    lists of exactly the field's length, char arrays strings)."""
-    elem = _IN_SCALAR[spec.kind]
-    if not spec.length or spec.kind == "char":
-        return elem
-    n = spec.length
-    pad = math.nan if spec.kind == "float" else 0
-
-    def conv(v: Any) -> list[Any]:
-        seq = v if isinstance(v, list) else [v]
-        out = [elem(x) for x in seq[:n]]
-        if len(out) < n:
-            out += [pad] * (n - len(out))
-        return out
-
-    return conv
-
-
-@cache
-def _in_converters(name: str) -> tuple[type, tuple[tuple[str, Callable[[Any], Any]], ...]] | None:
-    spec = message_spec(name)
-    if spec is None:
-        return None
-    cls, specs = spec
-    return cls, tuple((s.name, _in_converter(s)) for s in specs)
-
-
-def message_from_fields(name: str, sysid: int, compid: int, data: dict[str, Any],
-                        wall_time: float | None = None) -> Any:
-    """MAVLink fields (MavlinkDirect's names and units; None = NaN) → a pymavlink message
-    object of the ardupilotmega dialect, or a :class:`DirectMessage` for a message that
-    dialect does not know. Extra keys (``message_id``, ``message_name``, fields newer than
-    pymavlink's definition) are ignored; missing ones take pymavlink's defaults (0 / NaN).
-    Raises ValueError for a field of the wrong type."""
-    msg_id = int(data.get("message_id", -1) or -1)
-    conv = _in_converters(name)
-    if conv is None:
-        return DirectMessage(name, msg_id, sysid, compid,
-                             {k: (math.nan if v is None else v) for k, v in data.items()})
-    cls, fields = conv
-    get = data.get
-    try:
-        kwargs = {f: c(get(f)) for f, c in fields}
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name}: bad field value: {exc}") from exc
-    msg = cls(**kwargs)
-    msg._header = _dialect().MAVLink_header(cls.id, srcSystem=sysid, srcComponent=compid)
-    msg._timestamp = time.time() if wall_time is None else wall_time
-    return msg
-
-
-def message_from_json(name: str, sysid: int, compid: int, fields_json: str,
-                      wall_time: float | None = None) -> Any:
-    """One MavlinkDirect message (its JSON fields) → a pymavlink message object (see
-    :func:`message_from_fields`). Raises ValueError for JSON that does not parse."""
-    try:
-        data = json.loads(fields_json) if fields_json else {}
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{name}: bad JSON from MAVSDK: {exc}") from exc
-    if not isinstance(data, dict):
-        raise ValueError(f"{name}: JSON fields are not an object")
-    return message_from_fields(name, sysid, compid, data, wall_time)
-
-
-def _out_scalar(value: Any, kind: str, where: str) -> Any:
-    if kind == "float":
-        try:
-            x = float(value)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"{where}: expected a number, got {value!r}") from exc
-        if math.isnan(x):
-            return None  # libmav reads null as NaN (it cannot parse a NaN token)
-        if math.isinf(x):
-            return math.copysign(FLOAT32_MAX, x)
-        return x
-    if kind == "char":
-        if isinstance(value, bytes | bytearray):
-            return bytes(value).split(b"\0", 1)[0].decode("latin-1")
-        return str(value)
-    if isinstance(value, bool):
-        return int(value)
-    if isinstance(value, float):
-        if not value.is_integer():
-            raise ValueError(f"{where}: expected an integer, got {value!r}")
-        return int(value)
-    try:
-        return int(value)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{where}: expected an integer, got {value!r}") from exc
-
-
-def fields_to_json(name: str, fields: dict[str, Any]) -> str:
-    """Check ``fields`` against pymavlink's definition of ``name`` and write the JSON
-    MavlinkDirect wants. Raises ValueError like pymavlink's encoder would (unknown message,
-    unknown or missing field, wrong type or array length)."""
-    spec = message_spec(name)
-    if spec is None:
-        raise ValueError(f"unknown MAVLink message {name!r}")
-    _, specs = spec
-    known = {s.name for s in specs}
-    unknown = set(fields) - known
-    if unknown:
-        raise ValueError(f"{name}: unknown field(s) {sorted(unknown)}")
-    out: dict[str, Any] = {}
-    for s in specs:
-        if s.name not in fields:
-            if s.required:
-                raise ValueError(f"{name}: missing field {s.name!r}")
-            continue
-        value = fields[s.name]
-        where = f"{name}.{s.name}"
-        if s.length and s.kind != "char":
-            seq = list(value) if isinstance(value, list | tuple | bytes | bytearray) else None
-            if seq is None:
-                raise ValueError(f"{where}: expected {s.length} values, got {value!r}")
-            if len(seq) > s.length:
-                raise ValueError(f"{where}: {len(seq)} values, at most {s.length}")
-            out[s.name] = [_out_scalar(v, s.kind, where) for v in seq]
-        else:
-            out[s.name] = _out_scalar(value, s.kind, where)
-    return json.dumps(out, allow_nan=False)

@@ -1,7 +1,7 @@
-"""MAVLink messages -> plain samples (SI units, vehicle clock), PX4 and ArduPilot sets.
+"""Messages -> plain samples (SI units, vehicle clock): MAVLink (PX4, ArduPilot) and DataFlash.
 
 Every function takes one message object with the MAVLink fields as attributes — a
-pymavlink message or a :mod:`companion.tlog` record, which look alike — and returns a
+pymavlink message or a :mod:`companion.io.tlog` record, which look alike — and returns a
 plain tuple of floats (the replay hot path stays allocation-light); ``None`` when the
 message carries no new measurement. Units (MAVLink common.xml):
 
@@ -19,63 +19,59 @@ HEARTBEAT                     base_mode bit 7 (MAV_MODE_FLAG_SAFETY_ARMED): arme
 LOCAL_POSITION_NED            time_boot_ms; z, vz down-positive (→ up via fusion.frames).
 ============================  ========================================================
 
-Accelerations in milli-g are converted with 1 mg = 9.80665e-3 m/s² (standard gravity, as
-the autopilots scale them); the local-gravity difference is the estimator's business.
+The units and message families are :mod:`companion.mavlink`'s.
+
+ArduPilot DataFlash messages (DFReader objects; ArduPilot's log definitions, old firmware in
+brackets) decode with the ``df_*`` functions:
+
+============================  ========================================================
+IMU                           AccX/Y/Z m/s², GyrX/Y/Z rad/s, body FRD; TimeUS µs
+                              [TimeMS ms]. New logs carry every IMU in one type with
+                              instance ``I`` (0: the primary); old logs: IMU, IMU2, IMU3.
+BARO                          Press Pa, Temp °C (instance ``I``; BAR2 in old logs).
+ATT                           Roll, Pitch, Yaw in **degrees**.
+EV                            Id 10 armed, 11 disarmed.
+EKF1 / XKF1                   PD, VD down (core ``C`` 0): the autopilot's own height.
+============================  ========================================================
 """
 
 from __future__ import annotations
 
-from typing import Any
+import math
 
+from companion.io.dataflash import DataflashMessage
+from companion.mavlink import (
+    CDEG_TO_DEG,
+    HIGHRES_IMU_UPDATED_ACCEL,
+    HPA_TO_PA,
+    MAV_MODE_FLAG_SAFETY_ARMED,
+    MG_TO_MPS2,
+    MRAD_TO_RAD,
+    Message,
+    is_autopilot,
+)
 from fusion.frames import down_to_up
-
-MG_TO_MPS2 = 9.80665e-3
-MRAD_TO_RAD = 1.0e-3
-HPA_TO_PA = 100.0
-CDEG_TO_DEG = 0.01
-
-MAV_MODE_FLAG_SAFETY_ARMED = 128
-MAV_AUTOPILOT_GENERIC = 0
-MAV_AUTOPILOT_ARDUPILOTMEGA = 3
-MAV_AUTOPILOT_INVALID = 8
-MAV_AUTOPILOT_PX4 = 12
-MAV_TYPE_GCS = 6
-MAV_TYPE_ONBOARD_CONTROLLER = 18
-
-HIGHRES_ACCEL_BITS = 0x07
-
-AUTOPILOT_NAMES = {
-    MAV_AUTOPILOT_GENERIC: "generic",
-    MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot",
-    MAV_AUTOPILOT_PX4: "px4",
-}
-
-IMU_TYPES = ("HIGHRES_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "RAW_IMU")
-BARO_TYPES = ("SCALED_PRESSURE", "SCALED_PRESSURE2", "SCALED_PRESSURE3")
-ATTITUDE_TYPES = ("ATTITUDE", "ATTITUDE_QUATERNION")
-OTHER_TYPES = ("HEARTBEAT", "LOCAL_POSITION_NED")
-ALL_TYPES = IMU_TYPES + BARO_TYPES + ATTITUDE_TYPES + OTHER_TYPES
 
 ImuTuple = tuple[float, float, float, float, float, float, float]
 
 
-def imu_highres(msg: Any) -> ImuTuple | None:
+def imu_highres(msg: Message) -> ImuTuple | None:
     """HIGHRES_IMU → (t, ax, ay, az, gx, gy, gz); None when accel was not updated."""
     fu = msg.fields_updated
-    if fu and not fu & HIGHRES_ACCEL_BITS:
+    if fu and not fu & HIGHRES_IMU_UPDATED_ACCEL:
         return None
     return (msg.time_usec * 1.0e-6, msg.xacc, msg.yacc, msg.zacc,
             msg.xgyro, msg.ygyro, msg.zgyro)
 
 
-def imu_scaled(msg: Any) -> ImuTuple:
+def imu_scaled(msg: Message) -> ImuTuple:
     """SCALED_IMU/2/3 → (t, ax, ay, az, gx, gy, gz): milli-g and mrad/s to SI."""
     return (msg.time_boot_ms * 1.0e-3,
             msg.xacc * MG_TO_MPS2, msg.yacc * MG_TO_MPS2, msg.zacc * MG_TO_MPS2,
             msg.xgyro * MRAD_TO_RAD, msg.ygyro * MRAD_TO_RAD, msg.zgyro * MRAD_TO_RAD)
 
 
-def imu_raw(msg: Any) -> ImuTuple:
+def imu_raw(msg: Message) -> ImuTuple:
     """RAW_IMU (ArduPilot: milli-g, mrad/s like SCALED_IMU, µs time) → SI."""
     return (msg.time_usec * 1.0e-6,
             msg.xacc * MG_TO_MPS2, msg.yacc * MG_TO_MPS2, msg.zacc * MG_TO_MPS2,
@@ -91,39 +87,90 @@ IMU_DECODERS = {
 }
 
 
-def attitude_euler(msg: Any) -> tuple[float, float, float, float]:
+def attitude_euler(msg: Message) -> tuple[float, float, float, float]:
     """ATTITUDE → (t, roll, pitch, yaw) in rad."""
     return (msg.time_boot_ms * 1.0e-3, msg.roll, msg.pitch, msg.yaw)
 
 
-def attitude_quaternion(msg: Any) -> tuple[float, float, float, float, float]:
+def attitude_quaternion(msg: Message) -> tuple[float, float, float, float, float]:
     """ATTITUDE_QUATERNION → (t, w, x, y, z)."""
     return (msg.time_boot_ms * 1.0e-3, msg.q1, msg.q2, msg.q3, msg.q4)
 
 
-def baro_scaled_pressure(msg: Any) -> tuple[float, float, float]:
+def baro_scaled_pressure(msg: Message) -> tuple[float, float, float]:
     """SCALED_PRESSURE/2/3 → (t, pressure Pa, temperature °C)."""
     return (msg.time_boot_ms * 1.0e-3, msg.press_abs * HPA_TO_PA,
             msg.temperature * CDEG_TO_DEG)
 
 
-def heartbeat(msg: Any) -> tuple[bool, int, int]:
+def heartbeat(msg: Message) -> tuple[bool, int, int]:
     """HEARTBEAT → (armed, autopilot, type)."""
     return (bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED), msg.autopilot, msg.type)
 
 
-def is_autopilot_heartbeat(msg: Any) -> bool:
+def is_autopilot_heartbeat(msg: Message) -> bool:
     """A HEARTBEAT from a flight controller (not a GCS, a companion or a script)."""
-    return msg.autopilot != MAV_AUTOPILOT_INVALID and msg.type not in (
-        MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER)
+    return is_autopilot(msg.autopilot, msg.type)
 
 
-def local_position_up(msg: Any) -> tuple[float, float, float]:
+def local_position_up(msg: Message) -> tuple[float, float, float]:
     """LOCAL_POSITION_NED → (t, height up m, vertical speed up m/s)."""
     return (msg.time_boot_ms * 1.0e-3, down_to_up(msg.z), down_to_up(msg.vz))
 
 
-def autopilot_name(autopilot: int | None) -> str:
-    if autopilot is None:
-        return "unknown"
-    return AUTOPILOT_NAMES.get(autopilot, f"autopilot {autopilot}")
+# ------------------------------------------------------------------ DataFlash
+DF_EV_ARMED = 10
+DF_EV_DISARMED = 11
+DEG_TO_RAD = math.pi / 180.0
+
+
+def df_time_s(m: DataflashMessage) -> float:
+    """Boot time of a DataFlash message: TimeUS (µs) or TimeMS (ms); NaN without either."""
+    t = getattr(m, "TimeUS", None)
+    if t is not None:
+        return float(t) * 1.0e-6
+    t = getattr(m, "TimeMS", None)
+    if t is not None:
+        return float(t) * 1.0e-3
+    return math.nan
+
+
+def df_instance(m: DataflashMessage) -> int:
+    """The sensor instance ``I`` of a DataFlash IMU/BARO message (0 when absent)."""
+    try:
+        return int(getattr(m, "I", 0))
+    except (TypeError, ValueError):
+        return 0
+
+
+def df_imu(m: DataflashMessage) -> tuple[float, float, float, float, float, float]:
+    """IMU → (ax, ay, az, gx, gy, gz) in m/s² and rad/s (already SI)."""
+    return (m.AccX, m.AccY, m.AccZ, m.GyrX, m.GyrY, m.GyrZ)
+
+
+def df_baro(m: DataflashMessage) -> tuple[float, float | None]:
+    """BARO → (pressure Pa, temperature °C or None)."""
+    return (m.Press, getattr(m, "Temp", None))
+
+
+def df_attitude(m: DataflashMessage) -> tuple[float, float, float]:
+    """ATT → (roll, pitch, yaw) in rad."""
+    return (m.Roll * DEG_TO_RAD, m.Pitch * DEG_TO_RAD, m.Yaw * DEG_TO_RAD)
+
+
+def df_armed(m: DataflashMessage) -> bool | None:
+    """EV → True (armed), False (disarmed), None (another event)."""
+    ev = getattr(m, "Id", None)
+    if ev == DF_EV_ARMED:
+        return True
+    if ev == DF_EV_DISARMED:
+        return False
+    return None
+
+
+def df_ekf_height(m: DataflashMessage) -> tuple[float, float] | None:
+    """EKF1 / XKF1 of the primary core → (height up m, vertical speed up m/s); None for
+    another core."""
+    if getattr(m, "C", 0) not in (0, None):
+        return None
+    return (down_to_up(m.PD), down_to_up(getattr(m, "VD", 0.0)))

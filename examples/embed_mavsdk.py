@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import queue
-import socket
 import sys
 import time
 from pathlib import Path
@@ -34,8 +33,9 @@ from mavsdk import ComponentType, Configuration, Mavsdk
 from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkMessage
 from mavsdk.plugins.mocap import Mocap
 
-from companion.api import HeightFuse, fields_to_json
-from companion.backends.mavsdk_backend import (
+from companion.api import HeightFuse
+from companion.io.mavsdk_json import fields_to_json
+from companion.io.mavsdk_transport import (
     mocap_odometry,
     mocap_vision_position_estimate,
     route_mavsdk_logs,
@@ -44,12 +44,6 @@ from companion.backends.mavsdk_backend import (
 # HIGHRES_IMU, RAW_IMU (ArduPilot boards without HIGHRES_IMU), ATTITUDE, SCALED_PRESSURE,
 # LOCAL_POSITION_NED: ask for more than needed, use what arrives
 STREAMS_HZ = {105: 250.0, 27: 250.0, 30: 100.0, 29: 50.0, 32: 20.0}
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -66,7 +60,9 @@ def main(argv: list[str] | None = None) -> int:
     sim = None
     connect = args.connect
     if args.sim:
-        from companion.sim_autopilot import SimAutopilot, load_scenario
+        from companion.simulated.autopilot import SimAutopilot
+        from companion.simulated.loopback import free_udp_port
+        from companion.simulated.scenario import load_scenario
 
         port = free_udp_port()
         connect = f"udpin://127.0.0.1:{port}"

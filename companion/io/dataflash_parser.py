@@ -66,7 +66,7 @@ import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
@@ -231,9 +231,14 @@ def build_format(t: int, length: int, name: str, fmt: str, raw_cols: list[str]
     cols, dups, renamed = column_names(raw_cols, len(fmt))
     dtype = np.dtype([(f"f{i}", FORMATS[c][1]) for i, c in enumerate(fmt)])
     kinds = tuple("bytes" if (c == "Z" and name == "FILE") else FORMATS[c][2] for c in fmt)
-    divisors = tuple(None if FORMATS[c][3] is None else 1.0 / FORMATS[c][3] for c in fmt)
+    divisors = tuple(_divisor(FORMATS[c][3]) for c in fmt)
     info = FormatInfo(t, name, length, fmt, cols, tuple(raw_cols))
     return _Format(info, dtype, kinds, divisors, st), "", dups, renamed
+
+
+def _divisor(multiplier: float | None) -> float | None:
+    """1 / multiplier of a scaled format character (None: not scaled)."""
+    return None if multiplier is None else 1.0 / multiplier
 
 
 def _fmt_format() -> _Format:
@@ -324,7 +329,7 @@ class DFRecord(tuple):
 
     def get_offset(self) -> int:
         """Byte offset of the record in the file."""
-        return self[-1]
+        return int(self[-1])
 
     def to_dict(self) -> dict[str, Any]:
         return {"mavpackettype": self._NAME, **dict(zip(self._FIELDS, self, strict=False))}
@@ -935,7 +940,7 @@ def _reference_values(f: _Format, body: bytes) -> tuple[Any, ...]:
         k += 1
         kind = f.kinds[i]
         if kind == "scaled":
-            v = float(v) / f.divisors[i]
+            v = float(v) / cast(float, f.divisors[i])
         elif kind == "str":
             v = _value_str(v)
         vals.append(v)

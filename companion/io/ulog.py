@@ -38,10 +38,10 @@ import io
 import math
 import mmap
 import os
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 import numpy as np
 
@@ -208,7 +208,8 @@ class ULogData:
             out["gps"] = Track(g["t"], g["alt_amsl_m"])
         b = self.streams.get("baro")
         if b is not None:
-            out["baro"] = Track(b["t"], np.asarray(pressure_altitude(b["pressure_pa"])))
+            p = cast(float, b["pressure_pa"])  # the ISA formula is element-wise on arrays
+            out["baro"] = Track(b["t"], np.asarray(pressure_altitude(p)))
         return out
 
 
@@ -603,7 +604,7 @@ class _Streams:
         return self._finish("gnss", name, k, cols, valid=fix >= FIX_3D)
 
 
-def _first(*attempts: Any) -> dict[str, np.ndarray]:
+def _first(*attempts: Callable[[], dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     """The first attempt that finds its stream; else _MissingError naming what each
     lacked."""
     why = []

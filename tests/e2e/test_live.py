@@ -17,16 +17,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import dataset, run_session
+from conftest import ROOT
+from sessions import dataset, run_session
 
-from companion.sim_autopilot import (
-    MAV_TYPE_ONBOARD_CONTROLLER,
-    AcceptanceChecker,
-    Fault,
-    SimAutopilot,
-)
+from companion.mavlink import MAV_TYPE_ONBOARD_CONTROLLER
+from companion.simulated.acceptance import AcceptanceChecker
+from companion.simulated.autopilot import SimAutopilot
+from companion.simulated.scenario import Fault
 
-pytestmark = pytest.mark.e2e
+pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
 RATE_HZ = 20.0
 CONVERGED_MIN_S = 3.0  # fusion.config.FilterConfig.converged_min_time_s
@@ -176,7 +175,7 @@ def test_checker_flags_the_wrong_clock():
     """The PX4 clock case, negative: time_usec on the autopilot's clock instead of ours."""
     from pymavlink.dialects.v20 import ardupilotmega as mav2
 
-    from companion.encode import VehicleContext, encode
+    from companion.output.encode import VehicleContext, encode
     from fusion.samples import Estimate, Health
 
     e = Estimate(1000.0, 2.0, 0.0, 0.2, 0.1, 0.0, 0.0, Health.CONVERGED)
@@ -206,10 +205,10 @@ def test_checker_flags_the_wrong_clock():
 
 def test_cli_run_and_sigterm(tmp_path: Path):
     """``python -m companion run`` against the simulator; SIGTERM ends it cleanly."""
-    from companion.demo import free_udp_port
+    from companion.simulated.loopback import free_udp_port
 
     port = free_udp_port()
-    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[2]))
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen(
         [sys.executable, "-m", "companion", "run", "--connect", f"udpin:127.0.0.1:{port}",
          "--rate", "10", "--duration", "60"],

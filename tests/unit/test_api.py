@@ -10,19 +10,18 @@ import os
 import subprocess
 import sys
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import pytest
+from conftest import EXAMPLES, ROOT
 
-from companion.api import DirectMessage, HeightFuse, fields_to_json, message_from_json
+from companion.api import HeightFuse
 from companion.config import AppConfig
+from companion.io.mavsdk_json import DirectMessage, fields_to_json, message_from_json
 from fusion.samples import Health
 
 os.environ["MAVLINK20"] = "1"
 from pymavlink.dialects.v20 import ardupilotmega as mav
-
-ROOT = Path(__file__).resolve().parents[2]
 
 
 def _hdr(m: Any, sysid: int = 1, compid: int = 1) -> Any:
@@ -100,7 +99,7 @@ def test_estimates_health_and_px4_output() -> None:
     assert f["pose_covariance"][11] == pytest.approx(sigma**2, rel=1e-6)
     assert math.isfinite(f["pose_covariance"][0]) and math.isfinite(f["pose_covariance"][6])
     # stamped with the newest IMU sample's arrival-clock time, never after its arrival
-    assert f["time_usec"] <= int(hf._last_imu_t * 1e6)
+    assert f["time_usec"] <= int(hf.gate.last_imu_rx * 1e6)
     assert f["time_usec"] == pytest.approx((500.0 + 19.995 + 0.001) * 1e6, abs=3000)
     # once the IMU stops, the output stops
     assert hf.output(now=now + 1.0) is None
@@ -218,16 +217,17 @@ def test_fields_checked_before_sending() -> None:
                                                    yawspeed=0.0, repr_offset_q=[0.0] * 5))
 
 
+@pytest.mark.slow
 @pytest.mark.e2e
 @pytest.mark.parametrize("example", ["embed_pymavlink.py", "embed_mavsdk.py"])
 def test_example_runs_against_the_simulated_autopilot(example: str) -> None:
-    """The examples, briefly, against companion.sim_autopilot: heights are printed, sent,
+    """The examples, briefly, against companion.simulated: heights are printed, sent,
     and accepted by the simulated autopilot's acceptance rules."""
     if example == "embed_mavsdk.py":
         pytest.importorskip("mavsdk")
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.run(
-        [sys.executable, str(ROOT / "examples" / example), "--sim", "--duration", "7",
+        [sys.executable, str(EXAMPLES / example), "--sim", "--duration", "7",
          "--send"], capture_output=True, text=True, timeout=90, env=env, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr[-2000:]
     lines = proc.stdout.splitlines()

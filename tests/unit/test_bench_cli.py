@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from companion.bench import write_section
-from companion.cli import main
+import pytest
+
+from companion.apps.bench import write_section
+from companion.apps.cli import main
 
 
 def test_bench_accuracy_writes_its_tables(tmp_path: Path, capsys) -> None:
@@ -32,6 +34,7 @@ def test_write_section_appends_and_replaces(tmp_path: Path) -> None:
     assert "two" in text and "one" not in text
 
 
+@pytest.mark.slow
 def test_bench_calibration_prints_recovery(capsys) -> None:
     assert main(["bench", "calibration", "--seeds", "2"]) == 0
     out = capsys.readouterr().out

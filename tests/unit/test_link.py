@@ -8,16 +8,13 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
-from companion.backends.base import Backend, Received
 from companion.config import LinkConfig
-from companion.link import (
-    ACK_TIMEOUT_S,
-    MAV_CMD_SET_MESSAGE_INTERVAL,
-    MSG_ID,
-    STREAM_CHECK_AFTER_S,
-    Link,
-    RateMeter,
-)
+from companion.io.transport import Backend, Received
+from companion.link import Link
+from companion.link.streams import ACK_TIMEOUT_S, STREAM_CHECK_AFTER_S, RateMeter
+from companion.mavlink import MAV_CMD_SET_MESSAGE_INTERVAL, msg_name
+from companion.pipeline import Pipeline
+from companion.pipeline.authority import Identity
 
 
 class FakeBackend(Backend):
@@ -106,8 +103,7 @@ def feed(link: Link, clk: Clock, msg: Any) -> str | None:
 
 
 def requested(be: FakeBackend) -> list[tuple[str, float]]:
-    names = {v: k for k, v in MSG_ID.items()}
-    return [(names[int(f["param1"])], 1e6 / f["param2"]) for f in be.of("COMMAND_LONG")
+    return [(msg_name(int(f["param1"])), 1e6 / f["param2"]) for f in be.of("COMMAND_LONG")
             if f["command"] == MAV_CMD_SET_MESSAGE_INTERVAL]
 
 
@@ -211,15 +207,29 @@ def test_timesync_offset_estimate(setup):
     assert link.timesync.rtt_ns == pytest.approx(4e6, rel=1e-3)
 
 
-def test_reboot_detected_and_streams_asked_again(setup):
-    be, clk, link = setup
-    feed(link, clk, heartbeat())
+def test_reboot_detected_and_streams_asked_again():
+    """The reboot is the vehicle clock's answer: the link shares the pipeline's identity and
+    clock, as the live companion wires them, and every message goes to both."""
+    be, clk = FakeBackend(), Clock()
+    pipe = Pipeline(identity=Identity(vehicle_from_heartbeat=True))
+    link = Link(be, LinkConfig(), clock=clk, clock_ns=clk.ns, identity=pipe.identity,
+                vehicle_clock=pipe.clock)
+
+    def feed_both(msg: Any) -> None:
+        rx = Received(clk.t, msg)
+        if link.handle(rx) is not None:
+            pipe.feed(rx.t, msg)
+
+    feed_both(heartbeat())
     for _ in range(4):
         feed(link, clk, ack())
-    for k in range(50):
-        feed(link, clk, imu(300.0 + k * 0.005))
+    for k in range(150):
+        clk.t += 0.005
+        feed_both(imu(300.0 + k * 0.005))
     n = len(requested(be))
-    feed(link, clk, imu(0.4))  # the clock restarted
+    for k in range(5):  # the clock restarted
+        clk.t += 0.005
+        feed_both(imu(0.4 + k * 0.005))
     kinds = [k for k, _ in link.pop_events()]
     assert "reboot" in kinds
     assert link.reboots == 1

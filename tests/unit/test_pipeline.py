@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
-from companion.bench_replay import _make
+from companion.mavlink import message
 from companion.pipeline import Pipeline
 
 G = 9.80665
@@ -16,7 +16,7 @@ class Msg:
     """A pymavlink message with the sender set (as pymavlink's parser leaves it)."""
 
     def __init__(self, name: str, sysid: int = 1, compid: int = 1, **fields: object) -> None:
-        self.m = _make(mav2, name, **fields)
+        self.m = message(name, **fields)
         link = mav2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.m.pack(link)  # sets the header (srcSystem, srcComponent)
 
@@ -54,7 +54,7 @@ def flight(pipe: Pipeline, seconds: float = 3.0, *, imu: tuple[str, ...] = ("HIG
         for when, msg in extra or []:
             if when == i:
                 pipe.feed(recv, msg)
-    pipe.flush()
+    pipe.end_of_input()
 
 
 def test_best_imu_only_one_stream() -> None:

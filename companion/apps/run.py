@@ -1,0 +1,410 @@
+"""``heightfuse run``: the live companion, a thin composition of link, pipeline and gate.
+
+``heightfuse run --connect URL [--reference URL] [--output odometry|vision|distance]
+[--rate HZ] [--config FILE] [--backend pymavlink|mavsdk] [--duration S]``
+
+One loop, one thread: receive (:func:`companion.io.connect.make_backend`) →
+:class:`companion.link.Link` (who is who, streams, TIMESYNC, reboots, unexpected systems)
+→ :class:`companion.pipeline.Pipeline` (the same code replay runs: decoding, stream
+selection, the vehicle clock, the estimator) → at ``--rate``, right after an IMU sample has
+been used (the estimate is then propagated to the newest IMU sample), the output gate
+(:class:`companion.output.gate.OutputGate`: the silence rule, the datum, per-autopilot
+encoding) lets the estimate out and it is sent.
+
+Never mislead the autopilot:
+
+* nothing is sent while the gate says why not (not converged, time-outs, no IMU, no clock
+  map) or the link is down; each change between sending and silence is said in STATUSTEXT
+  (so are initialisation, reference lost/regained, low rates, reboots), and sending resumes
+  only after :data:`RESUME_HOLDOFF_S` of health;
+* no NaN: the encoder refuses non-finite values; x, y are always finite;
+* never stale: every message carries a new IMU sample's estimate, stamped with that
+  sample's time on the clock of our TIMESYNC replies and never later than its arrival;
+* never step: the gate takes the datum from the autopilot's own height before the first
+  message and after a reboot; never while sending.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import logging
+import math
+import signal
+import sys
+import time
+from collections.abc import Callable
+from types import FrameType
+from typing import Any, TextIO
+
+from companion.config import AppConfig, load_config
+from companion.errors import UsageError
+from companion.io.connect import BACKENDS, make_backend
+from companion.io.transport import Backend, Received
+from companion.link import Link
+from companion.link.streams import RateMeter
+from companion.mavlink import (
+    BARO_TYPES,
+    MAV_SEVERITY_CRITICAL,
+    MAV_SEVERITY_INFO,
+    MAV_SEVERITY_NOTICE,
+    MAV_SEVERITY_WARNING,
+)
+from companion.output.encode import OUTPUTS, EncodeError
+from companion.output.gate import OutputGate
+from companion.pipeline import Pipeline
+from companion.pipeline.authority import Identity
+from fusion.samples import Health
+
+log = logging.getLogger(__name__)
+
+RESUME_HOLDOFF_S = 1.0  # healthy this long (wall clock) before sending starts or resumes
+POLL_PERIOD_S = 0.02  # link housekeeping (heartbeat, requests, time-outs) at 50 Hz
+HEALTH_CHECK_PERIOD_S = 0.05  # while sending, health is re-checked this often without IMU
+
+
+class Companion:
+    """The live companion. ``open()``, then ``run()`` (or ``step()`` in your own loop),
+    then ``close()``."""
+
+    def __init__(
+        self,
+        cfg: AppConfig,
+        backend_name: str = "pymavlink",
+        status_stream: TextIO | None = sys.stderr,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.cfg = cfg
+        self.backend_name = backend_name
+        self.clock = clock
+        self.status_stream = status_stream
+        lc = cfg.link
+        self.backend = make_backend(backend_name, lc.connect, lc.source_system or 1,
+                                    lc.source_component)
+        self.ref_backend: Backend | None = None
+        if lc.reference:
+            self.ref_backend = make_backend(backend_name, lc.reference, lc.source_system or 1,
+                                            lc.source_component)
+        self.pipeline = Pipeline(cfg.estimator, identity=Identity(
+            lc.vehicle_sysid, lc.reference_sysid, cfg.estimator.reference.enabled,
+            vehicle_from_heartbeat=True))
+        self.link = Link(self.backend, lc, clock=clock, identity=self.pipeline.identity,
+                         vehicle_clock=self.pipeline.clock)
+        self.gate = OutputGate(self.pipeline, cfg.output)
+        self.out_rates = RateMeter()
+        self.sent = 0
+        self.refused = 0  # estimates the encoder refused (never sent)
+        self.clamped = 0
+        self.latencies: list[float] = []  # IMU arrival → sent, s (kept when record_latency)
+        self.record_latency = False
+        self.sending = False
+        self.reason = "starting"
+        self._stop = False
+        self._new_imu = False
+        self._next_out = -math.inf
+        self._last_status = -math.inf
+        self._healthy_since: float | None = None
+        self._last_check = -math.inf
+        self._last_poll = -math.inf
+        self._initialised = False
+        self._ref_state: str | None = None
+        self._last_ref_rx = -math.inf
+        self.statustexts: list[str] = []  # everything said (for tests and the demo)
+        self.last_sent: dict[str, Any] | None = None
+
+    # -- setup -------------------------------------------------------------------------------
+    def open(self) -> None:
+        self.backend.open()
+        if self.ref_backend is not None:
+            self.ref_backend.open()
+
+    def close(self) -> None:
+        self.backend.close()
+        if self.ref_backend is not None:
+            self.ref_backend.close()
+
+    def local_port(self) -> int | None:
+        """The UDP port we listen on (``udpin:...:0`` picks a free one)."""
+        return self.backend.local_port()
+
+    def stop(self) -> None:
+        self._stop = True
+
+    @property
+    def autopilot(self) -> str | None:
+        return self.gate.autopilot
+
+    @property
+    def output(self) -> str | None:
+        return self.gate.output_type
+
+    # -- the loop ----------------------------------------------------------------------------
+    def run(self, duration: float | None = None, stop: Callable[[], bool] | None = None) -> int:
+        """Until ``duration`` s have passed, ``stop()`` says so, or :meth:`stop` is called."""
+        t_end = self.clock() + duration if duration is not None else math.inf
+        gc.collect()
+        gc.freeze()  # start-up objects (numpy, pymavlink's dialect) out of the GC's way
+        while not self._stop and self.clock() < t_end:
+            if stop is not None and stop():
+                break
+            self.step(0.01)
+        self.say("stopping", MAV_SEVERITY_NOTICE)
+        self.link.texts.send_due(self.clock(), self.link.connected, everything=True)
+        return 0
+
+    def step(self, timeout_s: float = 0.01) -> None:
+        """One turn: receive what is there (waiting up to ``timeout_s``), feed it, send."""
+        try:
+            batch = self.backend.recv(timeout_s)
+        except OSError as exc:
+            log.warning("receive failed: %s", exc)
+            time.sleep(min(timeout_s, 0.05))
+            batch = []
+        for rx in batch:
+            self._on_rx(rx)
+        if self.ref_backend is not None:
+            try:
+                for rx in self.ref_backend.recv(0.0):
+                    self._on_reference_link(rx)
+            except OSError as exc:
+                log.debug("reference receive failed: %s", exc)
+        now = self.clock()
+        if now - self._last_poll >= POLL_PERIOD_S or self.link.events:
+            self._last_poll = now
+            self.link.poll(now)
+            for kind, text in self.link.pop_events():
+                self._on_link_event(kind, text)
+        self._maybe_send(now)
+        if self.sending and now - self._last_check >= HEALTH_CHECK_PERIOD_S:
+            # nothing arrives (link lost, IMU gone): notice it without waiting for data
+            self._last_check = now
+            reason = self.why_silent(now)
+            if reason is not None:
+                self._set_silent(reason)
+        if now - self._last_status >= self.cfg.output.status_period_s:
+            self._last_status = now
+            self._status_line(now)
+
+    def _on_rx(self, rx: Received) -> None:
+        role = self.link.handle(rx)
+        if role is None:
+            return
+        if role == "reference":
+            self._last_ref_rx = rx.t
+        if self.pipeline.feed(rx.t, rx.msg):
+            self.gate.imu_used(rx.t)
+            self._new_imu = True
+            self._maybe_send(self.clock())
+
+    def _on_reference_link(self, rx: Received) -> None:
+        if rx.msg.get_type() in BARO_TYPES:
+            self._last_ref_rx = rx.t
+        self.pipeline.feed_reference_link(rx.t, rx.msg)
+
+    def _on_link_event(self, kind: str, text: str) -> None:
+        if kind == "reboot":  # the output gate takes the datum again
+            self.say(text, MAV_SEVERITY_WARNING)
+        elif kind in ("lost",):
+            self._set_silent("autopilot link lost")
+        elif kind in ("regained", "rates", "ack"):
+            self.say(text, MAV_SEVERITY_WARNING if kind != "regained" else MAV_SEVERITY_NOTICE)
+        elif kind == "vehicle":
+            self.say(f"{text}; output {self.output}", MAV_SEVERITY_INFO)
+
+    # -- health and output -------------------------------------------------------------------
+    def health(self, now: float) -> Health:
+        return self.pipeline.health_at_receive(now)
+
+    def why_silent(self, now: float) -> str | None:
+        """None when it is safe to send, else the reason: the link, then the output gate."""
+        if not self.link.connected or self.link.vehicle is None:
+            return "no autopilot link"
+        return self.gate.why_silent(now)
+
+    def _set_silent(self, reason: str) -> None:
+        self._healthy_since = None
+        if self.sending:
+            self.say(f"height off: {reason}", MAV_SEVERITY_CRITICAL)
+        self.sending = False
+        self.reason = reason
+
+    def _track_health(self, now: float) -> None:
+        h = self.health(now)
+        if h & Health.INITIALISED and not self._initialised:
+            self._initialised = True
+            self.say("estimator initialised", MAV_SEVERITY_INFO)
+        ref = ("active" if h & Health.REFERENCE_ACTIVE
+               else "lost" if h & Health.REFERENCE_LOST else None)
+        if ref != self._ref_state:
+            if ref == "active":
+                self.say("reference baro " + ("regained" if self._ref_state else "in use"))
+            elif ref == "lost":
+                self.say("reference baro lost", MAV_SEVERITY_WARNING)
+            self._ref_state = ref
+
+    def _maybe_send(self, now: float) -> None:
+        if not self._new_imu or now < self._next_out:
+            return
+        self._track_health(now)
+        period = 1.0 / self.cfg.output.rate_hz if self.cfg.output.rate_hz > 0 else 0.0
+        self._next_out = max(self._next_out + period, now - period) if period else now
+        reason = self.why_silent(now)
+        if reason is not None:
+            self._healthy_since = None
+            if self.sending or reason != self.reason:
+                self._set_silent(reason)
+            return
+        if not self.sending:
+            # settle before (re)starting: after a gap the first estimates are predictions
+            if self._healthy_since is None:
+                self._healthy_since = now
+            if now - self._healthy_since < RESUME_HOLDOFF_S:
+                self.reason = "settling"
+                return
+        self._new_imu = False
+        self._send_estimate(now)
+
+    def _send_estimate(self, now: float) -> None:
+        datum = self.gate.take_datum()
+        if datum is not None:
+            self.say(f"datum from autopilot: {datum:.2f} m")
+        try:
+            enc = self.gate.encode()
+        except EncodeError as exc:
+            self.refused += 1
+            self._set_silent(str(exc))
+            return
+        if enc.clamped:
+            self.clamped += 1
+            if self.clamped == 1:
+                self.say("range clamped: height outside the rangefinder limits",
+                         MAV_SEVERITY_WARNING)
+        try:
+            self.backend.send(enc.name, **enc.fields)
+        except (OSError, ValueError) as exc:
+            log.warning("send %s failed: %s", enc.name, exc)
+            return
+        sent_at = self.clock()
+        if self.record_latency and self.gate.last_imu_rx is not None:
+            self.latencies.append(sent_at - self.gate.last_imu_rx)
+        e = self.pipeline.est
+        self.sent += 1
+        self.out_rates.tick("out", sent_at)
+        self.last_sent = {"name": enc.name, "height": e.height, "sigma": e.height_std}
+        if not self.sending:
+            self.sending = True
+            self.reason = ""
+            self.say(f"height on: {e.height:.2f} m sigma {e.height_std:.2f}")
+
+    # -- reporting ---------------------------------------------------------------------------
+    def say(self, text: str, severity: int = MAV_SEVERITY_INFO) -> None:
+        """STATUSTEXT to the autopilot (queued, paced) and the log."""
+        log.info("%s", text)
+        self.statustexts.append(text)
+        self.link.texts.queue(text, severity)
+
+    def status(self, now: float | None = None) -> dict[str, Any]:
+        now = self.clock() if now is None else now
+        est = self.pipeline.est
+        r = self.link.rates
+        return {
+            "imu_hz": self.link.imu_rate(now),
+            "att_hz": r.rate("ATTITUDE", now),
+            "baro_hz": r.rate("SCALED_PRESSURE", now),
+            "ref_hz": r.rate("REFERENCE", now),
+            "out_hz": self.out_rates.rate("out", now),
+            "height_m": est.height if math.isfinite(est.t) else math.nan,
+            "sigma_m": est.height_std if math.isfinite(est.t) else math.nan,
+            "ref_age_s": now - self._last_ref_rx,
+            "sending": self.sending,
+            "reason": "" if self.sending else (self.why_silent(now) or self.reason),
+            "sent": self.sent,
+            "autopilot": self.autopilot,
+            "output": self.output,
+        }
+
+    def status_text(self, now: float | None = None) -> str:
+        s = self.status(now)
+        ref = f"{s['ref_age_s']:.1f} s" if math.isfinite(s["ref_age_s"]) else "none"
+        state = "SENDING" if s["sending"] else f"silent ({s['reason']})"
+        h, sig = s["height_m"], s["sigma_m"]
+        height = (f"h {h:+.2f} m sigma {sig:.2f}" if math.isfinite(h) and math.isfinite(sig)
+                  else "h - (no estimate yet)")
+        return (f"in: imu {s['imu_hz']:.0f} Hz att {s['att_hz']:.0f} baro {s['baro_hz']:.0f} "
+                f"ref {s['ref_hz']:.0f} | out {s['out_hz']:.1f} Hz {s['output'] or '-'} | "
+                f"{height} | ref age {ref} | {state}")
+
+    def _status_line(self, now: float) -> None:
+        if self.status_stream is not None:
+            print(self.status_text(now), file=self.status_stream, flush=True)
+
+
+# --------------------------------------------------------------------------------------------
+# CLI
+# --------------------------------------------------------------------------------------------
+def config_from_args(args: argparse.Namespace) -> AppConfig:
+    overrides: dict[str, Any] = {
+        "link.connect": args.connect,
+        "link.reference": args.reference,
+        "output.message": args.output,
+        "output.rate_hz": args.rate,
+    }
+    cfg = load_config(args.config or [], overrides)
+    if cfg.output.message not in (*OUTPUTS, "auto"):
+        raise UsageError(f"output.message must be auto, {', '.join(OUTPUTS)}")
+    if not cfg.output.rate_hz > 0:
+        raise UsageError("the output rate must be positive")
+    return cfg
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    cfg = config_from_args(args)
+    try:
+        comp = Companion(cfg, backend_name=args.backend)
+        comp.open()
+    except (OSError, ValueError) as exc:
+        raise UsageError(str(exc)) from exc
+
+    def _stop(signum: int, _frame: FrameType | None) -> None:
+        log.info("signal %d: shutting down", signum)
+        comp.stop()
+
+    old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    print(f"heightfuse run: listening on {cfg.link.connect} ({args.backend}); output "
+          f"{cfg.output.message} at {cfg.output.rate_hz:g} Hz", file=sys.stderr)
+    try:
+        comp.run(duration=args.duration)
+    finally:
+        comp.close()
+        for s, h in old.items():
+            signal.signal(s, h)
+    print(f"heightfuse run: sent {comp.sent} height messages", file=sys.stderr)
+    return 0
+
+
+def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]
+               ) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        "run",
+        help="the live companion: height back to the autopilot",
+        description="Read IMU, attitude and barometer from a PX4/ArduPilot autopilot over "
+        "MAVLink, fuse a drift-free height and send it back.",
+    )
+    p.add_argument("--connect", default=None, metavar="URL",
+                   help="pymavlink connection string (default udpin:0.0.0.0:14540; "
+                        "/dev/ttyAMA0,921600; udpout:HOST:PORT; tcp:HOST:PORT)")
+    p.add_argument("--reference", default=None, metavar="URL",
+                   help="a separate link to the reference barometer: a MAVLink URL, or "
+                        "can:INTERFACE:CHANNEL[:NODEID] for DroneCAN StaticPressure "
+                        "(default: any other system's SCALED_PRESSURE on the main link)")
+    p.add_argument("--output", choices=OUTPUTS, default=None,
+                   help="message to send (default per autopilot: odometry)")
+    p.add_argument("--rate", type=float, default=None, metavar="HZ",
+                   help="output rate (default 30)")
+    p.add_argument("--config", action="append", default=None, metavar="FILE",
+                   help="TOML config (repeatable; later files win)")
+    p.add_argument("--backend", choices=BACKENDS, default="pymavlink")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop after S seconds (default: run until SIGINT/SIGTERM)")
+    p.set_defaults(func=cmd_run)
+    return p

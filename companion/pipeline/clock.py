@@ -1,0 +1,263 @@
+"""The two clock models: the vehicle's boot clock made continuous, and receive ↔ vehicle time.
+
+Both are pure models; :class:`companion.pipeline.authority.VehicleClock` owns one of each
+and is what everything else asks:
+
+:class:`Timeline` — the vehicle's boot clock made continuous. An autopilot reboot makes
+its ``time_boot_ms`` / ``time_usec`` jump backwards; a glitch can make one timestamp jump
+anywhere. A sample whose vehicle time goes back by more than ``back_tol_s``, or runs ahead
+of the receive time elapsed by more than ``jump_tol_s`` (plus 10 %), is held as a candidate
+(a jump of the receive clock alone is no vehicle event); ``confirm`` consecutive candidates
+that agree among themselves start a new epoch, shifted so that the continuous vehicle time
+goes on by the receive-time gap (the estimator then sees an ordinary gap). Candidates that
+do not confirm are dropped and counted. Smaller backwards steps (duplicates, jitter) pass
+through: the vehicle clock drops them.
+
+:class:`ClockMap` — a running map between the receive clock r (the tlog timestamp, or
+``time.monotonic()`` live) and the vehicle clock v. The offset o = r − v is the transport
+latency plus a clock offset that drifts: a crystal's ppm, or a simulator running at 0.95×
+real time (a skew of 1/0.95 − 1 ≈ 5 %). Latency is never negative and mostly small, so the
+*lower envelope* of o is the clock relation. Per window of ``window_s`` of vehicle time
+the minimum offset is kept; a weighted least-squares line o(v) = a + b·(v − v_ref)
+through the last ``windows`` minima (exponential forgetting, time constant
+``memory_s``) tracks offset and skew; the current window's running minimum enters as a
+provisional point, so the map is usable from the first samples. Then
+
+    v(r) = (r − a + b·v_ref) / (1 + b).
+
+A persistent step of the offset (a reboot, a link re-routing, a paused simulator) larger
+than ``step_tol_s`` resets the model; isolated outliers are ignored and counted.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+REBOOT_BACKSTEP_S = 1.0  # the boot clock going back more than this is a reboot candidate
+
+
+@dataclass(slots=True)
+class TimelineStats:
+    epochs: int = 0  # new epochs started (reboots or time jumps)
+    dropped: int = 0  # samples dropped as unconfirmed jumps (incl. the confirming ones)
+    last_jump: tuple[float, float] | None = None  # boot time before and after the last epoch
+
+
+class Timeline:
+    """Vehicle boot time → continuous vehicle time over reboots and time jumps."""
+
+    __slots__ = ("_cand", "_last_cont", "_last_raw", "_last_recv", "back_tol_s", "confirm",
+                 "jump_tol_s", "shift", "stats")
+
+    def __init__(self, jump_tol_s: float = 2.0, confirm: int = 5,
+                 back_tol_s: float = REBOOT_BACKSTEP_S) -> None:
+        self.jump_tol_s = jump_tol_s
+        self.back_tol_s = back_tol_s
+        self.confirm = confirm
+        self.shift = 0.0  # continuous = raw + shift
+        self._last_raw: float | None = None
+        self._last_recv = 0.0
+        self._last_cont = 0.0
+        self._cand: list[tuple[float, float]] = []
+        self.stats = TimelineStats()
+
+    def map(self, t_raw: float, recv: float | None, drive: bool = True) -> float | None:
+        """Continuous vehicle time of a sample, or None when it is held or dropped.
+
+        ``recv`` is the receive time (None: no receive clock, e.g. a DataFlash log — then
+        only backwards jumps larger than ``back_tol_s`` count). ``drive``: this stream may
+        start a new epoch (the IMU); other streams only follow.
+        """
+        if not math.isfinite(t_raw):
+            return None
+        last = self._last_raw
+        if last is None:
+            self._last_raw, self._last_recv = t_raw, (recv if recv is not None else 0.0)
+            self._last_cont = t_raw + self.shift
+            return self._last_cont
+        if recv is None:
+            consistent = t_raw > last - self.back_tol_s
+        else:
+            # the vehicle clock may not go back, nor run ahead of the receive clock (which
+            # may itself jump: a host clock step is no vehicle event)
+            dr = recv - self._last_recv
+            dv = t_raw - last
+            consistent = -self.back_tol_s <= dv <= max(dr, 0.0) + self.jump_tol_s + 0.1 * abs(dr)
+        if consistent:
+            if drive:
+                if self._cand:  # the held candidates were outliers after all
+                    self.stats.dropped += len(self._cand)
+                    self._cand.clear()
+                if t_raw > last:
+                    self._last_raw, self._last_recv = t_raw, (recv if recv is not None else 0.0)
+                    self._last_cont = t_raw + self.shift
+            return t_raw + self.shift
+        if not drive:
+            self.stats.dropped += 1
+            return None
+        cand = self._cand
+        if cand:
+            c_raw, c_recv = cand[-1]
+            ok = (t_raw >= c_raw - 1e-6) and (
+                recv is None or abs((t_raw - c_raw) - (recv - c_recv)) <= self.jump_tol_s)
+            if not ok:
+                self.stats.dropped += len(cand)
+                cand.clear()
+        cand.append((t_raw, recv if recv is not None else 0.0))
+        if len(cand) < self.confirm:
+            return None
+        # confirmed: a new epoch continuing the continuous time by the receive-time gap
+        first_raw, first_recv = cand[0]
+        gap = (first_recv - self._last_recv) if recv is not None else 0.001
+        gap = max(gap, 1e-3)
+        self.shift = self._last_cont + gap - first_raw
+        self.stats.epochs += 1
+        self.stats.last_jump = (last, first_raw)
+        self.stats.dropped += len(cand) - 1
+        cand.clear()
+        self._last_raw, self._last_recv = t_raw, (recv if recv is not None else 0.0)
+        self._last_cont = t_raw + self.shift
+        return self._last_cont
+
+
+@dataclass(slots=True)
+class ClockStats:
+    samples: int = 0
+    outliers: int = 0  # samples far from the model (ignored)
+    resets: int = 0  # persistent steps that restarted the model
+
+
+class ClockMap:
+    """Running receive-clock ↔ vehicle-clock map: lower envelope of r − v, with skew."""
+
+    __slots__ = ("_a", "_b", "_cur_min", "_cur_r", "_cur_start", "_cur_v", "_mins",
+                 "_off_count", "_off_first_v", "_ref", "_valid", "memory_s", "stats",
+                 "step_tol_s", "window_s", "windows")
+
+    def __init__(self, window_s: float = 0.5, windows: int = 60, memory_s: float = 20.0,
+                 step_tol_s: float = 0.5) -> None:
+        self.window_s = window_s
+        self.windows = windows
+        self.memory_s = memory_s
+        self.step_tol_s = step_tol_s
+        self.stats = ClockStats()
+        self._reset_state()
+
+    def _reset_state(self) -> None:
+        self._mins: deque[tuple[float, float]] = deque(maxlen=self.windows)
+        self._cur_start: float | None = None
+        self._cur_min = math.inf
+        self._cur_v = 0.0
+        self._cur_r = 0.0
+        self._a = 0.0
+        self._b = 0.0
+        self._ref = 0.0
+        self._valid = False
+        self._off_count = 0
+        self._off_first_v = 0.0
+
+    def reset(self) -> None:
+        """Forget everything (the vehicle rebooted)."""
+        self.stats.resets += 1
+        self._reset_state()
+
+    @property
+    def valid(self) -> bool:
+        return self._valid
+
+    @property
+    def skew(self) -> float:
+        """d(r − v)/dv: 0 when both clocks run alike, ≈0.053 for a 0.95× simulator."""
+        return self._b
+
+    def offset_at(self, v: float) -> float:
+        """Modelled r − v at vehicle time v (the minimum latency included)."""
+        return self._a + self._b * (v - self._ref)
+
+    def update(self, v: float, r: float) -> None:
+        """One (vehicle time, receive time) pair of a vehicle message."""
+        if not (math.isfinite(v) and math.isfinite(r)):
+            return
+        st = self.stats
+        st.samples += 1
+        o = r - v
+        if self._valid:
+            resid = o - self.offset_at(v)
+            if abs(resid) > self.step_tol_s:
+                # far from the model: an outlier, or the start of a lasting step
+                if self._off_count == 0:
+                    self._off_first_v = v
+                self._off_count += 1
+                if self._off_count >= 20 and v - self._off_first_v >= self.window_s:
+                    self.reset()
+                    self._start_window(v, o, r)
+                    self._refit()
+                else:
+                    st.outliers += 1
+                return
+            self._off_count = 0
+        if self._cur_start is None:
+            self._start_window(v, o, r)
+            self._refit()
+            return
+        if v - self._cur_start >= self.window_s or v < self._cur_start - self.window_s:
+            self._mins.append((self._cur_v, self._cur_min))
+            self._start_window(v, o, r)
+            self._refit()
+            return
+        if o < self._cur_min:
+            self._cur_min, self._cur_v, self._cur_r = o, v, r
+            # refit at once while starting up, or when the new minimum undercuts the line
+            if len(self._mins) < 2 or o < self.offset_at(v) - 0.002:
+                self._refit()
+
+    def _start_window(self, v: float, o: float, r: float) -> None:
+        self._cur_start = v
+        self._cur_min, self._cur_v, self._cur_r = o, v, r
+
+    def _refit(self) -> None:
+        """Weighted LS line through the window minima and the running one."""
+        pts = list(self._mins)
+        pts.append((self._cur_v, self._cur_min))
+        v_last = pts[-1][0]
+        if len(pts) == 1:
+            self._a, self._b, self._ref = pts[0][1], 0.0, pts[0][0]
+            self._valid = True
+            return
+        sw = swv = swo = 0.0
+        for v, o in pts:
+            w = math.exp(-(v_last - v) / self.memory_s)
+            sw += w
+            swv += w * v
+            swo += w * o
+        vm, om = swv / sw, swo / sw
+        svv = svo = 0.0
+        for v, o in pts:
+            w = math.exp(-(v_last - v) / self.memory_s)
+            dv = v - vm
+            svv += w * dv * dv
+            svo += w * dv * (o - om)
+        b = svo / svv if svv > 1e-9 else 0.0
+        if not math.isfinite(b) or abs(b) > 0.5:
+            b = 0.0
+        # the line through the weighted mean, then lowered so no recent minimum lies below
+        a = om
+        lowest = min(o - (a + b * (v - vm)) for v, o in pts[-4:])
+        if lowest < 0.0:
+            a += lowest
+        self._a, self._b, self._ref = a, b, vm
+        self._valid = True
+
+    def to_vehicle(self, r: float) -> float | None:
+        """Vehicle time of receive time r (None before the first vehicle sample)."""
+        if not self._valid:
+            return None
+        b = self._b
+        return (r - self._a + b * self._ref) / (1.0 + b)
+
+    def to_receive(self, v: float) -> float | None:
+        if not self._valid:
+            return None
+        return v + self.offset_at(v)
