@@ -93,7 +93,7 @@ def format_report(res: Any) -> str:
     lines.append("estimator     " + _fmt_counts(est, [
         "imu_nonfinite", "imu_backwards", "imu_no_attitude", "attitude_invalid",
         "baro_early", "reference_used", "reference_invalid", "reference_out_of_order",
-        "reference_regained", "zupt_updates", "clock_resets"]))
+        "reference_regained", "zupt_updates"]))
     f = res.final or {}
     if f:
         lines.append(f"final         height {f.get('height_m', 0.0):+.2f} m "

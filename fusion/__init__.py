@@ -5,20 +5,6 @@ pascals, m/s², rad) and returns plain estimates. Heights are up-positive; the o
 where the NED "down" axis meets our "up" is :mod:`fusion.frames`.
 """
 
-from fusion.samples import (
-    AttitudeSample,
-    BaroSample,
-    Estimate,
-    Health,
-    ImuSample,
-    ReferenceSample,
-)
+from fusion.samples import Estimate, Health
 
-__all__ = [
-    "AttitudeSample",
-    "BaroSample",
-    "Estimate",
-    "Health",
-    "ImuSample",
-    "ReferenceSample",
-]
+__all__ = ["Estimate", "Health"]

@@ -1,4 +1,4 @@
-"""Samples in, estimates out: the one pipeline behind replay and the live companion.
+"""The default height estimator: per-source samples in, estimates out.
 
 The estimator owns the default :class:`~fusion.filters.height.HeightFilter` and the
 measurement sources (barometer, reference barometer, zero velocity). Per IMU sample (the
@@ -17,8 +17,8 @@ paper's eq. 5), minus the reference's weather correction when a reference is hea
 are gated, down-weighted or fused by :mod:`fusion.sources.baro.control`.
 
 Time: every ``t`` is on the vehicle clock. Non-finite values, backward or repeated
-timestamps and implausible pressures are skipped and counted in :attr:`stats`. A backward
-jump of more than a second is an autopilot reboot: the state is kept, the time base moves.
+timestamps and implausible pressures are skipped and counted in :attr:`stats`. The driver
+owns the vehicle clock (reboots, jumps) and hands over one continuous time.
 """
 
 from __future__ import annotations
@@ -32,14 +32,7 @@ from fusion.atmosphere import G0, hypsometric_scale, isa_temperature_c, local_gr
 from fusion.config import EstimatorConfig
 from fusion.filters.height import HeightFilter, HeightNoise
 from fusion.frames import down_row_from_euler, down_row_from_quaternion
-from fusion.samples import (
-    AttitudeSample,
-    BaroSample,
-    Estimate,
-    Health,
-    ImuSample,
-    ReferenceSample,
-)
+from fusion.samples import Estimate, Health
 from fusion.smoother import EpochRecorder, smooth_track
 from fusion.sources.baro.control import BaroControl, Decision, TemperatureChoice
 from fusion.sources.baro.fusion import (
@@ -68,7 +61,6 @@ _BARO_RESET = int(Health.BARO_RESET)
 _ACC_LIMIT = 2000.0  # m/s²: beyond any MEMS range; also rejects NaN/inf by comparison
 _GYRO_LIMIT = 100.0  # rad/s
 _HUBER_K = 3.0
-_CLOCK_RESET_S = 1.0
 _ZUPT_GATE2 = 9.0  # 3σ χ² gate on the zero-velocity innovation ...
 _ZUPT_MIN_SPEED = 0.05  # m/s: ... that rejects only a real speed
 _BARO_RATE_TAU_S = 2.0  # time constant of the barometer's climb-rate estimate
@@ -83,7 +75,6 @@ class EstimatorStats:
     imu_backwards: int = 0
     imu_no_attitude: int = 0
     imu_gaps: int = 0
-    clock_resets: int = 0
     attitude_used: int = 0
     attitude_invalid: int = 0
     baro_used: int = 0
@@ -169,19 +160,6 @@ class Estimator:
         self._converged_latch = False
 
     # ================================================================ inputs
-    def add(self, sample: object) -> bool:
-        """Dispatch any sample type of :mod:`fusion.samples`."""
-        if isinstance(sample, ImuSample):
-            s = sample
-            return self.imu(s.t, s.ax, s.ay, s.az, s.gx, s.gy, s.gz)
-        if isinstance(sample, AttitudeSample):
-            return self.attitude(sample.t, sample.roll, sample.pitch, sample.yaw)
-        if isinstance(sample, BaroSample):
-            return self.baro(sample.t, sample.pressure_pa, sample.temperature_c)
-        if isinstance(sample, ReferenceSample):
-            return self.reference(sample.t, sample.pressure_pa, sample.temperature_c)
-        raise TypeError(f"not a sample: {type(sample).__name__}")
-
     def attitude(self, t: float, roll: float, pitch: float, yaw: float = 0.0) -> bool:
         if not (-7.0 < roll < 7.0 and -7.0 < pitch < 7.0):
             self.stats.attitude_invalid += 1
@@ -247,9 +225,6 @@ class Estimator:
             return False
         dt = t - self.t
         if dt <= 0.0:
-            if dt < -_CLOCK_RESET_S and self.filter is not None:
-                self._clock_reset(t)
-                return False
             self.stats.imu_backwards += 1
             return False
         row = self._row
@@ -317,19 +292,6 @@ class Estimator:
             self._rec_v.append(flt.v)
             rec.sample(flt)
         return True
-
-    def _clock_reset(self, t: float) -> None:
-        """The vehicle clock went back (a reboot): keep the state, move the time base."""
-        self.stats.clock_resets += 1
-        shift = t - self.t
-        self.t = t
-        self._last_imu_t = t
-        self.baro_ctl.last_sample_t += shift
-        self.baro_ctl.last_fused_t += shift
-        self.ref_ctl.last_t += shift
-        self.rest.still_since = math.inf
-        self.rest.last_zupt_t = -math.inf
-        self._t_init += shift
 
     def _inject(self, index: int, var: float) -> None:
         """Extra uncertainty on one state (a reset, a gap), also for the smoother."""

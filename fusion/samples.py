@@ -1,59 +1,14 @@
-"""Plain sample and estimate types exchanged between the drivers and the estimator.
+"""What the estimator hands back: :class:`Estimate` and its :class:`Health` flags.
 
-All times are seconds on the *vehicle's* clock (the autopilot's boot clock). Samples from
-another system (the reference barometer) are mapped onto that clock by the driver before
-they get here; the estimator handles their latency.
+All times are seconds on the *vehicle's* clock (the autopilot's boot clock, made continuous
+by the driver). The estimator's inputs are plain floats passed to its per-source methods
+(see :mod:`fusion.estimator`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import IntFlag
-
-
-@dataclass(slots=True, frozen=True)
-class ImuSample:
-    """One accelerometer/gyro sample in the body FRD frame.
-
-    accel: specific force, m/s² (at rest, level: (0, 0, -g)); gyro: rad/s.
-    """
-
-    t: float
-    ax: float
-    ay: float
-    az: float
-    gx: float = 0.0
-    gy: float = 0.0
-    gz: float = 0.0
-
-
-@dataclass(slots=True, frozen=True)
-class AttitudeSample:
-    """Attitude of body FRD relative to NED, as ZYX Euler angles in radians."""
-
-    t: float
-    roll: float
-    pitch: float
-    yaw: float = 0.0
-
-
-@dataclass(slots=True, frozen=True)
-class BaroSample:
-    """Static pressure of the vehicle's barometer (Pa) and its temperature (°C, or None)."""
-
-    t: float
-    pressure_pa: float
-    temperature_c: float | None = None
-
-
-@dataclass(slots=True, frozen=True)
-class ReferenceSample:
-    """Static pressure from a stationary ground barometer, time already on the vehicle clock
-    (arrival time mapped through the driver's clock model, latency not yet removed)."""
-
-    t: float
-    pressure_pa: float
-    temperature_c: float | None = None
 
 
 class Health(IntFlag):

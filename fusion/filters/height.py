@@ -248,10 +248,6 @@ class HeightFilter:
         self.flush()
         self.p[5 * index] += var
 
-    def shift_height(self, dh: float) -> None:
-        """Move the height datum (no uncertainty change)."""
-        self.h += dh
-
 
 def height_matrices(tau: float, noise: HeightNoise) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(F, B, Q) for one step of τ: the reference form run through filterpy in the tests."""

@@ -15,7 +15,7 @@ import pytest
 
 from fusion.atmosphere import G0, P0_PA, hypsometric_height, isothermal_pressure
 from fusion.estimator import Estimator
-from fusion.samples import AttitudeSample, BaroSample, Health, ImuSample, ReferenceSample
+from fusion.samples import Health
 
 DT = 0.005
 BARO_EVERY = 4  # 50 Hz
@@ -264,19 +264,6 @@ def test_not_initialised_before_baro() -> None:
     assert est.baro(50 * DT, P0_PA)
     assert est.health & Health.INITIALISED
     assert est.height == 0.0
-
-
-def test_add_dispatches_sample_types() -> None:
-    est = Estimator()
-    assert est.add(AttitudeSample(0.0, 0.0, 0.0))
-    assert est.add(ImuSample(0.005, 0.0, 0.0, -G0))
-    assert est.add(BaroSample(0.005, P0_PA, 20.0))
-    assert est.add(ImuSample(0.010, 0.0, 0.0, -G0))
-    assert est.add(ReferenceSample(0.010, 100900.0, 18.0))
-    assert est.stats.attitude_used == 1 and est.stats.imu_used == 2
-    assert est.stats.baro_used + 1 >= 1 and est.stats.reference_used == 1
-    with pytest.raises(TypeError):
-        est.add(object())
 
 
 def test_quaternion_attitude_equals_euler() -> None:

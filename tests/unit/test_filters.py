@@ -190,16 +190,6 @@ def test_innovation_matches_update() -> None:
     assert flt.update(hvec, 1.0, 0.3) == pytest.approx(nu, rel=1e-14)
 
 
-def test_shift_height_moves_mean_only() -> None:
-    noise = HeightNoise(q_accel=1e-3, q_bias=1e-6, q_baro=1e-3)
-    flt = HeightFilter(noise)
-    flt.predict(0.01, 0.0)
-    p = flt.covariance()
-    flt.shift_height(2.5)
-    assert flt.state()[0] == pytest.approx(2.5)
-    np.testing.assert_array_equal(flt.covariance(), p)
-
-
 # ---------------------------------------------------------------- the paper's filter
 @pytest.mark.parametrize("seed", range(4))
 def test_paper_filter_matches_filterpy(seed: int) -> None:

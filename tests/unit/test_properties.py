@@ -1,8 +1,8 @@
 """Estimator properties under hostile input (hypothesis).
 
 Whatever arrives — random gaps, repeated or backwards timestamps, NaN/inf in any field,
-pressures out of range, clock resets — the covariance stays symmetric positive definite,
-the outputs stay finite, and every skipped sample is counted.
+pressures out of range, a clock that goes back — the covariance stays symmetric positive
+definite, the outputs stay finite, and every skipped sample is counted.
 """
 
 from __future__ import annotations
@@ -105,7 +105,6 @@ def test_estimator_survives_hostile_streams(seed: int, edits) -> None:
     expected_imu_bad = 0
     expected_baro_bad = 0
     skip = 0
-    reset_expected = False
     for i, e in enumerate(base):
         e = list(e)
         e[1] += shift
@@ -115,16 +114,9 @@ def test_estimator_survives_hostile_streams(seed: int, edits) -> None:
             if kind == "gap":
                 shift += what[1]
                 e[1] += what[1]
-            elif kind == "reset":  # the autopilot rebooted: its clock starts lower
+            elif kind == "reset":  # a clock that went back: skipped until it passes
                 shift -= what[1]
                 e[1] -= what[1]
-                # IMU samples follow (no drop edits), after the filter started: a reset
-                reset_expected |= (
-                    est.filter is not None
-                    and i < len(base) - 20
-                    and skip == 0
-                    and not any(w[0] == "gap" for w in marks[i])
-                )
             elif kind == "repeat":
                 extra += [list(e) for _ in range(what[1])]
             elif kind == "back":
@@ -159,8 +151,6 @@ def test_estimator_survives_hostile_streams(seed: int, edits) -> None:
             _feed(est, x)
             _check_state(est)
     assert est.stats.imu_nonfinite == expected_imu_bad
-    if reset_expected and not any(w[0] == "drop" for _, w in edits):
-        assert est.stats.clock_resets >= 1
     assert est.stats.baro_invalid == expected_baro_bad
     if est.filter is not None:
         e = est.estimate()
@@ -208,26 +198,27 @@ def test_skipped_samples_are_counted() -> None:
     assert s.baro_invalid == len(BAD_PRESSURES) + 1
     assert s.reference_invalid == 2
     assert s.attitude_invalid == 2
-    assert s.imu_used == s0["imu_used"] and s.clock_resets == 0
+    assert s.imu_used == s0["imu_used"]
     assert est.t == t  # nothing moved the time
 
 
-def test_backward_jump_is_a_clock_reset() -> None:
+def test_backward_time_is_skipped_and_counted() -> None:
+    """The driver owns the vehicle clock: a sample older than the newest is skipped and
+    counted, and the estimate goes on once the time passes the newest sample again."""
     est = Estimator()
-    _start(est)
+    t_last = _start(est)
     h_before = est.height
-    t_new = 0.5  # rebooted autopilot: its clock starts again near zero
-    assert not est.imu(t_new, 0.0, 0.0, -G0)
-    assert est.stats.clock_resets == 1
-    assert est.t == t_new
+    for i in range(1, 101):
+        assert not est.imu(0.5 + i * 0.005, 0.0, 0.0, -G0)
+    assert est.stats.imu_backwards == 100
+    assert est.t == t_last
     rng = np.random.default_rng(1)
     for i in range(1, 1001):
-        ti = t_new + i * 0.005
+        ti = t_last + i * 0.005
         assert est.imu(ti, 0.0, 0.0, -G0 + rng.normal(0.0, 0.02))
         if i % 4 == 0:
             assert est.baro(ti, P0_PA + rng.normal(0.0, 2.0))
     _check_state(est)
-    assert est.stats.clock_resets == 1
     assert est.height == pytest.approx(h_before, abs=0.2)
     assert est.health & Health.CONVERGED
     assert not est.health & Health.IMU_TIMEOUT

@@ -115,6 +115,3 @@ class ReferenceControl:
             if age > cfg.timeout_s:
                 var += cfg.hold_growth_m_per_sqrt_s**2 * (age - cfg.timeout_s)
         return c * ratio, var * ratio * ratio
-
-    def age(self, t: float) -> float:
-        return t - self.last_t if self.trend is not None else math.inf
