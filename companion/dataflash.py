@@ -151,6 +151,12 @@ def _feed(reader: Any, pipe: Any, path: str | Path) -> dict[str, int]:
     types = _TYPES + (("EKF1", "XKF1") if peer is not None else ())
     for m in iter_messages(reader, types):
         name = m.get_type()
+        if name == "EV":  # old firmware logs EV without a time: it applies now
+            ev = getattr(m, "Id", None)
+            if ev in (EV_ARMED, EV_DISARMED):
+                counts["EV"] += 1
+                pipe.armed_sample(ev == EV_ARMED)
+            continue
         t = _time_s(m)
         if not math.isfinite(t):
             counts["bad_time"] += 1
@@ -170,14 +176,8 @@ def _feed(reader: Any, pipe: Any, path: str | Path) -> dict[str, int]:
         elif name == "ATT":
             counts["ATT"] += 1
             pipe.attitude_sample(t, m.Roll * DEG, m.Pitch * DEG, m.Yaw * DEG, source="ATT")
-        elif name in ("EKF1", "XKF1"):
-            if peer is not None and getattr(m, "C", 0) in (0, None):
-                peer.append((t, -m.PD, -getattr(m, "VD", 0.0)))
-        elif name == "EV":
-            ev = getattr(m, "Id", None)
-            if ev in (EV_ARMED, EV_DISARMED):
-                counts["EV"] += 1
-                pipe.armed_sample(ev == EV_ARMED)
+        elif name in ("EKF1", "XKF1") and peer is not None and getattr(m, "C", 0) in (0, None):
+            peer.append((t, -m.PD, -getattr(m, "VD", 0.0)))
     if counts["IMU"] == 0:
         raise UsageError(f"{path}: DataFlash log without IMU messages")
     return counts
