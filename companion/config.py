@@ -2,7 +2,7 @@
 
 Layout of a config file (every table and key optional; see ``config/default.toml``)::
 
-    [filter] [baro] [reference] [zero_velocity] [site] [calibration]   -> fusion.config
+    [filter] [baro] [reference] [gnss] [zero_velocity] [site] [calibration]   -> fusion.config
     [link] [output] [replay]                                           -> this module
 
 CLI flags override the file: callers pass them as ``overrides`` ("table.key" -> value).
@@ -71,7 +71,7 @@ class AppConfig:
     calibration_source: str = "none"
 
 
-_ESTIMATOR_TABLES = ("filter", "baro", "reference", "zero_velocity", "site")
+_ESTIMATOR_TABLES = ("filter", "baro", "reference", "gnss", "zero_velocity", "site")
 _APP_TABLES = ("link", "output", "replay")
 
 

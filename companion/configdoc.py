@@ -45,6 +45,7 @@ TABLES_ = [
     ("filter", fc.FilterConfig),
     ("baro", fc.BaroConfig),
     ("reference", fc.ReferenceConfig),
+    ("gnss", fc.GnssConfig),
     ("zero_velocity", fc.ZeroVelocityConfig),
     ("site", fc.SiteConfig),
     ("link", cc.LinkConfig),

@@ -78,12 +78,12 @@ class TrackRecorder:
             return
         tr.t.append(est.t)
         tr.h.append(est.height)
-        tr.vz.append(flt.v)
+        tr.vz.append(est.vz)
         tr.std.append(flt.height_var())  # variance here: the square root is taken at once
         tr.baro_h.append(est.baro_height)
         tr.ref_corr.append(est.reference_correction)
-        tr.accel_bias.append(flt.ba)
-        tr.baro_bias.append(flt.bb)
+        tr.accel_bias.append(est.accel_bias)
+        tr.baro_bias.append(est.baro_bias)
         tr.health.append(int(est.health))
         tr.innovation.append(est.innovation)
         tr.recv.append(self.recv_t)

@@ -503,4 +503,5 @@ def simulate_static_session(
     gyro = omega + rng.normal(scale=gyro_noise_rps, size=(n, 3))
     t = t0 + np.arange(n) * dt
     return SimulatedSession(t=t, accel=accel, gyro=gyro, poses=list(poses), still_spans=spans,
-                            bias=tuple(bias), gain=tuple(gain), gravity=gravity)
+                            bias=(bias[0], bias[1], bias[2]), gain=(gain[0], gain[1], gain[2]),
+                            gravity=gravity)

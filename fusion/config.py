@@ -1,12 +1,13 @@
 """Estimator configuration: plain dataclasses with defaults that work on a multicopter.
 
 companion/config.py fills these from TOML (``[filter]``, ``[baro]``, ``[reference]``,
-``[zero_velocity]``, ``[calibration]``, ``[site]`` tables); every field has a default.
+``[gnss]``, ``[zero_velocity]``, ``[calibration]``, ``[site]`` tables); every field has a
+default. Noises given here are *priors*: the estimator learns each sensor's noise from the
+data (:mod:`fusion.noise`) and keeps it within the configured bounds.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 from fusion.imu_model import AccelCalibration
@@ -14,39 +15,62 @@ from fusion.imu_model import AccelCalibration
 
 @dataclass(slots=True)
 class FilterConfig:
-    """The default 4-state filter (height, vertical speed, accel bias, baro bias)."""
+    """The default filter (height, speed, accel bias, baro drift, weather, scale, ...)."""
 
-    accel_noise_mps2: float = 0.05  # floor of the per-sample vertical accel noise (1σ)
-    adapt_vibration: bool = True  # raise the accel noise to the measured vibration
-    vibration_tau_s: float = 1.0  # time constant of the vibration estimate
-    vibration_scale: float = 1.0  # share of vibration variance treated as white accel noise
+    accel_noise_mps2: float = 0.05  # prior of the per-sample vertical accel noise (1σ)
+    learn_accel_noise: bool = True  # learn it (vibration included) from the data
+    accel_noise_tau_s: float = 1.0  # time constant of the learned accel noise
+    accel_noise_min_mps2: float = 0.002  # bounds of the learned accel noise
+    accel_noise_max_mps2: float = 30.0
     tilt_error_std_rad: float = 0.0175  # AHRS inclination error (1σ), 1°
     accel_bias_init_std_mps2: float = 0.5  # prior 1σ of the accel bias (uncalibrated)
     accel_bias_calibrated_std_mps2: float = 0.01  # the same after a static calibration
-    accel_bias_instability_mps2: float = 0.002  # bias random walk: σ growth per √s
-    # baro drift state b_p: random walk (σ growth per √s), Gauss-Markov if tau is finite
-    baro_drift_m_per_sqrt_s: float = 0.03  # no reference: weather and thermal drift in b_p
-    baro_drift_with_reference_m_per_sqrt_s: float = 0.02  # thermal drift, prop wash
-    baro_bias_tau_s: float = math.inf
+    accel_bias_instability_mps2: float = 0.002  # bias random walk, σ per √s (IMU class)
+    accel_bias_instability_armed_mps2: float = 0.01  # the same with the motors running
+    baro_drift_m_per_sqrt_s: float = 0.02  # the vehicle baro's own drift (thermal, wash)
+    baro_drift_rate_change_mps_per_sqrt_s: float = 3e-4  # random walk of the drift's rate
+    init_baro_drift_rate_std_mps: float = 0.002  # prior 1σ of the drift's rate
+    weather_m_per_sqrt_s: float = 0.02  # random walk of the weather's apparent height
+    weather_rate_change_mps_per_sqrt_s: float = 1e-4  # random walk of the weather's rate
+    init_weather_rate_std_mps: float = 0.005  # prior 1σ of the weather's rate (~2 hPa/h)
+    scale_std_standard_atmosphere: float = 0.05  # prior 1σ of the scale error, ISA (±15 K)
+    scale_std_air_known: float = 0.005  # the same with a known air temperature
+    scale_drift_per_sqrt_s: float = 1e-5  # random walk of the scale error
+    learn_scale_armed: bool = False  # learn it from the IMU with the motors running too
+    thrust_error_std_m: float = 0.2  # prior 1σ of the downwash error, m per g (armed)
+    thrust_error_drift_m_per_sqrt_s: float = 1e-3  # its random walk
     init_height_std_m: float = 0.01  # the datum is the start height: known by definition
     init_baro_bias_std_m: float = 0.1  # baro offset at start beyond its noise
-    init_vz_std_mps: float = 0.3
+    init_vz_std_mps: float = 2.0  # unknown at start: no rest assumed until the data say so
     converged_height_std_m: float = 0.6  # healthy only below this σ ...
     converged_min_time_s: float = 3.0  # ... and after this long since start
     converged_lost_std_m: float = 3.0  # latched until σ exceeds this (divergence)
     imu_timeout_s: float = 0.2
-    max_imu_gap_s: float = 0.5  # a larger gap reopens the velocity uncertainty ...
-    gap_accel_mps2: float = 2.0  # ... by what this acceleration could do over the gap
+    max_imu_gap_s: float = 0.5  # a larger gap is bridged with an unknown acceleration ...
+    gap_accel_mps2: float = 2.0  # ... of this size (1σ) ...
+    max_gap_s: float = 2.0  # ... up to this long; longer: re-initialised from the baro
+    max_time_jump_s: float = 3600.0  # a longer forward step is an epoch break
+    pause_accel_std_mps2: float = 1.0  # estimate_at: unknown acceleration in an input pause
+    clip_accel_mps2: float = 150.0  # |accel| on any axis at or beyond this: clipping
+    vibration_limit_mps2: float = 20.0  # learned accel noise beyond this: the IMU is suspect
 
 
 @dataclass(slots=True)
 class BaroConfig:
-    noise_m: float = 0.5  # 1σ barometric height noise of one sample
+    """The vehicle's barometer."""
+
+    noise_m: float = 0.5  # prior 1σ barometric height noise of one sample
+    learn_noise: bool = True  # learn it from the data
+    noise_tau_s: float = 60.0  # time constant of the learned noise
+    min_noise_m: float = 0.01  # bounds of the learned noise
+    max_noise_m: float = 5.0
     delay_s: float = 0.0  # the reading describes the height this long before its time stamp
     formula: str = "hypsometric"  # "hypsometric" (temperature-aware) or "paper" (eq. 5)
     gate_sigma: float = 5.0  # χ² gate on the normalised innovation (in σ)
-    reacquire_after_s: float = 2.0  # consistent rejections this long: accept the step
+    huber_sigma: float = 3.0  # beyond this (inside the gate) a sample is down-weighted
+    fault_after_s: float = 2.0  # consistent rejections this long: a fault (or IMU wrong)
     reject_timeout_s: float = 5.0  # rejected this long: unhealthy
+    fault_max_std_m: float = 3.0  # in a fault, unhealthy once σ exceeds this
     timeout_s: float = 1.0  # no baro this long: unhealthy
     ground_effect_height_m: float = 1.0  # armed below this height: ground effect zone
     ground_effect_noise_m: float = 1.0  # extra σ in the zone
@@ -59,31 +83,63 @@ class BaroConfig:
 
 @dataclass(slots=True)
 class ReferenceConfig:
+    """The stationary ground reference barometer."""
+
     enabled: bool = True
     latency_s: float = 0.1  # radio latency removed from the mapped arrival time
-    lowpass_tau_s: float = 5.0  # level-trend time constant: follows a front of ~1 Pa/s
-    timeout_s: float = 5.0  # no sample this long: reference lost (held)
-    hold_growth_m_per_sqrt_s: float = 0.02  # σ growth of the held correction
-    max_hold_s: float = 600.0  # past this, drop the reference for the baro-drift state
-    noise_m: float = 0.5
+    timeout_s: float = 5.0  # no sample this long: reference lost
+    noise_m: float = 0.5  # prior 1σ of one sample (apparent height)
+    learn_noise: bool = True  # learn it from the data
+    noise_tau_s: float = 60.0
+    min_noise_m: float = 0.01
+    max_noise_m: float = 5.0
+    offset_drift_m_per_sqrt_s: float = 0.002  # the reference's own drift
+    temperature_is_air: bool = False  # its temperature is the air's (a shaded sensor)
+    gate_sigma: float = 5.0
+    fault_after_s: float = 5.0  # consistent rejections this long: its offset re-learnt
+
+
+@dataclass(slots=True)
+class GnssConfig:
+    """GNSS altitude: bounds the barometer's drift when no reference is heard."""
+
+    enabled: bool = True
+    with_reference: bool = False  # also fused while a reference is active
+    delay_s: float = 0.0  # the fix describes the height this long before its time stamp
+    noise_m: float = 0.3  # prior 1σ of its short-term (white) noise
+    learn_noise: bool = True
+    min_noise_m: float = 0.05
+    max_noise_m: float = 10.0
+    default_vacc_m: float = 5.0  # its slow error's 1σ when the receiver reports none
+    min_vacc_m: float = 0.3
+    max_vacc_m: float = 20.0  # a worse fix is skipped
+    error_tau_s: float = 300.0  # correlation time of its slow error
+    gate_sigma: float = 5.0
+    fault_after_s: float = 5.0  # consistent rejections this long: its datum re-learnt
 
 
 @dataclass(slots=True)
 class ZeroVelocityConfig:
+    """Zero-velocity updates at rest."""
+
     enabled: bool = True
     accel_tol_mps2: float = 0.15  # | |f| − g | below this ...
     gyro_tol_rps: float = 0.05  # ... and |ω| below this ...
-    min_duration_s: float = 0.5  # ... for this long: at rest
+    min_duration_s: float = 0.5  # ... for this long: still
     noise_mps: float = 0.002  # residual motion at rest (1σ)
-    disarmed_is_rest: bool = True
     interval_s: float = 0.02  # between zero-velocity updates
+    max_velocity_std_mps: float = 0.15  # rest only once the speed is known this well
+    gate_sigma: float = 3.0  # χ² gate on the zero-velocity innovation ...
+    min_speed_mps: float = 0.05  # ... that rejects only a real speed
+    climb_rate_window_s: float = 2.0  # the barometer's own climb rate (slope over this) ...
+    climb_rate_tol_mps: float = 0.05  # ... tolerated beyond 3σ
 
 
 @dataclass(slots=True)
 class SiteConfig:
     latitude_deg: float | None = None
     altitude_m: float | None = None
-    air_temperature_c: float | None = None  # used when no reference temperature is known
+    air_temperature_c: float | None = None  # known air temperature: sets the baro scale
 
 
 @dataclass(slots=True)
@@ -91,6 +147,7 @@ class EstimatorConfig:
     filter: FilterConfig = field(default_factory=FilterConfig)
     baro: BaroConfig = field(default_factory=BaroConfig)
     reference: ReferenceConfig = field(default_factory=ReferenceConfig)
+    gnss: GnssConfig = field(default_factory=GnssConfig)
     zero_velocity: ZeroVelocityConfig = field(default_factory=ZeroVelocityConfig)
     site: SiteConfig = field(default_factory=SiteConfig)
     calibration: AccelCalibration | None = None  # None: raw values, g from site

@@ -1,50 +1,113 @@
 """The default height estimator: per-source samples in, estimates out.
 
-The estimator owns the default :class:`~fusion.filters.height.HeightFilter` and the
-measurement sources (barometer, reference barometer, zero velocity). Per IMU sample (the
-hot path, plain floats):
+It owns the :class:`~fusion.filters.height.HeightFilter` (height, speed, accelerometer
+bias, the barometer's drift, the weather and its rate, the barometric scale error, the
+reference's offset, GNSS datum and slow error) and orchestrates the sources; every
+decision about a sample is its source's control (:mod:`fusion.sources`), every number the
+source's status record.
+
+Input contract (one method per source; plain floats, SI units, heights up):
+
+=============================================  ============================================
+``imu(t, ax, ay, az, gx=0, gy=0, gz=0)``        specific force (m/s², body FRD; at rest,
+                                                level: (0, 0, −g)) and rate (rad/s)
+``attitude(t, roll, pitch, yaw=0)``             ZYX Euler angles of body FRD w.r.t. NED (rad)
+``attitude_quaternion(t, w, x, y, z)``          the same as a quaternion (body → NED)
+``baro(t, p_pa, temp_c=None)``                  the vehicle's static pressure (Pa); its
+                                                temperature is a die's and never used
+``reference(t, p_pa, temp_c=None)``             a stationary ground barometer, ``t`` its
+                                                *arrival* on the vehicle clock (the
+                                                configured latency is removed here)
+``gnss(t, alt_amsl_m, vacc_m=None)``            GNSS altitude (m) and its vertical accuracy
+                                                (1σ, m; None: not reported)
+``set_armed(t, armed)``                         the autopilot's arming state
+``set_datum(h)``                                shift our zero so the height now reads h
+=============================================  ============================================
+
+Every ``t`` is seconds on the vehicle's clock, *made continuous by the driver*: the
+driver is the one authority on reboots and clock jumps. Each method returns True when the
+sample was used; a sample that is not finite, out of range, out of order (older than the
+newest IMU sample, for the IMU) or outside its source's time window is skipped and counted
+in :attr:`Estimator.stats` — never an exception.
+
+Per IMU sample (the hot path, plain floats):
 
 1. calibrate the specific force, ``f = (y − b) / k`` (:mod:`fusion.imu_model`);
 2. vertical acceleration, the paper's eq. 1 (:func:`fusion.frames.vertical_accel_up`);
-3. vibration: ``σ²_vib ≈ E[(a_k − 2a_{k−1} + a_{k−2})²] / 6`` (second differences remove
-   the motion), and the inclination error's share ``σ_θ²·E[|f_h|²]`` (the paper: attitude
-   error enters linearly only under horizontal acceleration),
-   which sets the accelerometer noise of the next covariance propagation;
-4. rest detection → zero-velocity updates; propagate the mean.
+3. its noise, learned: ``σ_a² ≈ E[(a_k − 2a_{k−1} + a_{k−2})²] / 6`` (second differences
+   remove the motion; vibration included; the configured noise its prior), plus the
+   inclination error's share ``σ_θ²·E[|f_h|²]`` (attitude error enters linearly only under
+   horizontal acceleration);
+4. gaps: a pause up to ``max_imu_gap_s`` is an ordinary step; up to ``max_gap_s`` it is
+   bridged with an unknown acceleration of σ ``gap_accel_mps2``; a longer one (or a jump
+   of the clock) re-initialises height and speed — the next barometer sample sets the
+   height, with its σ (counted in :attr:`height_resets`, the step in :attr:`last_reset_m`);
+5. rest detection → zero-velocity updates; propagate the mean.
 
-Barometer samples become heights (hypsometric with the best temperature known, or the
-paper's eq. 5), minus the reference's weather correction when a reference is heard, and
-are gated, down-weighted or fused by :mod:`fusion.sources.baro.control`.
+Outputs: :meth:`estimate` (now), :meth:`estimate_at` (predicted to a later time, the
+filter unchanged), :attr:`health` / :meth:`health_at`, :meth:`status` (each source's
+PX4-style status record), :meth:`diagnostics_row` with :data:`DIAGNOSTIC_COLUMNS` (CSV
+diagnostics), :meth:`info` (calibration, gravity, barometric scale and their sources).
 
-Time: every ``t`` is on the vehicle clock. Non-finite values, backward or repeated
-timestamps and implausible pressures are skipped and counted in :attr:`stats`. The driver
-owns the vehicle clock (reboots, jumps) and hands over one continuous time.
+``estimate_at(t)`` predicts through an input pause: the mean with the last speed and no
+acceleration, ``h(t) = ĥ + v̂·τ`` (τ = t − the newest sample), and the variance as the
+filter would propagate it plus an unknown constant acceleration of σ
+``pause_accel_std_mps2`` over the pause::
+
+    σ_h²(t) = σ_h,filter²(τ) + (σ_pause·τ²/2)²,   σ_v²(t) = σ_v,filter²(τ) + (σ_pause·τ)²
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from fusion.atmosphere import G0, hypsometric_scale, isa_temperature_c, local_gravity
+from fusion.atmosphere import G0, local_gravity
 from fusion.config import EstimatorConfig
-from fusion.filters.height import HeightFilter, HeightNoise
+from fusion.filters.height import (
+    BX_,
+    BY_,
+    BZ_,
+    C_,
+    D_,
+    DD_,
+    GA_,
+    GE_,
+    H_,
+    K_,
+    LEVEL,
+    N_STATES,
+    R_,
+    V_,
+    W_,
+    WD_,
+    HeightFilter,
+    HeightNoise,
+    Innovation,
+)
 from fusion.frames import down_row_from_euler, down_row_from_quaternion
 from fusion.samples import Estimate, Health
 from fusion.smoother import EpochRecorder, smooth_track
-from fusion.sources.baro.control import BaroControl, Decision, TemperatureChoice
-from fusion.sources.baro.fusion import (
-    baro_hvec,
-    huber_noise,
-    normalised_innovation,
-    pressure_height,
+from fusion.sources.baro.control import BaroControl, BaroState, Decision
+from fusion.sources.baro.fusion import baro_row, pressure_height
+from fusion.sources.baro.scale import BaroScale, valid_temperature
+from fusion.sources.gnss.control import GnssControl, GnssDecision
+from fusion.sources.gnss.fusion import gnss_row
+from fusion.sources.reference.control import (
+    MAX_AGE_S as REF_MAX_AGE_S,
 )
-from fusion.sources.reference.control import ReferenceControl, ReferenceState
-from fusion.sources.reference.fusion import WeatherTrend, trend_process_noise
-from fusion.sources.zero_velocity.control import RestDetector
-from fusion.sources.zero_velocity.fusion import ZUPT_HVEC, zupt_noise
+from fusion.sources.reference.control import (
+    RefDecision,
+    ReferenceControl,
+    ReferenceState,
+)
+from fusion.sources.reference.fusion import reference_row
+from fusion.sources.status import AidSourceStatus
+from fusion.sources.zero_velocity.control import RestDetector, ZuptDecision
+from fusion.sources.zero_velocity.fusion import zupt_noise, zupt_row
 
 _INITIALISED = int(Health.INITIALISED)
 _CONVERGED = int(Health.CONVERGED)
@@ -57,15 +120,30 @@ _REFERENCE_LOST = int(Health.REFERENCE_LOST)
 _AT_REST = int(Health.AT_REST)
 _GROUND_EFFECT = int(Health.GROUND_EFFECT)
 _BARO_RESET = int(Health.BARO_RESET)
+_BARO_FAULT = int(Health.BARO_FAULT)
+_GNSS_ACTIVE = int(Health.GNSS_ACTIVE)
 
 _ACC_LIMIT = 2000.0  # m/s²: beyond any MEMS range; also rejects NaN/inf by comparison
 _GYRO_LIMIT = 100.0  # rad/s
-_HUBER_K = 3.0
-_ZUPT_GATE2 = 9.0  # 3σ χ² gate on the zero-velocity innovation ...
-_ZUPT_MIN_SPEED = 0.05  # m/s: ... that rejects only a real speed
-_BARO_RATE_TAU_S = 2.0  # time constant of the barometer's climb-rate estimate
-_BARO_RATE_TOL = 0.05  # m/s: a climb rate the rest test tolerates beyond 3σ
-_MIN_NOISE = 1e-3  # m: configured noises below this are taken as this (no zero variances)
+_UNKNOWN_VAR = 1.0e4  # m²: a state re-learnt from the next sample (σ 100 m)
+_RESET_FLAG_S = 5.0  # BARO_RESET shows this long after a height reset
+_DOUBT_WINDOW_S = 2.0  # barometer rejections this soon after rest put the rest in doubt
+_CLIP_WINDOW_S = 3.0  # clipping this recent makes the IMU suspect
+_REANCHOR_S = 60.0  # the IMU's dead-reckoned height is re-anchored this often
+_ACC_PRIOR_WEIGHT = 10.0  # the configured accel noise counts as this many samples
+_ACC_CLIP = 25.0  # one second difference counts at most this many times the estimate
+_NIS_TAU_S = 10.0  # the barometer's normalised innovations, low-passed over this
+_MAX_IMU_FACTOR = 100.0
+
+SOURCES = ("baro", "reference", "gnss", "zero_velocity")
+_STATUS_COLUMNS = ("innovation", "innovation_variance", "test_ratio", "innovation_rejected",
+                   "fused", "observation_variance")
+DIAGNOSTIC_COLUMNS = (
+    *(f"{s}_{c}" for s in SOURCES for c in _STATUS_COLUMNS),
+    "baro_noise_m", "reference_noise_m", "gnss_noise_m", "accel_noise_mps2",
+    "scale_error", "weather_m", "baro_drift_m", "height_resets", "last_reset_m",
+)
+"""Names of :meth:`Estimator.diagnostics_row`'s values, in order (CSV columns)."""
 
 
 @dataclass(slots=True)
@@ -74,7 +152,9 @@ class EstimatorStats:
     imu_nonfinite: int = 0
     imu_backwards: int = 0
     imu_no_attitude: int = 0
-    imu_gaps: int = 0
+    imu_gaps: int = 0  # pauses bridged with an unknown acceleration
+    imu_clipped: int = 0  # samples at or beyond clip_accel_mps2 on an axis
+    height_resets: int = 0  # height re-initialised (long gap) or reset to the barometer
     attitude_used: int = 0
     attitude_invalid: int = 0
     baro_used: int = 0
@@ -82,17 +162,37 @@ class EstimatorStats:
     baro_downweighted: int = 0
     baro_invalid: int = 0
     baro_stuck: int = 0
-    baro_early: int = 0
-    baro_resets: int = 0
+    baro_early: int = 0  # before the filter could start, or outside the delay window
+    baro_faults: int = 0  # lasting steps the IMU did not see
+    baro_resets: int = 0  # steps accepted because the IMU was shown wrong
     reference_used: int = 0
+    reference_fused: int = 0
+    reference_rejected: int = 0
     reference_invalid: int = 0
     reference_out_of_order: int = 0
+    reference_late: int = 0
     reference_regained: int = 0
+    reference_steps: int = 0  # its own offset re-learnt after a lasting step
+    gnss_used: int = 0
+    gnss_rejected: int = 0
+    gnss_invalid: int = 0
+    gnss_early: int = 0
+    gnss_skipped: int = 0  # not fused: a reference is active
+    gnss_steps: int = 0
     zupt_updates: int = 0
     zupt_rejected: int = 0
 
     def as_dict(self) -> dict[str, int]:
         return asdict(self)
+
+
+@dataclass(slots=True)
+class TemperatureInfo:
+    """The air temperature the barometric heights are scaled with (learned scale error
+    included) and where the scale came from."""
+
+    value_c: float
+    source: str
 
 
 class Estimator:
@@ -103,8 +203,8 @@ class Estimator:
         cal = cfg.calibration
         if cal is not None:
             self.gravity = cal.gravity
-            self._bias = cal.bias
-            self._gain_inv = tuple(1.0 / k for k in cal.gain)
+            self._bias: tuple[float, float, float] = cal.bias
+            self._gain_inv = (1.0 / cal.gain[0], 1.0 / cal.gain[1], 1.0 / cal.gain[2])
             self.calibration_source = cal.source
         else:
             self.gravity = local_gravity(cfg.site.latitude_deg, cfg.site.altitude_m)
@@ -116,17 +216,16 @@ class Estimator:
             if cal is not None
             else ("WGS-84 at site" if self.gravity != G0 else "standard 9.80665")
         )
-        fc0 = cfg.filter
+        fc = cfg.filter
         self._bias_std0 = (
-            fc0.accel_bias_calibrated_std_mps2 if cal is not None else fc0.accel_bias_init_std_mps2
+            fc.accel_bias_calibrated_std_mps2 if cal is not None else fc.accel_bias_init_std_mps2
         )
         self.stats = EstimatorStats()
         self.baro_ctl = BaroControl(cfg.baro)
         self.ref_ctl = ReferenceControl(cfg.reference)
+        self.gnss_ctl = GnssControl(cfg.gnss)
         self.rest = RestDetector(cfg.zero_velocity)
-        self.temperature = TemperatureChoice()
-        if cfg.site.air_temperature_c is not None:
-            self.temperature.offer(cfg.site.air_temperature_c, 2, "configured air temperature")
+        self.scale = BaroScale(cfg.baro.formula)
         self.filter: HeightFilter | None = None
         self._recorder = EpochRecorder() if record else None
         self._rec_t: list[float] = []
@@ -136,28 +235,41 @@ class Estimator:
         self.t = -math.inf
         self._t_init = math.nan
         self._row: tuple[float, float, float] | None = None
-        self._tilt_acc = 0.0  # Σ |Δ down row (x, y)|² since the last propagation
         self._last_imu_t = -math.inf
-        # vibration
+        # the accelerometer's learned noise (second differences) and horizontal force
         self._a_prev = math.nan
         self._a_prev2 = math.nan
+        a_lo, a_hi = fc.accel_noise_min_mps2, fc.accel_noise_max_mps2
+        self._acc_prior = min(max(fc.accel_noise_mps2, a_lo), a_hi) ** 2
+        self._acc_var = self._acc_prior
+        self._acc_n = 0
+        self._acc_lo2, self._acc_hi2 = a_lo * a_lo, a_hi * a_hi
         self._fh2 = 0.0
-        self._vib_var = 0.0
-        self._vib_alpha = 0.0
+        self._alpha = 0.005
         self._imu_dt = 0.005
-        # barometer
+        self._last_clip_t = -math.inf
+        # the IMU's own dead-reckoned height (noise learning of the height sources)
+        self._dr_h = 0.0
+        self._dr_v = 0.0
+        self._dr_anchor_t = -math.inf
+        self._u_sum = 0.0  # Σ bias-corrected vertical acceleration since the last baro
+        self._u_n = 0
+        # barometer and outputs
         self._p0 = math.nan
         self._baro_h = math.nan
-        self._ref_corr = 0.0
-        self._innovation = 0.0
-        self._ref_state = ReferenceState.NONE
         self._ground_h = 0.0
         self._armed: bool | None = None
         self._datum = 0.0
         self._reset_flag_until = -math.inf
         self._accel_up = 0.0
-        self._baro_trend: WeatherTrend | None = None
         self._converged_latch = False
+        self._reset_pending: float | None = None  # height before a re-initialisation
+        self._ref_k_t = -math.inf  # last time a reference air temperature observed k
+        self._nis = 1.0  # the barometer's low-passed normalised innovation squared
+        self._nis_t = -math.inf
+        self.height_resets = 0
+        self.last_reset_m = 0.0
+        self.last_reset_t = -math.inf
 
     # ================================================================ inputs
     def attitude(self, t: float, roll: float, pitch: float, yaw: float = 0.0) -> bool:
@@ -180,10 +292,6 @@ class Estimator:
         return True
 
     def _set_row(self, row: tuple[float, float, float]) -> None:
-        old = self._row
-        if old is not None:
-            dx, dy = row[0] - old[0], row[1] - old[1]
-            self._tilt_acc += dx * dx + dy * dy
         self._row = row
         self.stats.attitude_used += 1
 
@@ -232,60 +340,59 @@ class Estimator:
             self.stats.imu_no_attitude += 1
             self.t = t
             return False
+        fc = self.config.filter
+        c = fc.clip_accel_mps2
+        if not (-c < ax < c and -c < ay < c and -c < az < c):
+            self._last_clip_t = t
+            self.stats.imu_clipped += 1
         b, k = self._bias, self._gain_inv
         fx, fy, fz = (ax - b[0]) * k[0], (ay - b[1]) * k[1], (az - b[2]) * k[2]
-        g = self.gravity
         f_down = row[0] * fx + row[1] * fy + row[2] * fz
-        a_up = -(f_down + g)
+        a_up = -(f_down + self.gravity)
         self._accel_up = a_up
         self.t = t
         self._last_imu_t = t
         self.stats.imu_used += 1
-        # vibration: second differences cancel the (smooth) motion, keep the noise
+        # the accelerometer's noise: second differences cancel the (smooth) motion
         a1, a2 = self._a_prev, self._a_prev2
         self._a_prev2 = a1
         self._a_prev = a_up
-        alpha = self._vib_alpha
-        if a2 == a2:  # not NaN
+        alpha = self._alpha
+        if a2 == a2 and fc.learn_accel_noise and dt <= fc.max_imu_gap_s:
             d = a_up - 2.0 * a1 + a2
-            self._vib_var += alpha * (d * d / 6.0 - self._vib_var)
+            x2 = d * d / 6.0
+            v = self._acc_var
+            if x2 > _ACC_CLIP * v:
+                x2 = _ACC_CLIP * v
+            self._acc_n += 1
+            w = 1.0 / (self._acc_n + _ACC_PRIOR_WEIGHT)
+            self._acc_var = v + (w if w > alpha else alpha) * (x2 - v)
         # horizontal specific force: an inclination error θ leaks θ·|f_h| into a_up
         self._fh2 += alpha * (fx * fx + fy * fy + fz * fz - f_down * f_down - self._fh2)
         flt = self.filter
         if flt is None:
             self._imu_dt = min(max(dt, 1e-4), 0.05)
-            self._vib_alpha = min(1.0, self._imu_dt / self.config.filter.vibration_tau_s)
+            self._alpha = min(1.0, self._imu_dt / fc.accel_noise_tau_s)
             return True
         rec = self._recorder
         if rec is not None and rec.open:
             rec.posterior(flt)
-        if dt > self.config.filter.max_imu_gap_s:
-            # a gap: coast without the (unknown) acceleration, and open the uncertainty by
-            # what an acceleration up to gap_accel_mps2 could have done meanwhile
-            self.stats.imu_gaps += 1
-            flt.predict(dt, flt.ba)
-            self._inject(1, (self.config.filter.gap_accel_mps2 * dt) ** 2)
-            self._inject(0, (0.5 * self.config.filter.gap_accel_mps2 * dt * dt) ** 2)
-            self.rest.still_since = math.inf
+        if dt > fc.max_imu_gap_s:
+            self._gap(dt, flt)
         else:
             self._imu_dt += 0.01 * (dt - self._imu_dt)
-            flt.predict(dt, a_up)
+            flt.predict(dt, a_up, row)
+            e = a_up - flt.ba
+            self._dr_h += (self._dr_v + 0.5 * e * dt) * dt
+            self._dr_v += e * dt
+            self._u_sum += e
+            self._u_n += 1
         # rest detection
-        pb = flt.p[10]
-        if self.rest.sample(
-            t, a_up - flt.ba, gx * gx + gy * gy + gz * gz, math.sqrt(pb) if pb > 0.0 else 0.0
-        ):
-            self._propagate_noise()
-            r = zupt_noise(self.config.zero_velocity.noise_mps)
-            nu, hph = flt.innovation(ZUPT_HVEC, 0.0)
-            if nu * nu > _ZUPT_GATE2 * (hph + r) and abs(nu) > _ZUPT_MIN_SPEED:
-                # still, but the filter sees it moving (a steady climb): not at rest. A few
-                # cm/s of disagreement is the filter's own velocity error: fused.
-                self.stats.zupt_rejected += 1
-                self.rest.still_since = math.inf
-            else:
-                flt.update(ZUPT_HVEC, 0.0, r)
-                self.stats.zupt_updates += 1
+        rest = self.rest
+        if rest.sample(t, a_up - flt.ba, gx * gx + gy * gy + gz * gz,
+                       math.sqrt(max(flt.bias_up_var(), 0.0)),
+                       math.sqrt(max(flt.velocity_var(), 0.0))):
+            self._zero_velocity(t, flt)
         if rec is not None:
             self._rec_t.append(t)
             self._rec_h.append(flt.h)
@@ -293,141 +400,295 @@ class Estimator:
             rec.sample(flt)
         return True
 
-    def _inject(self, index: int, var: float) -> None:
-        """Extra uncertainty on one state (a reset, a gap), also for the smoother."""
+    def _zero_velocity(self, t: float, flt: HeightFilter) -> None:
+        self._propagate_noise()
+        hvec, pred = zupt_row(flt)
+        inn = flt.innovate(hvec, pred, 0.0, zupt_noise(self.config.zero_velocity.noise_mps))
+        if self.rest.decide(t, inn) == ZuptDecision.REJECT:
+            self.stats.zupt_rejected += 1
+            return
+        if flt.fuse(inn):
+            self.rest.fused(t)
+            self.stats.zupt_updates += 1
+
+    def _gap(self, dt: float, flt: HeightFilter) -> None:
+        """An IMU pause longer than ``max_imu_gap_s``: bridged with an unknown acceleration,
+        or (longer than ``max_gap_s``, or a clock jump) height and speed re-initialised."""
+        fc = self.config.filter
+        self.rest.release()
+        self.baro_ctl.reset_learning()
+        self.rest.climb.reset()
+        self._a_prev = self._a_prev2 = math.nan
+        h_before = flt.h
+        flt.predict(dt, flt.bias_up(self._row), self._row or LEVEL)  # coast: unknown accel
+        if dt <= fc.max_gap_s:
+            self.stats.imu_gaps += 1
+            sa = fc.gap_accel_mps2
+            q = np.zeros((N_STATES, N_STATES))
+            q[H_, H_] = (0.5 * sa * dt * dt) ** 2
+            q[H_, V_] = q[V_, H_] = 0.5 * sa * sa * dt**3
+            q[V_, V_] = (sa * dt) ** 2
+            self._modify(lambda f: f.add_covariance(q))
+            self._reanchor()
+            return
+        self._reinitialise(flt, h_before, min(fc.gap_accel_mps2 * dt, 5.0) ** 2)
+
+    def _reinitialise(self, flt: HeightFilter, h: float, v_var: float) -> None:
+        """Height and speed start again: the height ``h`` (the last before the gap) held
+        until the next barometer sample sets it (with its σ), the speed zero with
+        ``v_var``. Counted and exposed."""
+        self._reset_pending = h
+
+        def reset(f: HeightFilter) -> None:
+            f.reset_state(V_, 0.0, v_var)
+            f.reset_state(H_, h, _UNKNOWN_VAR)
+
+        self._modify(reset)
+        self._count_reset(self.t)
+        self._t_init = self.t  # converge again
+        self._converged_latch = False
+        self._reanchor()
+
+    def _count_reset(self, t: float) -> None:
+        self.height_resets += 1
+        self.stats.height_resets += 1
+        self.last_reset_t = t
+        self._reset_flag_until = t + _RESET_FLAG_S
+
+    def _reanchor(self) -> None:
         flt = self.filter
         assert flt is not None
-        if flt._tau > 0.0:
-            self._propagate_noise()  # the injection belongs to a closed interval's prior
-        flt.add_variance(index, var)
+        self._dr_h, self._dr_v = flt.h, flt.v
+        self._dr_anchor_t = self.t
+        self.baro_ctl.noise_imu.reset()
+        self.gnss_ctl.noise.reset()
+
+    def _modify(self, change: Callable[[HeightFilter], None]) -> None:
+        """Change the state outside an update: propagate first, record it as the epoch's
+        prior for the smoother."""
+        flt = self.filter
+        assert flt is not None
+        self._propagate_noise()
+        change(flt)
         if self._recorder is not None:
-            self._recorder.injected(index, var)
+            self._recorder.modified(flt)
+
+    def _imu_suspect(self, t: float) -> bool:
+        """Evidence that the IMU path is the one that is wrong: clipping, or vibration
+        beyond the accelerometer's useful range."""
+        fc = self.config.filter
+        return (t - self._last_clip_t < _CLIP_WINDOW_S + self.config.baro.fault_after_s
+                or self._acc_var > fc.vibration_limit_mps2**2)
 
     # ---------------------------------------------------------------- noise
+    def _accel_var(self) -> float:
+        if not self.config.filter.learn_accel_noise:
+            return self._acc_prior
+        return min(max(self._acc_var, self._acc_lo2), self._acc_hi2)
+
     def _noise(self) -> HeightNoise:
         fc = self.config.filter
-        sa2 = fc.accel_noise_mps2**2 + fc.tilt_error_std_rad**2 * self._fh2
-        if fc.adapt_vibration:
-            sa2 += fc.vibration_scale * self._vib_var
-        ref_on = self._ref_state in (ReferenceState.ACTIVE, ReferenceState.LOST)
+        sa2 = self._accel_var() + fc.tilt_error_std_rad**2 * self._fh2
+        gc = self.config.gnss
+        lam = self._imu_factor()
         return HeightNoise(
-            q_accel=sa2 * self._imu_dt,
-            q_bias=fc.accel_bias_instability_mps2**2,
-            q_baro=(
-                fc.baro_drift_with_reference_m_per_sqrt_s if ref_on else fc.baro_drift_m_per_sqrt_s
-            )
-            ** 2,
-            baro_bias_tau=fc.baro_bias_tau_s,
+            q_accel=sa2 * self._imu_dt * lam,
+            q_bias=(fc.accel_bias_instability_armed_mps2 if self._armed
+                    else fc.accel_bias_instability_mps2) ** 2 * lam,
+            q_drift=fc.baro_drift_m_per_sqrt_s**2,
+            q_drift_rate=fc.baro_drift_rate_change_mps_per_sqrt_s**2,
+            q_weather=fc.weather_m_per_sqrt_s**2,
+            q_weather_rate=fc.weather_rate_change_mps_per_sqrt_s**2,
+            q_scale=fc.scale_drift_per_sqrt_s**2,
+            q_thrust=fc.thrust_error_drift_m_per_sqrt_s**2,
+            q_reference=self.config.reference.offset_drift_m_per_sqrt_s**2,
+            gnss_var=self.gnss_ctl.slow_error_var,
+            gnss_tau=gc.error_tau_s,
         )
+
+    def _imu_factor(self) -> float:
+        """How much worse than modelled the IMU path is, by the barometer: its normalised
+        innovations squared, low-passed over ``_NIS_TAU_S``, are 1 for a consistent
+        filter; a persistent excess means the IMU path wanders more than its noise and
+        bias random walk say (vibration aliased below the sample rate, attitude lag, heat,
+        a loose mount), and both are scaled by it (at most ``_MAX_IMU_FACTOR``). The
+        barometer's own noise is learned apart (second differences), so the excess is the
+        IMU's."""
+        return min(max(self._nis, 1.0), _MAX_IMU_FACTOR)
 
     def _propagate_noise(self) -> None:
         """Propagate the covariance so far with the noise that held over it, then set the
         noise for the next interval (it may change only at these points)."""
         flt = self.filter
         assert flt is not None
-        tau = flt._tau
+        tau = flt.pending
+        ints = flt.pending_integrals()
         flt.flush()
-        if self._tilt_acc > 0.0:
-            # the vertical share of the body-frame bias changes as the vehicle tilts
-            sb = self._bias_std0
-            flt.add_variance(2, min(self._tilt_acc, 0.5) * sb * sb)
-            self._tilt_acc = 0.0
         if self._recorder is not None and tau > 0.0:
-            self._recorder.prior(flt, tau)
+            self._recorder.prior(flt, tau, ints)
         flt.noise = self._noise()
+        if self.t - self._dr_anchor_t > _REANCHOR_S:
+            self._reanchor()
+
+    def _dr_height(self, age: float) -> float:
+        """The IMU's dead-reckoned height ``age`` seconds ago."""
+        return self._dr_h - self._dr_v * age
 
     # ---------------------------------------------------------------- barometer
     def baro(self, t: float, pressure_pa: float, temperature_c: float | None = None) -> bool:
         ctl = self.baro_ctl
-        if not ctl.valid(pressure_pa) or not -1e12 < t < 1e12:
+        if not ctl.valid(t, pressure_pa):
             self.stats.baro_invalid += 1
             return False
         if ctl.check_stuck(t, pressure_pa):
             self.stats.baro_stuck += 1
             return False
-        if self.filter is None:
-            return self._initialise(t, pressure_pa, temperature_c)
-        delay = self.t - (t - self.config.baro.delay_s)
-        if not -0.5 < delay < 2.0:
+        flt = self.filter
+        if flt is None:
+            return self._initialise(t, pressure_pa)
+        age = ctl.age(self.t, t)
+        if age is None:
             self.stats.baro_early += 1
             return False
-        self._ref_update_state(t)
-        scale_t = self.temperature.value_c
-        formula = self.config.baro.formula
-        h_baro = pressure_height(pressure_pa, self._p0, scale_t, formula)
-        self._baro_h = h_baro
-        corr, corr_var = (0.0, 0.0)
-        if self._ref_state != ReferenceState.NONE:
-            corr, corr_var = self.ref_ctl.correction(t, hypsometric_scale(scale_t))
-        self._ref_corr = corr
-        z = h_baro - corr
-        self._update_baro_rate(t, z)
-        flt = self.filter
+        z = pressure_height(pressure_pa, self._p0, self.scale.scale_m, self.config.baro.formula)
+        self._baro_h = z
         self._propagate_noise()
-        in_ge = (
-            bool(self._armed) and (flt.h - self._ground_h) < self.config.baro.ground_effect_height_m
-        )
+        in_ge = self._in_ground_effect(flt)
         r, gate = ctl.noise_and_gate(in_ge)
-        r += corr_var
-        hvec = baro_hvec(max(delay, 0.0))
-        nu, hph = flt.innovation(hvec, z)
-        self._innovation = nu
-        nis = normalised_innovation(nu, hph, r)
-        decision = ctl.decide(t, nu, nis, gate)
+        u = self._thrust_u()
+        hvec, pred = baro_row(flt, age, u)
+        inn = flt.innovate(hvec, pred, z, r)
+        was_fault = ctl.state == BaroState.FAULT
+        self._track_nis(t, inn)
+        decision, inn = ctl.decide(t, z, inn, gate, self._imu_suspect(t))
+        if ctl.state == BaroState.FAULT and not was_fault:
+            self.stats.baro_faults += 1
         if decision == Decision.REJECT:
             self.stats.baro_rejected += 1
+            self._doubt_rest(t, inn, gate)
             return False
         if decision == Decision.RESET:
-            # a lasting step: open the height up to it, then fuse
+            # the IMU was shown wrong: the barometer's step is real, the height follows it
             self.stats.baro_resets += 1
-            self._inject(0, ctl.last_step**2)
-            self._reset_flag_until = t + 5.0
-        elif nis > _HUBER_K:
+            self._reset_pending = flt.h
+            v_var = max(flt.velocity_var(), 1.0)
+            h0 = flt.h
+            # the IMU path was wrong by the step over the streak: its bias may be too
+            span = self.config.baro.fault_after_s + ctl.streak.duration(t)
+            b_var = (2.0 * ctl.fault_step / (span * span)) ** 2
+
+            def reset(f: HeightFilter) -> None:
+                f.add_variance(BZ_, b_var)
+                f.reset_state(V_, f.v, v_var)
+                f.reset_state(H_, h0, _UNKNOWN_VAR)
+
+            self._modify(reset)
+            self._count_reset(t)
+            self.rest.release()
+            hvec, pred = baro_row(flt, age, u)
+            inn = flt.innovate(hvec, pred, z, r)
+            ctl.reset_learning()
+            self.rest.climb.reset()
+        elif ctl.downweighted:
             self.stats.baro_downweighted += 1
-            r = huber_noise(r, nis, _HUBER_K)
-        flt.update(hvec, z, r)
+        # what passed the gate teaches the noise and the climb rate; what failed it is not
+        # the barometer's white noise
+        ctl.learn(t, z, z - self._dr_height(age))
+        self.rest.climb.update(t, z, math.sqrt(ctl.noise_var))
+        if not flt.fuse(inn, self._scale_consider(t)):
+            self.stats.baro_rejected += 1
+            return False
+        ctl.fused(t)
         self.stats.baro_used += 1
+        if self._reset_pending is not None:
+            self.last_reset_m = flt.h - self._reset_pending
+            self._reset_pending = None
+            self._reanchor()
         return True
 
-    def _update_baro_rate(self, t: float, z: float) -> None:
-        """The barometer's own climb rate (level-trend over ~2 s) tells the rest detector
-        whether a still accelerometer means rest or a steady climb."""
-        sigma = max(self.config.baro.noise_m, _MIN_NOISE)
-        bt = self._baro_trend
-        if bt is None or t - bt.t > 5.0:
-            q = trend_process_noise(sigma, 0.02, _BARO_RATE_TAU_S)
-            self._baro_trend = WeatherTrend(t, z, sigma * sigma, q)
-            self.rest.baro_still = True
-            return
-        bt.q = trend_process_noise(sigma, max(t - bt.t, 1e-3), _BARO_RATE_TAU_S)
-        bt.update(t, z)
-        self.rest.baro_still = abs(bt.cd) < 3.0 * math.sqrt(bt.p11) + _BARO_RATE_TOL
+    def _scale_consider(self, t: float) -> tuple[int, ...]:
+        """The scale error is learned from the IMU over excursions only with the motors off
+        (hand-held, carried, a bench, a staircase): in flight, vibration and attitude lag
+        make the IMU's long-term climb too uncertain to tell a scale from its own errors,
+        so there it is a *consider* state (its σ counts, the barometer does not move it)
+        unless GNSS altitude — which measures the true height — is being fused."""
+        if self._armed and not self.config.filter.learn_scale_armed \
+                and not self.gnss_ctl.active(t):
+            return (K_,)
+        return ()
 
-    def _initialise(self, t: float, pressure_pa: float, _temperature_c: float | None) -> bool:
+    def _track_nis(self, t: float, inn: Innovation) -> None:
+        dt = t - self._nis_t
+        self._nis_t = t
+        if not 0.0 < dt < 5.0:
+            return
+        a = min(1.0, dt / _NIS_TAU_S)
+        self._nis += a * (min(inn.nu * inn.nu / inn.s, 25.0) - self._nis)
+
+    def _doubt_rest(self, t: float, inn: Innovation, gate: float) -> None:
+        """The barometer starts to disagree right after zero-velocity updates: the σ they
+        gave the filter may be its own making (a steady climb looks still). Release the
+        rest and give speed and height back the uncertainty the barometer needs to be
+        heard. Only for a gradual disagreement (just outside the gate): a step far beyond
+        it is no motion an accelerometer could miss, and goes the fault's way."""
+        rest = self.rest
+        if t - rest.status.time_last_fuse > _DOUBT_WINDOW_S:
+            return
+        nu = inn.nu
+        if abs(nu) > 2.0 * gate * math.sqrt(inn.s):
+            return
+        rest.release()
+        rest.status.time_last_fuse = -math.inf  # once per episode
+        flt = self.filter
+        assert flt is not None
+        vs = self.config.zero_velocity.max_velocity_std_mps
+
+        def widen(f: HeightFilter) -> None:
+            f.add_variance(V_, max(vs * vs - f.velocity_var(), 0.0))
+            f.add_variance(H_, max(nu * nu - f.height_var(), 0.0))
+
+        self._modify(widen)
+
+    def _thrust_u(self) -> float:
+        """The mean bias-corrected vertical acceleration since the last barometer sample,
+        in g, while the motors run (the regressor of the downwash state); 0 otherwise."""
+        n = self._u_n
+        u = self._u_sum / n if n > 0 and self._armed else 0.0
+        self._u_sum = 0.0
+        self._u_n = 0
+        return u / G0
+
+    def _in_ground_effect(self, flt: HeightFilter) -> bool:
+        return bool(self._armed) and (flt.h - self._ground_h) < \
+            self.config.baro.ground_effect_height_m
+
+    def _initialise(self, t: float, pressure_pa: float) -> bool:
         if self._row is None or self.t == -math.inf:
             self.stats.baro_early += 1
             return False
         fc = self.config.filter
-        self.temperature.offer(
-            isa_temperature_c(pressure_pa), 1, "standard atmosphere at the pressure altitude"
-        )
+        self.scale.choose(pressure_pa, self.config.site.air_temperature_c,
+                          fc.scale_std_standard_atmosphere, fc.scale_std_air_known)
         self._p0 = pressure_pa
         self._baro_h = 0.0
-        self._ref_update_state(t)
-        self.filter = HeightFilter(
-            self._noise(),
-            x0=(0.0, 0.0, 0.0, 0.0),
-            # the datum is the vehicle's height now: h₀ = 0 (σ init_height_std_m); the first
-            # reading's noise is an offset of the barometer, so it goes into b_p
-            p0_diag=(
-                fc.init_height_std_m**2,
-                fc.init_vz_std_mps**2,
-                self._bias_std0**2,
-                self.config.baro.noise_m**2 + fc.init_baro_bias_std_m**2,
-            ),
-        )
+        r0 = self.baro_ctl.noise_var
+        p0 = np.ones(N_STATES)
+        # the datum is the vehicle's height now: h₀ = 0 (σ init_height_std_m); the first
+        # reading's noise is an offset of the barometer, so it goes into its drift d
+        p0[H_] = fc.init_height_std_m**2
+        p0[V_] = fc.init_vz_std_mps**2
+        p0[BX_] = p0[BY_] = p0[BZ_] = self._bias_std0**2
+        p0[D_] = r0 + fc.init_baro_bias_std_m**2
+        p0[DD_] = fc.init_baro_drift_rate_std_mps**2
+        p0[W_] = 1e-6  # the weather since the start: nothing yet (1 mm)
+        p0[WD_] = fc.init_weather_rate_std_mps**2
+        p0[K_] = self.scale.prior_std**2
+        p0[C_] = fc.thrust_error_std_m**2
+        self.filter = HeightFilter(self._noise(), p0_diag=p0)
         self._t_init = t
-        self.baro_ctl.last_fused_t = t
+        self.baro_ctl.last_sample_t = t
+        self._reanchor()
+        self.baro_ctl.learn(t, 0.0, 0.0)
         return True
 
     # ---------------------------------------------------------------- reference
@@ -435,27 +696,120 @@ class Estimator:
         if not self.config.reference.enabled:
             return False
         ctl = self.ref_ctl
+        st = self.stats
         before = ctl.state(t - self.config.reference.latency_s)
-        held = None
-        if before in (ReferenceState.LOST, ReferenceState.DROPPED) and self.filter is not None:
-            held = ctl.correction(t, hypsometric_scale(self.temperature.value_c))[0]
-        ok = ctl.add(t, pressure_pa, temperature_c)
-        self.stats.reference_used = ctl.n_used
-        self.stats.reference_invalid = ctl.n_invalid
-        self.stats.reference_out_of_order = ctl.n_out_of_order
-        if not ok:
+        t_m = ctl.accept(t, pressure_pa, temperature_c)
+        st.reference_used = ctl.n_used
+        st.reference_invalid = ctl.n_invalid
+        st.reference_out_of_order = ctl.n_out_of_order
+        if t_m is None:
             return False
-        if temperature_c is not None:
-            self.temperature.offer(temperature_c, 3, "reference barometer (air)")
-        if held is not None and self.filter is not None:
-            new = ctl.correction(t, hypsometric_scale(self.temperature.value_c))[0]
-            self._propagate_noise()
-            self.filter.bb -= new - held  # the weather of the outage moves into b_p
-            self.stats.reference_regained += 1
-        return True
+        flt = self.filter
+        if flt is None:
+            return True  # its datum is set; fused once the filter runs
+        if before == ReferenceState.LOST:
+            st.reference_regained += 1
+        scale = self.scale
+        y = ctl.apparent_height(pressure_pa, scale.scale_m, self.config.baro.formula)
+        ctl.learn(t_m, y)
+        age = self.t - t_m
+        if not -0.5 < age < REF_MAX_AGE_S:
+            st.reference_late += 1
+            return False
+        age = max(age, 0.0)
+        self._propagate_noise()
+        if (self.config.reference.temperature_is_air and valid_temperature(temperature_c)
+                and not scale.known and t_m - self._ref_k_t > 10.0):
+            assert temperature_c is not None
+            self._observe_scale(*scale.scale_error_for(temperature_c))
+            self._ref_k_t = t_m
+        r = ctl.noise_var
+        if not ctl.offset_known:
+            self._relearn_reference_offset(flt, y, age)
+            ctl.offset_known = True
+        hvec, pred = reference_row(flt, age)
+        inn = flt.innovate(hvec, pred, y, r)
+        decision = ctl.decide(t_m, y, inn)
+        if decision == RefDecision.REJECT:
+            st.reference_rejected += 1
+            return False
+        if decision == RefDecision.RELEARN:
+            st.reference_steps += 1
+            self._relearn_reference_offset(flt, y, age)
+            hvec, pred = reference_row(flt, age)
+            inn = flt.innovate(hvec, pred, y, r)
+        if flt.fuse(inn):
+            ctl.fused(t_m)
+            st.reference_fused += 1
+            return True
+        return False
 
-    def _ref_update_state(self, t: float) -> None:
-        self._ref_state = self.ref_ctl.state(t)
+    def _relearn_reference_offset(self, flt: HeightFilter, y: float, age: float) -> None:
+        w_then = flt.mean(W_) - flt.mean(WD_) * age
+        self._modify(lambda f: f.reset_state(R_, y - w_then, _UNKNOWN_VAR))
+
+    def _observe_scale(self, k: float, var: float) -> None:
+        """A known air temperature observes the scale error directly: z = k."""
+        flt = self.filter
+        assert flt is not None
+        hvec = np.zeros(N_STATES)
+        hvec[K_] = 1.0
+        flt.fuse(flt.innovate(hvec, flt.mean(K_), k, var))
+
+    # ---------------------------------------------------------------- GNSS
+    def gnss(self, t: float, alt_amsl_m: float, vacc_m: float | None = None) -> bool:
+        """GNSS altitude (m) with its vertical accuracy (1σ m, None when not reported)."""
+        gc = self.config.gnss
+        ctl = self.gnss_ctl
+        st = self.stats
+        if not gc.enabled:
+            return False
+        if not ctl.accept(t, alt_amsl_m, vacc_m):
+            st.gnss_invalid = ctl.n_invalid + ctl.n_bad_accuracy
+            return False
+        flt = self.filter
+        if flt is None:
+            st.gnss_early += 1
+            return False
+        if not gc.with_reference and self.ref_ctl.state(self.t) == ReferenceState.ACTIVE:
+            st.gnss_skipped += 1
+            return False
+        age = ctl.age(self.t, t)
+        if age is None:
+            st.gnss_early += 1
+            return False
+        ctl.learn(t, alt_amsl_m - self._dr_height(age))
+        self._propagate_noise()
+        r = ctl.noise_var
+        if not ctl.datum_known:
+            self._relearn_gnss_datum(flt, alt_amsl_m, age)
+            ctl.datum_known = True
+        hvec, pred = gnss_row(flt, age)
+        inn = flt.innovate(hvec, pred, alt_amsl_m, r)
+        decision = ctl.decide(t, alt_amsl_m, inn)
+        if decision == GnssDecision.REJECT:
+            st.gnss_rejected += 1
+            return False
+        if decision == GnssDecision.RELEARN:
+            st.gnss_steps += 1
+            self._relearn_gnss_datum(flt, alt_amsl_m, age)
+            hvec, pred = gnss_row(flt, age)
+            inn = flt.innovate(hvec, pred, alt_amsl_m, r)
+        if flt.fuse(inn):
+            ctl.fused(t)
+            st.gnss_used += 1
+            return True
+        return False
+
+    def _relearn_gnss_datum(self, flt: HeightFilter, z: float, age: float) -> None:
+        var_e = self.gnss_ctl.slow_error_var
+        h_then = flt.h - flt.v * age
+
+        def reset(f: HeightFilter) -> None:
+            f.reset_state(GE_, 0.0, var_e)
+            f.reset_state(GA_, z - h_then, _UNKNOWN_VAR)
+
+        self._modify(reset)
 
     # ================================================================ outputs
     @property
@@ -483,8 +837,28 @@ class Estimator:
         return self.filter.ba if self.filter is not None else 0.0
 
     @property
+    def baro_drift(self) -> float:
+        """The vehicle barometer's own drift d (m)."""
+        return float(self.filter.state()[D_]) if self.filter is not None else 0.0
+
+    @property
+    def weather(self) -> float:
+        """The weather's apparent height w (m): what the pressure change since the start
+        makes a barometer read."""
+        return self.filter.state()[W_] if self.filter is not None else 0.0
+
+    @property
     def baro_bias(self) -> float:
-        return self.filter.bb if self.filter is not None else 0.0
+        """The barometer's offset from the height: its own drift plus the weather (m)."""
+        if self.filter is None:
+            return 0.0
+        x = self.filter.state()
+        return float(x[D_] + x[W_])
+
+    @property
+    def scale_error(self) -> float:
+        """The learned barometric scale error k (the barometer reads (1 + k)·h)."""
+        return self.filter.mean(K_) if self.filter is not None else 0.0
 
     @property
     def baro_height(self) -> float:
@@ -492,13 +866,14 @@ class Estimator:
 
     @property
     def reference_correction(self) -> float:
-        """What the reference removed from the barometric height (m, added to it)."""
-        return -self._ref_corr
+        """What the weather state removes from the barometric height (m, added to it)."""
+        return -self.weather
 
     @property
     def innovation(self) -> float:
         """The last barometer innovation (m): measured minus predicted."""
-        return self._innovation
+        v = self.baro_ctl.status.innovation
+        return v if math.isfinite(v) else 0.0
 
     @property
     def accel_up(self) -> float:
@@ -506,7 +881,38 @@ class Estimator:
 
     @property
     def vibration_std(self) -> float:
-        return math.sqrt(self._vib_var)
+        """The accelerometer's learned per-sample noise (vibration included), m/s²."""
+        return math.sqrt(self._accel_var())
+
+    @property
+    def temperature(self) -> TemperatureInfo:
+        k = self.scale_error
+        return TemperatureInfo(self.scale.effective_temperature_c(k), self.scale.source)
+
+    def status(self, source: str) -> AidSourceStatus:
+        """The status record of one source: ``baro``, ``reference``, ``gnss`` or
+        ``zero_velocity`` (PX4 EstimatorAidSource1d's fields)."""
+        if source == "baro":
+            return self.baro_ctl.status
+        if source == "reference":
+            return self.ref_ctl.status
+        if source == "gnss":
+            return self.gnss_ctl.status
+        if source == "zero_velocity":
+            return self.rest.status
+        raise KeyError(source)
+
+    def diagnostics_row(self) -> tuple[float, ...]:
+        """The values of :data:`DIAGNOSTIC_COLUMNS`, in order (booleans as 0/1)."""
+        out: list[float] = []
+        for s in SOURCES:
+            st = self.status(s)
+            out += [st.innovation, st.innovation_variance, st.test_ratio,
+                    float(st.innovation_rejected), float(st.fused), st.observation_variance]
+        out += [math.sqrt(self.baro_ctl.noise_var), math.sqrt(self.ref_ctl.noise_var),
+                math.sqrt(self.gnss_ctl.noise_var), self.vibration_std, self.scale_error,
+                self.weather, self.baro_drift, float(self.height_resets), self.last_reset_m]
+        return tuple(out)
 
     @property
     def health(self) -> Health:
@@ -525,18 +931,22 @@ class Estimator:
         ctl = self.baro_ctl
         if ctl.timed_out(t) or ctl.stuck:
             h |= _BARO_TIMEOUT
-        if ctl.rejecting_since is not None:
+        if ctl.state != BaroState.OK:
             h |= _BARO_REJECTING
-            if ctl.rejected_too_long(t):
+            if ctl.state == BaroState.FAULT:
+                h |= _BARO_FAULT
+            if ctl.rejected_too_long(t, self.height_std):
                 h |= _BARO_REJECTED_TOO_LONG
         state = self.ref_ctl.state(t)
         if state == ReferenceState.ACTIVE:
             h |= _REFERENCE_ACTIVE
         elif state != ReferenceState.NONE:
             h |= _REFERENCE_LOST
-        if self.rest.at_rest(t):
+        if self.gnss_ctl.active(t):
+            h |= _GNSS_ACTIVE
+        if self.rest.at_rest(t) and t - self.rest.status.time_last_fuse < 0.5:
             h |= _AT_REST
-        if self._armed and (flt.h - self._ground_h) < self.config.baro.ground_effect_height_m:
+        if self._in_ground_effect(flt):
             h |= _GROUND_EFFECT
         if t < self._reset_flag_until:
             h |= _BARO_RESET
@@ -569,17 +979,49 @@ class Estimator:
             health=self.health,
             baro_height_m=self.baro_height,
             reference_correction_m=self.reference_correction,
-            innovation_m=self._innovation,
+            innovation_m=self.innovation,
+            height_resets=self.height_resets,
+            last_reset_m=self.last_reset_m,
         )
 
+    def estimate_at(self, t: float) -> Estimate:
+        """The estimate predicted to vehicle time ``t`` (at or after the newest sample)
+        without changing the filter; σ grows as the module docstring says."""
+        e = self.estimate()
+        flt = self.filter
+        if flt is None or not math.isfinite(t) or t <= self.t:
+            return e
+        tau = t - self.t
+        sp = self.config.filter.pause_accel_std_mps2
+        e.t = t
+        e.height_m = e.height_m + flt.v * tau
+        e.height_std_m = math.sqrt(max(flt.height_var(tau), 0.0) + (0.5 * sp * tau * tau) ** 2)
+        e.vz_std_mps = math.sqrt(max(flt.velocity_var(tau), 0.0) + (sp * tau) ** 2)
+        e.health = self.health_at(t)
+        return e
+
     def info(self) -> dict[str, str]:
-        """Which calibration, gravity and temperature the estimator uses (for summaries)."""
+        """Which calibration, gravity, barometric scale and noises the estimator uses, and
+        where each came from (for summaries)."""
+        sc = self.scale
+        k = self.scale_error
+        sk = math.sqrt(max(self.filter.var(K_), 0.0)) if self.filter is not None else sc.prior_std
         return {
             "calibration": self.calibration_source,
             "gravity": f"{self.gravity:.5f} m/s² ({self.gravity_source})",
-            "temperature": f"{self.temperature.value_c:.1f} °C ({self.temperature.source})",
+            "temperature": f"{sc.temperature_c:.1f} °C ({sc.source})",
+            "scale": (f"{sc.scale_m:.1f} m per unit ln(P₀/P) from {sc.source}, "
+                      f"{sc.temperature_c:.1f} °C; learned scale error {100 * k:+.2f} % "
+                      f"± {100 * sk:.2f} % (effective {sc.effective_temperature_c(k):.1f} °C)"),
             "baro_formula": self.config.baro.formula,
+            "noise": (f"baro {math.sqrt(self.baro_ctl.noise_var):.3f} m, reference "
+                      f"{math.sqrt(self.ref_ctl.noise_var):.3f} m, gnss "
+                      f"{math.sqrt(self.gnss_ctl.noise_var):.3f} m, accel "
+                      f"{self.vibration_std:.3f} m/s² (learned; configured values are priors)"),
             "reference": self.ref_ctl.state(self.t),
+            "gnss": (f"fused {self.stats.gnss_used}" if self.stats.gnss_used
+                     else "not fused"),
+            "height_resets": str(self.height_resets),
         }
 
     def smooth(self) -> dict[str, np.ndarray]:

@@ -24,10 +24,9 @@ import numpy as np
 from fusion.atmosphere import G0, paper_height
 from fusion.config import EstimatorConfig, FilterConfig
 from fusion.estimator import Estimator
-from fusion.filters.height import HeightFilter, HeightNoise
+from fusion.filters.height import D_, H_, N_STATES, V_, HeightFilter, HeightNoise
 from fusion.filters.paper import PaperFilter
 from fusion.imu_model import AccelCalibration
-from fusion.sources.baro.fusion import baro_hvec
 from fusion.sources.zero_velocity.fusion import ZUPT_HVEC
 
 REF_WINDOW_S = 5.0
@@ -82,7 +81,7 @@ def default_config(ds, calibration: AccelCalibration | None = None) -> Estimator
         tilt_error_std_rad=0.5 * math.radians(m.get("ahrs_tilt_error_max_deg", 2.0)),
     )
     if m.get("grade") == "paper":
-        fc.baro_drift_with_reference_m_per_sqrt_s = 0.003
+        fc.baro_drift_m_per_sqrt_s = 0.003
         fc.accel_bias_calibrated_std_mps2 = 0.0005  # what a six-pose calibration reports
     cfg.filter = fc
     cfg.calibration = calibration
@@ -222,7 +221,9 @@ def run_oracle(ds) -> Track:
     r = ds.meta["baro_noise_std_m"] ** 2 + res * res / 12.0
     t = ds.imu[:, 0]
     dt = float(np.median(np.diff(t)))
-    flt = HeightFilter(HeightNoise(accel_std**2 * dt, 0.0, 0.0), p0_diag=(0.0, 0.0, 0.0, r))
+    p0 = np.zeros(N_STATES)
+    p0[D_] = r  # the datum offset: the first reading's noise
+    flt = HeightFilter(HeightNoise(accel_std**2 * dt, 0.0, 0.0), p0_diag=p0)
     zb = (ds.oracle_baro_height - ds.oracle_baro_height[0]).tolist()
     tb = ds.baro[:, 0].tolist()
     rest = true_rest_mask(ds).tolist()
@@ -238,9 +239,12 @@ def run_oracle(ds) -> Track:
         flt.predict(ti - t_prev, al[i])
         t_prev = ti
         if rest[i] and i % 10 == 0:
-            flt.update(ZUPT_HVEC, 0.0, rz)
+            flt.fuse(flt.innovate(ZUPT_HVEC, flt.v, 0.0, rz))
         while j < nb and tb[j] <= ti:
-            flt.update(baro_hvec(ti - tb[j]), zb[j], r)
+            age = ti - tb[j]
+            hb = np.zeros(N_STATES)
+            hb[H_], hb[V_], hb[D_] = 1.0, -age, 1.0
+            flt.fuse(flt.innovate(hb, flt.h - flt.v * age + flt.mean(D_), zb[j], r))
             j += 1
         h[i] = flt.h
         s[i] = math.sqrt(max(flt.height_var(), 0.0))

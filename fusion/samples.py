@@ -25,7 +25,10 @@ class Health(IntFlag):
     REFERENCE_LOST = 1 << 7  # had a reference, now stale: holding its last value
     AT_REST = 1 << 8  # zero-velocity update active
     GROUND_EFFECT = 1 << 9  # armed near the ground: barometer de-weighted
-    BARO_RESET = 1 << 10  # the gate re-acquired the barometer after a lasting step
+    BARO_RESET = 1 << 10  # the height was reset (after a gap, or to the barometer when
+    #                       the IMU was shown wrong): see Estimator.height_resets
+    BARO_FAULT = 1 << 11  # a lasting barometer step the IMU did not see: barometer held
+    GNSS_ACTIVE = 1 << 12  # GNSS altitude fused recently
 
     @property
     def healthy(self) -> bool:
@@ -44,9 +47,11 @@ class Estimate:
     height_std_m: float
     vz_std_mps: float
     accel_bias_mps2: float
-    baro_bias_m: float
+    baro_bias_m: float  # the barometer's offset from the height: its drift + the weather
     health: Health
     baro_height_m: float = float("nan")  # last raw barometric height (diagnostic)
-    reference_correction_m: float = 0.0  # weather correction applied to the baro height
+    reference_correction_m: float = 0.0  # the weather removed from the baro height
     innovation_m: float = 0.0  # last barometer innovation (diagnostic)
+    height_resets: int = 0  # re-initialisations of the height so far
+    last_reset_m: float = 0.0  # the height step of the last one
     extra: dict[str, float] = field(default_factory=dict)

@@ -13,6 +13,10 @@ The forward filter propagates its covariance only at measurement epochs (see
   straight back to s (exact, because nothing is fused in between): with the filtered
   ``x_s`` and ``P_s = Φ(τ) P_j⁺ Φ(τ)ᵀ + Q(τ)``, ``C_s = P_s Φ(τ_j − τ)ᵀ (P_{j+1}⁻)⁻¹``.
 
+A change the estimator makes to the state between an epoch's prior and its update (variance
+injected, a state re-initialised after a gap) belongs to that epoch's prior: the recorder
+takes the prior again (:meth:`EpochRecorder.modified`).
+
 :func:`rts_reference` is the per-step textbook form the tests compare against filterpy's
 ``rts_smoother`` and against :func:`smooth_track`.
 """
@@ -24,6 +28,15 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from fusion.filters.height import (
+    H_,
+    N_STATES,
+    V_,
+    noise_arrays,
+    process_noise_batch,
+    transition_batch,
+)
+
 if TYPE_CHECKING:
     from fusion.filters.height import HeightFilter, HeightNoise
 
@@ -32,39 +45,49 @@ class EpochRecorder:
     """Records what the smoother needs while the forward filter runs."""
 
     def __init__(self) -> None:
-        self.post_x: list[list[float]] = []
-        self.post_p: list[list[float]] = []
+        self.post_x: list[np.ndarray] = []
+        self.post_p: list[np.ndarray] = []
         self.noise: list[HeightNoise] = []
-        self.prior_x: list[list[float]] = []
-        self.prior_p: list[list[float]] = []
+        self.prior_x: list[np.ndarray] = []
+        self.prior_p: list[np.ndarray] = []
         self.tau: list[float] = []
+        self.i1: list[np.ndarray] = []  # the attitude integrals of each interval
+        self.i2: list[np.ndarray] = []
         self.open = True  # the posterior of the current epoch is still to be taken
         self.sample_epoch: list[int] = []
         self.sample_tau: list[float] = []
+        self.sample_i1: list[np.ndarray] = []
+        self.sample_i2: list[np.ndarray] = []
         # samples taken at an epoch after its update(s): (sample index, h, v) as recorded
         self.sample_post: list[tuple[int, float, float]] = []
 
     def posterior(self, flt: HeightFilter) -> None:
         """Called before the first prediction after an epoch: its posterior is final."""
-        self.post_x.append([flt.h, flt.v, flt.ba, flt.bb])
-        self.post_p.append(list(flt.p))
+        self.post_x.append(flt.state())
+        self.post_p.append(flt.p.copy())
         self.noise.append(flt.noise)
         self.open = False
 
-    def prior(self, flt: HeightFilter, tau: float) -> None:
-        """Called right after the covariance was propagated over ``tau`` (a new epoch)."""
+    def prior(self, flt: HeightFilter, tau: float,
+              integrals: tuple[np.ndarray, np.ndarray]) -> None:
+        """Called right after the covariance was propagated over ``tau`` (a new epoch),
+        with the interval's attitude integrals (taken before the propagation)."""
         if self.open:  # no prediction since the last epoch: nothing to smooth over
             return
-        self.prior_x.append([flt.h, flt.v, flt.ba, flt.bb])
-        self.prior_p.append(list(flt.p))
+        self.prior_x.append(flt.state())
+        self.prior_p.append(flt.p.copy())
         self.tau.append(tau)
+        self.i1.append(integrals[0])
+        self.i2.append(integrals[1])
         self.open = True
 
-    def injected(self, index: int, var: float) -> None:
-        """Called after ``flt.add_variance(index, var)`` between :meth:`prior` and the
-        epoch's update: the injection is part of that epoch's prior."""
+    def modified(self, flt: HeightFilter) -> None:
+        """Called after the estimator changed the flushed state outside an update
+        (injected variance, a re-initialised state) between :meth:`prior` and the epoch's
+        update: the change is part of that epoch's prior."""
         if self.open and self.prior_p:
-            self.prior_p[-1][5 * index] += var
+            self.prior_x[-1] = flt.state()
+            self.prior_p[-1] = flt.p.copy()
 
     def sample(self, flt: HeightFilter) -> None:
         """Called once per IMU sample, after its prediction (and after any update fused at
@@ -74,67 +97,44 @@ class EpochRecorder:
             self.sample_post.append((len(self.sample_epoch), flt.h, flt.v))
             self.sample_epoch.append(len(self.post_x) - 1)
             self.sample_tau.append(self.tau[-1])
+            self.sample_i1.append(self.i1[-1])
+            self.sample_i2.append(self.i2[-1])
             return
+        i1, i2 = flt.pending_integrals()
         self.sample_epoch.append(len(self.post_x) - 1)
-        self.sample_tau.append(flt._tau)
-
-
-def _phi_batch(tau: np.ndarray, baro_tau: np.ndarray) -> np.ndarray:
-    n = tau.shape[0]
-    f = np.zeros((n, 4, 4))
-    f[:, 0, 0] = f[:, 1, 1] = f[:, 2, 2] = 1.0
-    f[:, 0, 1] = tau
-    f[:, 0, 2] = -0.5 * tau * tau
-    f[:, 1, 2] = -tau
-    f[:, 3, 3] = np.exp(-tau / baro_tau)
-    return f
-
-
-def _q_batch(
-    tau: np.ndarray, qa: np.ndarray, qb: np.ndarray, qp: np.ndarray, baro_tau: np.ndarray
-) -> np.ndarray:
-    t2 = tau * tau
-    t3 = t2 * tau
-    q = np.zeros((tau.shape[0], 4, 4))
-    q[:, 0, 0] = qa * t3 / 3 + qb * t3 * t2 / 20
-    q[:, 0, 1] = q[:, 1, 0] = qa * t2 / 2 + qb * t2 * t2 / 8
-    q[:, 1, 1] = qa * tau + qb * t3 / 3
-    q[:, 0, 2] = q[:, 2, 0] = -qb * t3 / 6
-    q[:, 1, 2] = q[:, 2, 1] = -qb * t2 / 2
-    q[:, 2, 2] = qb * tau
-    phi = np.exp(-tau / baro_tau)
-    with np.errstate(invalid="ignore"):
-        gm = qp * 0.5 * baro_tau * (1 - phi * phi)
-    q[:, 3, 3] = np.where(np.isinf(baro_tau), qp * tau, gm)
-    return q
+        self.sample_tau.append(flt.pending)
+        self.sample_i1.append(i1)
+        self.sample_i2.append(i2)
 
 
 def smooth_track(rec: EpochRecorder, flt: HeightFilter) -> dict[str, np.ndarray]:
     """Smoothed height, speed and height σ at every recorded IMU sample."""
+    n_s = N_STATES
     m = len(rec.prior_x)  # completed intervals
-    post_x = np.array(rec.post_x[:m], dtype=float).reshape(m, 4)
-    post_p = np.array(rec.post_p[:m], dtype=float).reshape(m, 4, 4)
-    prior_x = np.array(rec.prior_x, dtype=float).reshape(m, 4)
-    prior_p = np.array(rec.prior_p, dtype=float).reshape(m, 4, 4)
+    post_x = np.array(rec.post_x[:m], dtype=float).reshape(m, n_s)
+    post_p = np.array(rec.post_p[:m], dtype=float).reshape(m, n_s, n_s)
+    prior_x = np.array(rec.prior_x, dtype=float).reshape(m, n_s)
+    prior_p = np.array(rec.prior_p, dtype=float).reshape(m, n_s, n_s)
     tau = np.array(rec.tau, dtype=float)
-    noise = rec.noise[:m]
-    qa = np.array([n.q_accel for n in noise])
-    qb = np.array([n.q_bias for n in noise])
-    sp = np.array([n.q_baro for n in noise])
-    btau = np.array([n.baro_bias_tau for n in noise])
-    phis = _phi_batch(tau, btau)
-    prior_inv = np.linalg.inv(prior_p)
+    i1 = np.array(rec.i1, dtype=float).reshape(m, 3)
+    i2 = np.array(rec.i2, dtype=float).reshape(m, 3)
+    na = noise_arrays(rec.noise[:m])
+    phis = transition_batch(tau, na["gnss_tau"], i1, i2)
+    try:
+        prior_inv = np.linalg.inv(prior_p)
+    except np.linalg.LinAlgError:  # a state never excited (no noise, no prior)
+        prior_inv = np.linalg.pinv(prior_p, hermitian=True)
     # backward pass over epochs; at the last epoch filtered = smoothed. When the filter has
     # just been flushed (Estimator.smooth() does) its state *is* that epoch's posterior,
     # including any update fused after the last prior was taken.
-    xs = np.empty((m + 1, 4))
-    ps = np.empty((m + 1, 4, 4))
-    if m and flt._tau <= 0.0:
-        xs[m] = [flt.h, flt.v, flt.ba, flt.bb]
-        ps[m] = np.array(flt.p, dtype=float).reshape(4, 4)
+    xs = np.empty((m + 1, n_s))
+    ps = np.empty((m + 1, n_s, n_s))
+    if m and flt.pending <= 0.0:
+        xs[m] = flt.state()
+        ps[m] = flt.p
     else:
-        xs[m] = prior_x[m - 1] if m else np.zeros(4)
-        ps[m] = prior_p[m - 1] if m else np.eye(4)
+        xs[m] = prior_x[m - 1] if m else np.zeros(n_s)
+        ps[m] = prior_p[m - 1] if m else np.eye(n_s)
     for j in range(m - 1, -1, -1):
         c = post_p[j] @ phis[j].T @ prior_inv[j]
         xs[j] = post_x[j] + c @ (xs[j + 1] - prior_x[j])
@@ -142,6 +142,8 @@ def smooth_track(rec: EpochRecorder, flt: HeightFilter) -> dict[str, np.ndarray]
     # per-sample correction from the next epoch
     ep = np.array(rec.sample_epoch, dtype=np.int64)
     ts = np.array(rec.sample_tau, dtype=float)
+    si1 = np.array(rec.sample_i1, dtype=float).reshape(-1, 3)
+    si2 = np.array(rec.sample_i2, dtype=float).reshape(-1, 3)
     n = ep.shape[0]
     out_h = np.empty(n)
     out_v = np.empty(n)
@@ -150,25 +152,32 @@ def smooth_track(rec: EpochRecorder, flt: HeightFilter) -> dict[str, np.ndarray]
     inside = ep < m
     idx = np.nonzero(inside)[0]
     if idx.size:
-        j = ep[idx]
+        je = ep[idx]
         tau_s = ts[idx]
-        p_s = np.einsum(
-            "nij,njk,nlk->nil", _phi_batch(tau_s, btau[j]), post_p[j], _phi_batch(tau_s, btau[j])
-        ) + _q_batch(tau_s, qa[j], qb[j], sp[j], btau[j])
-        phi_rest = _phi_batch(tau[j] - tau_s, btau[j])
-        c_s = np.einsum("nij,nkj,nkl->nil", p_s, phi_rest, prior_inv[j])
-        dx = xs[j + 1] - prior_x[j]
-        dp = ps[j + 1] - prior_p[j]
+        a1, a2 = si1[idx], si2[idx]
+        nj = {k: v[je] for k, v in na.items()}
+        f_s = transition_batch(tau_s, nj["gnss_tau"], a1, a2)
+        safe = np.where(tau_s > 0.0, tau_s, 1.0)[:, None]
+        p_s = np.einsum("nij,njk,nlk->nil", f_s, post_p[je], f_s) \
+            + process_noise_batch(tau_s, nj, a1 / safe)
+        # from the sample to the end of its interval: the integrals of the rest
+        tau_r = tau[je] - tau_s
+        r1 = i1[je] - a1
+        r2 = i2[je] - a2 - a1 * tau_r[:, None]
+        phi_rest = transition_batch(tau_r, nj["gnss_tau"], r1, r2)
+        c_s = np.einsum("nij,nkj,nkl->nil", p_s, phi_rest, prior_inv[je])
+        dx = xs[je + 1] - prior_x[je]
+        dp = ps[je + 1] - prior_p[je]
         corr = np.einsum("nij,nj->ni", c_s, dx)
         p_sm = p_s + np.einsum("nij,njk,nlk->nil", c_s, dp, c_s)
         # a sample at the very end of its interval is at the epoch: its smoothed state is
-        # the epoch's (exactly, also when variance was injected into the epoch's prior)
-        end = tau_s >= tau[j]
+        # the epoch's (exactly, also when the epoch's prior was modified)
+        end = tau_s >= tau[je]
         corr[end] = dx[end]
-        p_sm[end] = ps[j[end] + 1]
-        out_h[idx] = corr[:, 0]
-        out_v[idx] = corr[:, 1]
-        out_s[idx] = np.sqrt(np.maximum(p_sm[:, 0, 0], 0.0))
+        p_sm[end] = ps[je[end] + 1]
+        out_h[idx] = corr[:, H_]
+        out_v[idx] = corr[:, V_]
+        out_s[idx] = np.sqrt(np.maximum(p_sm[:, H_, H_], 0.0))
     rest = np.nonzero(~inside)[0]
     out_h[rest] = 0.0
     out_v[rest] = 0.0
@@ -178,9 +187,9 @@ def smooth_track(rec: EpochRecorder, flt: HeightFilter) -> dict[str, np.ndarray]
         post = np.array(rec.sample_post, dtype=float).reshape(-1, 3)
         i = post[:, 0].astype(np.int64)
         e = ep[i] + 1  # always <= m: the epoch's prior was taken
-        out_h[i] = xs[e, 0] - post[:, 1]
-        out_v[i] = xs[e, 1] - post[:, 2]
-        out_s[i] = np.sqrt(np.maximum(ps[e, 0, 0], 0.0))
+        out_h[i] = xs[e, H_] - post[:, 1]
+        out_v[i] = xs[e, V_] - post[:, 2]
+        out_s[i] = np.sqrt(np.maximum(ps[e, H_, H_], 0.0))
     return {"corr_h": out_h, "corr_v": out_v, "height_std": out_s}
 
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from fusion import evaluation as ev
+from fusion.atmosphere import hypsometric_scale
 from fusion.sim import SCENARIOS, ErrorSources, multicopter_flight, paper_exp2
 
 
@@ -40,17 +41,21 @@ def test_staircase_top_floor() -> None:
     assert abs(np.mean(tops) - 3.42) < 0.05
 
 
-def test_temperature_aware_height_matters_on_the_staircase() -> None:
-    """At the scenario's 25 °C the paper's 15 °C formula reads ~3.4 % short."""
+def test_scale_error_is_learned_on_the_staircase() -> None:
+    """At the scenario's 25 °C air both the standard atmosphere at the pressure altitude
+    (~14.7 °C) and the paper's 15 °C formula read ~3.5 % short; the scale-error state learns
+    it from the IMU over the climb, so both find the staircase's 3.42 m."""
     ds = paper_exp2(seed=0)
     cal = ev.static_calibration(ds, 0)
-    cfg = ev.default_config(ds, cal)
-    cfg.baro.formula = "paper"
-    track, _ = ev.run_default(ds, cfg)
-    top_paper = np.mean(ev.plateau_heights(ds, track)[:2])
-    good, _ = ev.run_default(ds, ev.default_config(ds, cal))
-    top_good = np.mean(ev.plateau_heights(ds, good)[:2])
-    assert abs(top_good - 3.42) < abs(top_paper - 3.42)
+    k_true = hypsometric_scale(14.7) / hypsometric_scale(ds.meta["air_temperature_c"]) - 1.0
+    for formula in ("paper", "hypsometric"):
+        cfg = ev.default_config(ds, cal)
+        cfg.baro.formula = formula
+        track, est = ev.run_default(ds, cfg)
+        top = np.mean(ev.plateau_heights(ds, track)[:2])
+        assert abs(top - 3.42) < 0.03, formula
+        assert est.scale_error == pytest.approx(k_true, abs=0.015), formula
+        assert "learned scale error" in est.info()["scale"]
 
 
 def test_short_flight_bounds_and_honest_sigma() -> None:

@@ -139,7 +139,9 @@ def test_single_baro_spike_does_not_move_height() -> None:
     assert spiked_est.stats.baro_rejected >= 1
 
 
-def test_lasting_baro_step_is_reacquired() -> None:
+def test_lasting_baro_step_the_imu_did_not_see_is_a_fault() -> None:
+    """A +3 m barometer step at rest, the IMU still: a barometer fault. The height stays
+    on the IMU, the step is never taken in, and the output goes unhealthy."""
     tr = track(rest(30.0))
     t_step = 15.0
     offset = np.where(tr.t >= t_step, 3.0, 0.0)
@@ -151,13 +153,86 @@ def test_lasting_baro_step_is_reacquired() -> None:
             flags.append((t, e.health))
 
     out = run(est, tr, seed=5, baro_offset_m=offset, probe=probe)
-    assert est.stats.baro_resets >= 1
-    after = tr.t >= t_step + 5.0
-    # the height follows the barometer's new level within 5 s
-    assert np.max(np.abs(out["h"][after] - 3.0)) < 0.15
+    assert est.stats.baro_faults == 1 and est.height_resets == 0
+    assert np.max(np.abs(out["h"] - tr.h)) < 0.1
     assert np.all(np.isfinite(out["h"])) and np.all(np.isfinite(out["s"]))
-    assert any(h & Health.BARO_RESET for t, h in flags if t_step <= t <= t_step + 10)
-    assert any(h & Health.BARO_REJECTING for t, h in flags if t_step <= t <= t_step + 5)
+    assert all(h & Health.BARO_REJECTING for t, h in flags if t_step + 0.1 <= t)
+    assert all(h & Health.BARO_FAULT for t, h in flags if t_step + 2.5 <= t)
+    late = [h for t, h in flags if t > t_step + 5.5]
+    assert late and all(h & Health.BARO_REJECTED_TOO_LONG and not h.healthy for h in late)
+
+
+def test_lasting_baro_step_with_the_imu_clipping_is_taken() -> None:
+    """The same step while the accelerometer clips: the IMU is the one that is wrong, so
+    the height is reset to the barometer — counted, the jump exposed, flagged."""
+    tr = track(rest(30.0))
+    t_step = 15.0
+    offset = np.where(tr.t >= t_step, 3.0, 0.0)
+    est = Estimator()
+    flags = []
+
+    def probe(i: int, t: float, e: Estimator) -> None:
+        if t_step - 0.2 < t < t_step + 0.3 and i % 20 == 0:
+            e.imu(t + 1e-4, 160.0, 0.0, -G0)  # clipped samples (a shock)
+        if i % 50 == 0:
+            flags.append((t, e.health))
+
+    out = run(est, tr, seed=5, baro_offset_m=offset, probe=probe)
+    assert est.stats.imu_clipped > 0
+    assert est.height_resets == 1 and est.stats.baro_resets == 1
+    assert est.last_reset_m == pytest.approx(3.0, abs=0.3)
+    after = tr.t >= t_step + 4.0
+    assert np.max(np.abs(out["h"][after] - 3.0)) < 0.15
+    assert any(h & Health.BARO_RESET for t, h in flags if t_step <= t <= t_step + 8)
+    assert est.estimate().height_resets == 1
+
+
+def test_gap_reinitialises_from_the_barometer() -> None:
+    """A 30 s logging gap while the vehicle climbed 10 m: no dead-reckoned velocity, the
+    height continues from the barometer with its σ, and the reset is counted."""
+    est = Estimator()
+    rng = np.random.default_rng(3)
+    est.attitude(0.0, 0.0, 0.0)
+    t = 0.0
+    for i in range(1, 2001):
+        t = i * DT
+        est.imu(t, 0.0, 0.0, -G0 + rng.normal(0.0, 0.02))
+        if i % 4 == 0:
+            est.baro(t, isothermal_pressure(0.0, P0_PA, TEMP_C) + rng.normal(0, 0.5))
+    est.filter.v = 0.8  # the last velocity (a climb) must not be dead-reckoned
+    t += 30.0
+    heights = []
+    for i in range(1, 1001):
+        ti = t + i * DT
+        est.imu(ti, 0.0, 0.0, -G0 + rng.normal(0.0, 0.02))
+        if i % 4 == 0:
+            est.baro(ti, isothermal_pressure(10.0, P0_PA, TEMP_C) + rng.normal(0, 0.5))
+            heights.append(est.height)
+    assert est.height_resets == 1
+    assert est.last_reset_m == pytest.approx(10.0, abs=0.5)
+    assert np.max(np.abs(np.array(heights) - 10.0)) < 1.0
+    assert est.height_std < 0.5
+    assert est.stats.imu_gaps == 0
+
+
+def test_short_pause_is_bridged_and_estimate_at_grows_sigma() -> None:
+    est = Estimator()
+    out = run(est, track(rest(5.0)), seed=2)
+    t = est.t
+    now = est.estimate()
+    ahead = [est.estimate_at(t + d) for d in (0.1, 0.5, 1.0, 2.0)]
+    assert est.t == t and est.estimate().height_std_m == now.height_std_m  # unchanged
+    sig = [e.height_std_m for e in ahead]
+    assert all(b > a for a, b in zip([now.height_std_m, *sig], sig, strict=False))
+    # the documented model: at least (σ_pause·τ²/2)
+    sp = est.config.filter.pause_accel_std_mps2
+    assert sig[-1] >= 0.5 * sp * 2.0**2
+    assert ahead[-1].health & Health.IMU_TIMEOUT
+    assert not ahead[0].health & Health.IMU_TIMEOUT
+    # a 1 s pause is bridged, not a re-initialisation
+    est.imu(t + 1.0, 0.0, 0.0, -G0)
+    assert est.stats.imu_gaps == 1 and est.height_resets == 0
+    assert np.isfinite(out["h"]).all()
 
 
 # ---------------------------------------------------------------- reference barometer
@@ -178,9 +253,11 @@ def test_reference_removes_weather_ramp() -> None:
     weather_h = hypsometric_height(P0_PA + weather[-1], P0_PA, TEMP_C)
     assert est.reference_correction == pytest.approx(-weather_h, abs=0.1)
     assert est.reference_correction > 1.0
-    # the reference did the work: the baro-drift state did not have to absorb the weather
-    # (without the reference it takes up the ~1.3 m itself)
-    assert abs(est.baro_bias) < 0.1
+    # the reference did the work: the weather state took the ~1.3 m, the barometer's own
+    # drift state did not have to absorb it
+    assert est.weather == pytest.approx(weather_h, abs=0.1)
+    assert abs(est.baro_drift) < 0.1
+    assert est.baro_bias == pytest.approx(est.weather + est.baro_drift, abs=1e-9)
     assert est.stats.reference_used > 1000
 
 

@@ -3,12 +3,15 @@
 ``HeightFilter`` moves only its mean at the IMU rate and propagates the covariance lazily,
 in closed form, over the accumulated interval. Because its discretisation is exact this
 must equal filterpy run with ``height_matrices(dt)`` at every IMU step, to rounding (1e-9),
-on random sequences: tiny steps, gaps of seconds, baro (delayed) and ZUPT updates, noise
-changes at update points and injected variance. The same for ``PaperFilter``.
+on random sequences: tiny steps, gaps of seconds, every measurement row the sources build
+(barometer with its scale and downwash terms, reference, GNSS, zero velocity), noise
+changes at update points, injected variance and re-initialised states. The same for
+``PaperFilter``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -16,6 +19,21 @@ import pytest
 from filterpy.kalman import KalmanFilter
 
 from fusion.filters.height import (
+    BX_,
+    BY_,
+    BZ_,
+    C_,
+    D_,
+    DD_,
+    GA_,
+    GE_,
+    H_,
+    K_,
+    N_STATES,
+    R_,
+    V_,
+    W_,
+    WD_,
     HeightFilter,
     HeightNoise,
     control_matrix,
@@ -24,6 +42,10 @@ from fusion.filters.height import (
     transition,
 )
 from fusion.filters.paper import PAPER_ACCEL_STD, PAPER_BARO_STD, PaperFilter, paper_matrices
+from fusion.sources.baro.fusion import baro_row
+from fusion.sources.gnss.fusion import gnss_row
+from fusion.sources.reference.fusion import reference_row
+from fusion.sources.zero_velocity.fusion import zupt_row
 
 TOL = 1e-9
 
@@ -39,8 +61,15 @@ def _random_noise(rng: np.random.Generator) -> HeightNoise:
     return HeightNoise(
         q_accel=10 ** rng.uniform(-6, -1),
         q_bias=10 ** rng.uniform(-8, -4),
-        q_baro=10 ** rng.uniform(-5, -2),
-        baro_bias_tau=math.inf if rng.uniform() < 0.5 else rng.uniform(20.0, 600.0),
+        q_drift=10 ** rng.uniform(-5, -2),
+        q_drift_rate=10 ** rng.uniform(-9, -6),
+        q_weather=10 ** rng.uniform(-5, -3),
+        q_weather_rate=10 ** rng.uniform(-9, -7),
+        q_scale=10 ** rng.uniform(-11, -9),
+        q_thrust=10 ** rng.uniform(-7, -5),
+        q_reference=10 ** rng.uniform(-7, -5),
+        gnss_var=rng.uniform(0.1, 4.0),
+        gnss_tau=math.inf if rng.uniform() < 0.3 else rng.uniform(20.0, 600.0),
     )
 
 
@@ -53,41 +82,90 @@ def _random_dt(rng: np.random.Generator) -> float:
     return rng.uniform(0.003, 0.012)  # ~200 Hz with jitter
 
 
-def _kf_height(x0, p0, noise) -> KalmanFilter:
-    kf = KalmanFilter(dim_x=4, dim_z=1, dim_u=1)
-    kf.x = np.array(x0, float).reshape(4, 1)
+def _random_p0(rng: np.random.Generator) -> np.ndarray:
+    return 10 ** rng.uniform(-4, 0, N_STATES)
+
+
+def _kf(x0: np.ndarray, p0: np.ndarray) -> KalmanFilter:
+    kf = KalmanFilter(dim_x=N_STATES, dim_z=1, dim_u=1)
+    kf.x = np.array(x0, float).reshape(N_STATES, 1)
     kf.P = np.diag(np.array(p0, float))
     return kf
 
 
+def _kf_predict(kf: KalmanFilter, dt: float, a: float, noise: HeightNoise) -> None:
+    f, b, q = height_matrices(dt, noise)
+    kf.predict(u=np.array([[a]]), B=b, F=f, Q=q)
+
+
+def _measurement(rng: np.random.Generator, flt: HeightFilter) -> tuple[np.ndarray, float, float]:
+    """A random row of one of the sources, at the fast filter's state, with its noise."""
+    u = rng.uniform()
+    age = rng.uniform(0.0, 0.3)
+    if u < 0.4:
+        hvec, pred = baro_row(flt, age, rng.normal(0.0, 0.2))
+        r = rng.uniform(0.05, 2.0) ** 2
+    elif u < 0.6:
+        hvec, pred = reference_row(flt, age)
+        r = rng.uniform(0.05, 1.0) ** 2
+    elif u < 0.75:
+        hvec, pred = gnss_row(flt, age)
+        r = rng.uniform(0.1, 1.0) ** 2
+    else:
+        hvec, pred = zupt_row(flt)
+        r = rng.uniform(0.005, 0.05) ** 2
+    return hvec, pred, r
+
+
 def _run_height_sequence(seed: int, n_steps: int = 1500) -> int:
-    """Drive HeightFilter and filterpy with one random sequence; returns #updates checked."""
+    """Drive HeightFilter and filterpy with one random sequence; returns #updates checked.
+    filterpy gets the fast filter's (EKF) row, so both fuse the same linearisation."""
     rng = np.random.default_rng(seed)
     noise = _random_noise(rng)
-    x0 = (rng.normal(0, 1), rng.normal(0, 0.3), rng.normal(0, 0.2), rng.normal(0, 0.5))
-    p0 = (rng.uniform(0.01, 1), rng.uniform(0.01, 0.2), rng.uniform(0.01, 0.3), 0.04)
+    x0 = rng.normal(0.0, 0.5, N_STATES)
+    p0 = _random_p0(rng)
     flt = HeightFilter(noise, x0=x0, p0_diag=p0)
-    kf = _kf_height(x0, p0, noise)
+    kf = _kf(x0, p0)
     n_upd = 0
     for _ in range(n_steps):
         dt = _random_dt(rng)
         a = rng.normal(0.0, 2.0)
-        f, b, q = height_matrices(dt, noise)
-        kf.predict(u=np.array([[a]]), B=b, F=f, Q=q)
+        _kf_predict(kf, dt, a, noise)
         flt.predict(dt, a)
         u = rng.uniform()
-        if u < 0.08:  # barometer, Δ seconds old
-            hvec = (1.0, -rng.uniform(0.0, 0.3), 0.0, 1.0)
-            r = rng.uniform(0.05, 2.0) ** 2
-        elif u < 0.14:  # zero velocity
-            hvec = (0.0, 1.0, 0.0, 0.0)
-            r = rng.uniform(0.005, 0.05) ** 2
-        elif u < 0.16:  # variance injection (reset / tilt)
-            i = int(rng.integers(0, 4))
-            v = rng.uniform(0.0, 1.0)
-            flt.add_variance(i, v)
-            kf.P[i, i] += v
-            continue
+        if u < 0.12:
+            hvec, pred, r = _measurement(rng, flt)
+            # the fast filter's prediction is the same linear function of the state
+            np.testing.assert_allclose(pred, float(hvec @ kf.x.ravel()) + (
+                pred - float(hvec @ flt.state())), rtol=1e-9, atol=1e-9)
+            z = pred + rng.normal(0.0, 1.0) * np.sqrt(r) * rng.uniform(0.5, 4.0)
+            kf.update(np.array([[z - (pred - float(hvec @ flt.state()))]]),
+                      R=np.array([[r]]), H=hvec.reshape(1, N_STATES))
+            inn = flt.innovate(hvec, pred, z, r)
+            assert inn.s == pytest.approx(float(kf.S[0, 0]), rel=1e-9)
+            assert inn.nu == pytest.approx(float(kf.y[0, 0]), rel=1e-9, abs=1e-9)
+            assert flt.fuse(inn)
+            n_upd += 1
+            _close(flt.state(), kf.x.ravel(), f"state after update {n_upd}, seed {seed}")
+            _close(flt.covariance(), kf.P, f"covariance after update {n_upd}, seed {seed}")
+            if rng.uniform() < 0.3:  # noise may change at update points only
+                noise = _random_noise(rng)
+                flt.set_noise(noise)
+        elif u < 0.14:  # variance injection (tilt) or a re-initialised state (gap, datum)
+            i = int(rng.integers(0, N_STATES))
+            flt.flush()
+            if rng.uniform() < 0.5:
+                v = rng.uniform(0.0, 1.0)
+                flt.add_variance(i, v)
+                kf.P[i, i] += v
+            else:
+                m, v = rng.normal(0.0, 2.0), rng.uniform(0.1, 10.0)
+                flt.reset_state(i, m, v)
+                kf.x[i, 0] = m
+                kf.P[i, :] = 0.0
+                kf.P[:, i] = 0.0
+                kf.P[i, i] = v
+            _close(flt.covariance(), kf.P, f"covariance after injection, seed {seed}")
         else:
             # between updates: the closed-form variances and the lazily propagated state
             assert flt.height_var() == pytest.approx(kf.P[0, 0], rel=TOL, abs=TOL)
@@ -95,17 +173,6 @@ def _run_height_sequence(seed: int, n_steps: int = 1500) -> int:
             if u > 0.97:
                 _close(flt.state(), kf.x.ravel(), f"state between updates, seed {seed}")
                 _close(flt.covariance(), kf.P, f"covariance between updates, seed {seed}")
-            continue
-        hrow = np.array([hvec])
-        z = float((hrow @ kf.x)[0, 0]) + rng.normal(0.0, 1.0) * np.sqrt(r) * rng.uniform(0.5, 4.0)
-        kf.update(np.array([[z]]), R=np.array([[r]]), H=hrow)
-        flt.update(hvec, z, r)
-        n_upd += 1
-        _close(flt.state(), kf.x.ravel(), f"state after update {n_upd}, seed {seed}")
-        _close(flt.covariance(), kf.P, f"covariance after update {n_upd}, seed {seed}")
-        if rng.uniform() < 0.3:  # noise may change at update points only
-            noise = _random_noise(rng)
-            flt.set_noise(noise)
     return n_upd
 
 
@@ -115,26 +182,82 @@ def test_height_filter_matches_filterpy(seed: int) -> None:
     assert n_upd > 50
 
 
+def test_height_filter_with_a_changing_attitude_matches_filterpy() -> None:
+    """The bias share ρ·b follows the attitude at every IMU step: the lazily accumulated
+    attitude integrals give filterpy's per-step product of Φ(ρ_k) exactly (no bias random
+    walk here: its small share of Q uses the interval's mean attitude)."""
+    rng = np.random.default_rng(21)
+    noise = dataclasses.replace(_random_noise(rng), q_bias=0.0)
+    x0 = rng.normal(0.0, 0.3, N_STATES)
+    p0 = _random_p0(rng)
+    flt = HeightFilter(noise, x0=x0, p0_diag=p0)
+    kf = _kf(x0, p0)
+    for k in range(800):
+        dt = _random_dt(rng)
+        a = rng.normal(0.0, 2.0)
+        rl, pt = rng.normal(0.0, 0.3, 2)
+        row = (-math.sin(pt), math.sin(rl) * math.cos(pt), math.cos(rl) * math.cos(pt))
+        f, b, q = height_matrices(dt, noise, row)
+        kf.predict(u=np.array([[a]]), B=b, F=f, Q=q)
+        flt.predict(dt, a, row)
+        if k % 7 == 0:
+            hvec, pred = baro_row(flt, 0.02)
+            off = pred - float(hvec @ flt.state())
+            z = pred + rng.normal(0.0, 0.5)
+            kf.update(np.array([[z - off]]), R=np.array([[0.25]]),
+                      H=hvec.reshape(1, N_STATES))
+            assert flt.fuse(flt.innovate(hvec, pred, z, 0.25))
+            _close(flt.state(), kf.x.ravel(), f"state after update {k}")
+            _close(flt.covariance(), kf.P, f"covariance after update {k}")
+        else:
+            assert flt.height_var() == pytest.approx(kf.P[0, 0], rel=TOL, abs=TOL)
+            assert flt.velocity_var() == pytest.approx(kf.P[1, 1], rel=TOL, abs=TOL)
+
+
+def test_horizontal_bias_enters_with_the_tilt() -> None:
+    """A vehicle resting level sees only b_z; resting tilted by 20° about x adds b_y's
+    share, so zero-velocity updates at two attitudes tell the components apart."""
+    noise = HeightNoise(q_accel=1e-4, q_bias=0.0, q_drift=0.0)
+    p0 = np.full(N_STATES, 1e-6)
+    p0[[BX_, BY_, BZ_]] = 0.25
+    flt = HeightFilter(noise, p0_diag=p0)
+    true_b = np.array([0.0, 0.3, -0.2])  # up-equivalent bias in the body
+    tilt = math.radians(20.0)
+    for row in ((0.0, 0.0, 1.0), (0.0, math.sin(tilt), math.cos(tilt))):
+        for _ in range(2000):
+            # the sensor at rest reads the bias's share as acceleration
+            flt.predict(0.005, float(np.dot(row, true_b)), row)
+            hvec, pred = zupt_row(flt)
+            flt.fuse(flt.innovate(hvec, pred, 0.0, 1e-6))
+    assert flt.bz == pytest.approx(-0.2, abs=0.01)
+    assert flt.by == pytest.approx(0.3, abs=0.02)
+    assert flt.ba == pytest.approx(float(np.dot(flt.row, true_b)), abs=1e-3)
+
+
 def test_height_filter_long_gap_then_update() -> None:
     """A single 30 s coast (no IMU) and then an update: one closed-form propagation."""
-    noise = HeightNoise(q_accel=1e-3, q_bias=4e-6, q_baro=1e-3, baro_bias_tau=300.0)
-    flt = HeightFilter(noise, x0=(1.0, 0.2, 0.05, 0.3))
-    kf = _kf_height((1.0, 0.2, 0.05, 0.3), (0.25, 0.09, 0.25, 0.04), noise)
+    rng = np.random.default_rng(9)
+    noise = _random_noise(rng)
+    x0 = rng.normal(0.0, 0.5, N_STATES)
+    p0 = _random_p0(rng)
+    flt = HeightFilter(noise, x0=x0, p0_diag=p0)
+    kf = _kf(x0, p0)
     for dt in (30.0, 1e-6, 0.005):
-        f, b, q = height_matrices(dt, noise)
-        kf.predict(u=np.array([[0.1]]), B=b, F=f, Q=q)
+        _kf_predict(kf, dt, 0.1, noise)
         flt.predict(dt, 0.1)
     _close(flt.state(), kf.x.ravel(), "state after gap")
     _close(flt.covariance(), kf.P, "covariance after gap")
-    hvec = (1.0, -0.1, 0.0, 1.0)
-    kf.update(np.array([[2.0]]), R=np.array([[0.25]]), H=np.array([hvec]))
-    flt.update(hvec, 2.0, 0.25)
+    hvec, pred = baro_row(flt, 0.1, 0.05)
+    z = pred + 1.0
+    off = pred - float(hvec @ flt.state())
+    kf.update(np.array([[z - off]]), R=np.array([[0.25]]), H=hvec.reshape(1, N_STATES))
+    assert flt.fuse(flt.innovate(hvec, pred, z, 0.25))
     _close(flt.state(), kf.x.ravel(), "state after update")
     _close(flt.covariance(), kf.P, "covariance after update")
 
 
 def _check_semigroup(noise: HeightNoise, t1: float, t2: float) -> None:
-    f1, f2, f12 = (transition(t, noise.baro_bias_tau) for t in (t1, t2, t1 + t2))
+    f1, f2, f12 = (transition(t, noise.gnss_tau) for t in (t1, t2, t1 + t2))
     _close(f2 @ f1, f12, "Φ")
     q12 = f2 @ process_noise(t1, noise) @ f2.T + process_noise(t2, noise)
     _close(q12, process_noise(t1 + t2, noise), "Q")
@@ -143,22 +266,32 @@ def _check_semigroup(noise: HeightNoise, t1: float, t2: float) -> None:
     _close(b12, control_matrix(t1 + t2), "B")
 
 
-@pytest.mark.parametrize("baro_tau", [120.0, math.inf])
-def test_discretisation_is_a_semigroup(baro_tau: float) -> None:
+@pytest.mark.parametrize("gnss_tau", [120.0, math.inf])
+def test_discretisation_is_a_semigroup(gnss_tau: float) -> None:
     """Φ(τ₁+τ₂) = Φ(τ₂)Φ(τ₁) and Q(τ₁+τ₂) = Φ(τ₂)Q(τ₁)Φ(τ₂)ᵀ + Q(τ₂): why lazy is exact."""
-    noise = HeightNoise(q_accel=2e-3, q_bias=1e-5, q_baro=2e-3, baro_bias_tau=baro_tau)
+    noise = HeightNoise(q_accel=2e-3, q_bias=1e-5, q_drift=2e-3, q_drift_rate=1e-7,
+                        q_weather=1e-4, q_weather_rate=1e-8, q_scale=1e-10, q_thrust=1e-6,
+                        q_reference=1e-6, gnss_var=2.0, gnss_tau=gnss_tau)
     for t1, t2 in [(0.005, 0.005), (0.3, 2.7), (1e-6, 5.0)]:
         _check_semigroup(noise, t1, t2)
 
 
-@pytest.mark.parametrize("baro_tau", [50.0, math.inf])
-def test_process_noise_matches_numerical_van_loan(baro_tau: float) -> None:
+@pytest.mark.parametrize("gnss_tau", [50.0, 1e9])
+def test_process_noise_matches_numerical_van_loan(gnss_tau: float) -> None:
     """Q(τ) = ∫₀^τ Φ(s) Qc Φ(s)ᵀ ds, by quadrature of the continuous model."""
-    noise = HeightNoise(q_accel=3e-3, q_bias=2e-5, q_baro=4e-3, baro_bias_tau=baro_tau)
+    noise = HeightNoise(q_accel=3e-3, q_bias=2e-5, q_drift=4e-3, q_drift_rate=3e-6,
+                        q_weather=2e-4, q_weather_rate=5e-6, q_scale=1e-8, q_thrust=1e-5,
+                        q_reference=2e-5, gnss_var=1.5, gnss_tau=gnss_tau)
     tau = 1.7
-    qc = np.diag([0.0, noise.q_accel, noise.q_bias, noise.q_baro])
+    qc = np.zeros((N_STATES, N_STATES))
+    for i, q in ((V_, noise.q_accel), (BX_, noise.q_bias), (BY_, noise.q_bias),
+                 (BZ_, noise.q_bias), (D_, noise.q_drift), (DD_, noise.q_drift_rate),
+                 (W_, noise.q_weather), (WD_, noise.q_weather_rate), (K_, noise.q_scale),
+                 (C_, noise.q_thrust), (R_, noise.q_reference),
+                 (GE_, 2.0 * noise.gnss_var / gnss_tau)):
+        qc[i, i] = q
     s = np.linspace(0.0, tau, 4001)
-    vals = np.array([transition(x, baro_tau) @ qc @ transition(x, baro_tau).T for x in s])
+    vals = np.array([transition(x, gnss_tau) @ qc @ transition(x, gnss_tau).T for x in s])
     w = np.full(s.shape, s[1] - s[0])  # trapezoid weights
     w[0] = w[-1] = 0.5 * (s[1] - s[0])
     q_num = np.einsum("n,nij->ij", w, vals)
@@ -166,28 +299,74 @@ def test_process_noise_matches_numerical_van_loan(baro_tau: float) -> None:
 
 
 def test_height_filter_between_updates_does_not_flush() -> None:
-    noise = HeightNoise(q_accel=1e-3, q_bias=1e-6, q_baro=1e-3)
+    noise = HeightNoise(q_accel=1e-3, q_bias=1e-6, q_drift=1e-3)
     flt = HeightFilter(noise)
-    p_before = list(flt.p)
+    p_before = flt.p.copy()
     for _ in range(10):
         flt.predict(0.005, 0.3)
-    assert flt.p == p_before  # the covariance is propagated lazily
-    assert flt.height_var() > p_before[0]
+    np.testing.assert_array_equal(flt.p, p_before)  # the covariance is propagated lazily
+    assert flt.height_var() > p_before[0, 0]
     flt.flush()
-    assert flt.p[0] == pytest.approx(flt.height_var(), rel=1e-15)
+    assert flt.p[0, 0] == pytest.approx(flt.height_var(), rel=1e-15)
 
 
-def test_innovation_matches_update() -> None:
-    noise = HeightNoise(q_accel=1e-3, q_bias=1e-6, q_baro=1e-3)
-    flt = HeightFilter(noise, x0=(0.5, 0.1, 0.0, 0.2))
+def test_innovation_is_computed_once_and_fused_as_returned() -> None:
+    noise = HeightNoise(q_accel=1e-3, q_bias=1e-6, q_drift=1e-3)
+    flt = HeightFilter(noise, x0=[0.5, 0.1] + [0.0] * (N_STATES - 2))
     for _ in range(40):
         flt.predict(0.005, 0.2)
-    hvec = (1.0, -0.05, 0.0, 1.0)
-    nu, hph = flt.innovation(hvec, 1.0)
-    p = np.array(flt.p).reshape(4, 4)
-    h = np.array(hvec)
-    assert hph == pytest.approx(h @ p @ h, rel=1e-14)
-    assert flt.update(hvec, 1.0, 0.3) == pytest.approx(nu, rel=1e-14)
+    hvec, pred = baro_row(flt, 0.05)
+    inn = flt.innovate(hvec, pred, 1.0, 0.3)
+    assert inn.hph == pytest.approx(float(hvec @ flt.p @ hvec), rel=1e-14)
+    assert inn.nu == pytest.approx(1.0 - pred, rel=1e-14)
+    assert inn.test_ratio(5.0) == pytest.approx(inn.nu**2 / (25.0 * inn.s))
+    heavier = inn.with_noise(1.2)
+    assert heavier.s == pytest.approx(inn.hph + 1.2) and heavier.nu == inn.nu
+    assert flt.fuse(inn)
+
+
+def test_update_keeps_the_covariance_positive_and_symmetric() -> None:
+    """Joseph form: a precise measurement of a state re-initialised with a huge variance
+    (the first sample after a gap) leaves P symmetric and positive semi-definite to the
+    rounding of the variance it started from."""
+    noise = HeightNoise(q_accel=1e-3, q_bias=1e-6, q_drift=1e-3)
+    p0 = np.full(N_STATES, 1e-4)
+    flt = HeightFilter(noise, p0_diag=p0)
+    flt.reset_state(H_, 0.0, 1e4)
+    flt.reset_state(GA_, 0.0, 1e4)
+    for i in range(200):
+        flt.predict(0.005, 0.0)
+        hvec, pred = baro_row(flt, 0.0) if i % 2 else gnss_row(flt, 0.0)
+        assert flt.fuse(flt.innovate(hvec, pred, 1.0, 1e-4))
+        p = flt.p
+        assert np.array_equal(p, p.T)
+        assert np.all(np.diag(p) > 0.0)
+        assert np.min(np.linalg.eigvalsh(p)) > -1e-14 * 1e4
+
+
+def test_fuse_refuses_a_non_positive_variance() -> None:
+    flt = HeightFilter(HeightNoise(q_accel=1e-3, q_bias=1e-6, q_drift=1e-3))
+    hvec, pred = baro_row(flt, 0.0)
+    p = flt.p.copy()
+    x = flt.state()
+    assert not flt.fuse(flt.innovate(hvec, pred, 1.0, -10.0))
+    assert not flt.fuse(flt.innovate(hvec, pred, math.nan, 0.1))
+    np.testing.assert_array_equal(flt.p, p)
+    np.testing.assert_array_equal(flt.state(), x)
+
+
+def test_rows_measure_the_right_states() -> None:
+    """The barometer sees (1+k)h + d + w + c·u, the reference w + r, GNSS h + a + e."""
+    x0 = np.zeros(N_STATES)
+    x0[H_], x0[V_], x0[K_], x0[W_], x0[C_] = 10.0, 1.0, 0.05, 2.0, 0.2
+    x0[R_], x0[GA_], x0[GE_] = 3.0, 500.0, 0.5
+    flt = HeightFilter(HeightNoise(q_accel=0.0, q_bias=0.0, q_drift=0.0), x0=x0)
+    _, zb = baro_row(flt, 0.0, 0.5)
+    assert zb == pytest.approx(1.05 * 10.0 + 2.0 + 0.2 * 0.5)
+    _, zr = reference_row(flt, 0.0)
+    assert zr == pytest.approx(2.0 + 3.0)
+    _, zg = gnss_row(flt, 0.2)
+    assert zg == pytest.approx(10.0 - 0.2 + 500.0 + 0.5)
 
 
 # ---------------------------------------------------------------- the paper's filter

@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from fusion.filters.height import HeightFilter, HeightNoise
+from fusion.filters.height import N_STATES, HeightFilter, HeightNoise
 
 SIGMA = 0.05  # m/s² per sample
 T = 0.005  # s (200 Hz)
@@ -41,7 +41,7 @@ def _double_integrate(a: np.ndarray, dt: float) -> np.ndarray:
 def test_vectorised_integrator_is_the_filter_mean() -> None:
     rng = np.random.default_rng(1)
     a = rng.normal(0.0, SIGMA, (300, 1))
-    flt = HeightFilter(HeightNoise(q_accel=SIGMA**2 * T, q_bias=0.0, q_baro=0.0))
+    flt = HeightFilter(HeightNoise(q_accel=SIGMA**2 * T, q_bias=0.0, q_drift=0.0))
     hs = []
     for ak in a[:, 0]:
         flt.predict(T, float(ak))
@@ -75,12 +75,12 @@ def test_exact_discrete_variance() -> None:
 
 @pytest.mark.parametrize("t", CHECK_TIMES)
 def test_filter_height_variance_matches_closed_form(t: float) -> None:
-    noise = HeightNoise(q_accel=SIGMA**2 * T, q_bias=0.0, q_baro=0.0)
-    flt = HeightFilter(noise, p0_diag=(0.0, 0.0, 0.0, 0.0))
+    noise = HeightNoise(q_accel=SIGMA**2 * T, q_bias=0.0, q_drift=0.0)
+    flt = HeightFilter(noise, p0_diag=[0.0] * N_STATES)
     for _ in range(round(t / T)):
         flt.predict(T, 0.0)
     assert flt.height_var() == pytest.approx(SIGMA**2 * T * t**3 / 3.0, rel=1e-9)
     assert math.sqrt(flt.height_var()) == pytest.approx(_closed_form(t), rel=1e-9)
     assert flt.velocity_var() == pytest.approx(SIGMA**2 * T * t, rel=1e-9)
     flt.flush()  # the propagated covariance says the same
-    assert flt.p[0] == pytest.approx(SIGMA**2 * T * t**3 / 3.0, rel=1e-9)
+    assert flt.p[0, 0] == pytest.approx(SIGMA**2 * T * t**3 / 3.0, rel=1e-9)

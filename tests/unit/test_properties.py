@@ -224,14 +224,26 @@ def test_backward_time_is_skipped_and_counted() -> None:
     assert not est.health & Health.IMU_TIMEOUT
 
 
-def test_long_gap_stays_finite_and_widens_sigma() -> None:
+def test_gaps_stay_finite_and_widen_sigma() -> None:
+    """A 1.5 s pause is bridged (σ opened by an unknown acceleration); a 4 s one
+    re-initialises height and speed; a clock jump of a day too — never dead-reckoned."""
     est = Estimator()
     t = _start(est)
     s_before = est.height_std
-    assert est.imu(t + 4.0, 0.0, 0.0, -G0)
-    assert est.stats.imu_gaps == 1
+    assert est.imu(t + 1.5, 0.0, 0.0, -G0)
+    assert est.stats.imu_gaps == 1 and est.height_resets == 0
     _check_state(est)
     assert est.height_std > s_before
+    t += 1.5
+    for jump in (4.0, 86400.0):
+        h = est.height
+        est.filter.v = 3.0
+        t += jump
+        assert est.imu(t, 0.0, 0.0, -G0)
+        _check_state(est)
+        assert est.height == h and est.vz == 0.0  # held, not dead-reckoned
+        assert est.height_std > 10.0 and not est.health.healthy
+    assert est.height_resets == 2
 
 
 @pytest.mark.parametrize("bad_t", [math.nan, math.inf, -math.inf])

@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -20,25 +21,52 @@ from filterpy.kalman import KalmanFilter
 
 from fusion.atmosphere import G0, P0_PA, isothermal_pressure
 from fusion.estimator import Estimator
-from fusion.filters.height import HeightFilter, HeightNoise, height_matrices
+from fusion.filters.height import (
+    D_,
+    H_,
+    N_STATES,
+    V_,
+    W_,
+    HeightFilter,
+    HeightNoise,
+    height_matrices,
+)
 from fusion.smoother import EpochRecorder, rts_reference, smooth_track
+from fusion.sources.zero_velocity.fusion import ZUPT_HVEC
+
+N = N_STATES
+P0 = (0.25, 0.09, 0.25, 0.25, 0.04, 1e-4, 1e-3, 1e-4, 2.5e-3, 2.5e-3, 0.04, 1.0, 1.0, 1.0)
 
 
 def _noise(k: int) -> HeightNoise:
     return HeightNoise(
         q_accel=(0.05 + 0.02 * k) ** 2 * 0.005,
         q_bias=0.002**2 * (1 + k),
-        q_baro=1e-3 * (1 + k),
-        baro_bias_tau=math.inf if k % 2 else 300.0 - 50.0 * k,
+        q_drift=1e-3 * (1 + k),
+        q_drift_rate=1e-7 * (1 + k),
+        q_weather=1e-4,
+        q_weather_rate=1e-8,
+        q_scale=1e-10,
+        q_thrust=1e-6,
+        q_reference=1e-6,
+        gnss_var=1.0,
+        gnss_tau=math.inf if k % 2 else 300.0 - 50.0 * k,
     )
+
+
+def _baro_h(rng: np.random.Generator) -> np.ndarray:
+    """A barometer-like row at a fixed linearisation (linear for the textbook)."""
+    h = np.zeros(N)
+    h[H_], h[V_], h[D_], h[W_] = 1.0, -rng.uniform(0, 0.2), 1.0, 1.0
+    return h
 
 
 def test_rts_reference_matches_filterpy_without_control() -> None:
     rng = np.random.default_rng(7)
     noise = _noise(0)
-    kf = KalmanFilter(dim_x=4, dim_z=1)
-    kf.x = np.array([[0.3], [0.1], [0.05], [0.2]])
-    kf.P = np.diag([0.25, 0.09, 0.25, 0.04])
+    kf = KalmanFilter(dim_x=N, dim_z=1)
+    kf.x = rng.normal(0.0, 0.3, (N, 1))
+    kf.P = np.diag(P0)
     n = 400
     post_x, post_p, prior_x, prior_p, fs, qs = [], [], [], [], [], []
     xs_kf, ps_kf = [], []
@@ -49,10 +77,10 @@ def test_rts_reference_matches_filterpy_without_control() -> None:
         prior_x.append(kf.x.ravel().copy())
         prior_p.append(kf.P.copy())
         if k % 5 == 0:
-            hvec = np.array([[1.0, -rng.uniform(0, 0.2), 0.0, 1.0]])
+            hvec = _baro_h(rng).reshape(1, N)
             kf.update(np.array([[rng.normal(0.0, 0.5)]]), R=np.array([[0.25]]), H=hvec)
         elif k % 7 == 0:
-            kf.update(np.array([[0.0]]), R=np.array([[4e-4]]), H=np.array([[0, 1.0, 0, 0]]))
+            kf.update(np.array([[0.0]]), R=np.array([[4e-4]]), H=ZUPT_HVEC.reshape(1, N))
         post_x.append(kf.x.ravel().copy())
         post_p.append(kf.P.copy())
         fs.append(f)
@@ -66,7 +94,7 @@ def test_rts_reference_matches_filterpy_without_control() -> None:
     xs_fp, ps_fp, _, _ = kf.rts_smoother(
         np.array(xs_kf), np.array(ps_kf), np.array(fs), np.array(qs)
     )
-    np.testing.assert_allclose(xs_ref, xs_fp.reshape(n, 4), rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(xs_ref, xs_fp.reshape(n, N), rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(ps_ref, ps_fp, rtol=1e-9, atol=1e-9)
     # smoothing helps: the smoothed height variance never exceeds the filtered one
     assert np.all(ps_ref[:, 0, 0] <= np.array(post_p)[:, 0, 0] * (1 + 1e-12))
@@ -80,10 +108,10 @@ class _TextbookRun:
         self.p = np.diag(np.array(p0, float))
         self.post_x, self.post_p = [self.x.copy()], [self.p.copy()]
         self.prior_x, self.prior_p = [self.x.copy()], [self.p.copy()]
-        self.fs = [np.eye(4)]
+        self.fs = [np.eye(N)]
 
-    def predict(self, dt: float, a: float, noise: HeightNoise) -> None:
-        f, b, q = height_matrices(dt, noise)
+    def predict(self, dt: float, a: float, noise: HeightNoise, row=(0.0, 0.0, 1.0)) -> None:
+        f, b, q = height_matrices(dt, noise, row)
         self.x = f @ self.x + b.ravel() * a
         self.p = f @ self.p @ f.T + q
         self.prior_x.append(self.x.copy())
@@ -98,7 +126,8 @@ class _TextbookRun:
         s = h @ ph + r
         k = ph / s
         self.x = self.x + k * (z - h @ self.x)
-        self.p = self.p - np.outer(k, ph)
+        a = np.eye(N) - np.outer(k, h)
+        self.p = a @ self.p @ a.T + r * np.outer(k, k)
         self.post_x[-1] = self.x.copy()
         self.post_p[-1] = self.p.copy()
 
@@ -119,22 +148,33 @@ def _drive(seed: int, pattern: str, n: int = 1200):
     path: predict, flush → prior, update, then the sample is recorded);
     pattern "baro": the update arrives between IMU samples (the estimator's baro path:
     the sample is recorded after the predict, then flush → prior, update);
-    pattern "mixed": both, plus noise changes at propagation points.
+    pattern "mixed": both, plus noise changes at propagation points;
+    pattern "tilt": mixed with the attitude changing at every IMU step (the bias share
+    then moves with it; no bias random walk, whose Q uses the interval's mean attitude).
     """
     rng = np.random.default_rng(seed)
-    x0 = (0.0, 0.0, 0.0, 0.0)
-    p0 = (0.25, 0.09, 0.25, 0.01)
-    noise = _noise(0)
+    x0 = np.zeros(N)
+    p0 = P0
+    tilt = pattern == "tilt"
+    if tilt:
+        pattern = "mixed"
+
+    def _noise_for(k: int) -> HeightNoise:
+        n = _noise(k)
+        return dataclasses.replace(n, q_bias=0.0) if tilt else n
+
+    noise = _noise_for(0)
     flt = HeightFilter(noise, x0=x0, p0_diag=p0)
     rec = EpochRecorder()
     ref = _TextbookRun(x0, p0)
     rec_h, rec_v = [], []
 
     def propagate(new_noise: HeightNoise | None) -> None:
-        tau = flt._tau
+        tau = flt.pending
+        ints = flt.pending_integrals()
         flt.flush()
         if tau > 0.0:
-            rec.prior(flt, tau)
+            rec.prior(flt, tau, ints)
         if new_noise is not None:
             flt.noise = new_noise
 
@@ -143,44 +183,53 @@ def _drive(seed: int, pattern: str, n: int = 1200):
         a = rng.normal(0.0, 1.0)
         if rec.open:
             rec.posterior(flt)
-        flt.predict(dt, a)
-        ref.predict(dt, a, flt.noise)
+        if tilt:
+            rl, pt = rng.normal(0.0, 0.2, 2)
+            row = (-np.sin(pt), np.sin(rl) * np.cos(pt), np.cos(rl) * np.cos(pt))
+        else:
+            row = (0.0, 0.0, 1.0)
+        flt.predict(dt, a, row)
+        ref.predict(dt, a, flt.noise, row)
         kind = pattern
         if pattern == "mixed":
             kind = "zupt" if rng.uniform() < 0.5 else "baro"
         due = k % int(rng.integers(3, 12)) == 0
-        new_noise = _noise(int(rng.integers(0, 4))) if pattern == "mixed" else None
+        new_noise = _noise_for(int(rng.integers(0, 4))) if pattern == "mixed" else None
         if due and kind == "zupt":
             propagate(new_noise)
             z, r = rng.normal(0.0, 0.02), 0.02**2
-            flt.update((0.0, 1.0, 0.0, 0.0), z, r)
-            ref.update((0.0, 1.0, 0.0, 0.0), z, r)
+            flt.fuse(flt.innovate(ZUPT_HVEC, flt.v, z, r))
+            ref.update(ZUPT_HVEC, z, r)
         rec_h.append(flt.h)
         rec_v.append(flt.v)
         rec.sample(flt)
         if due and kind == "baro":
             propagate(new_noise)
-            hvec = (1.0, -rng.uniform(0.0, 0.1), 0.0, 1.0)
+            hvec = _baro_h(rng)
             z, r = float(np.dot(hvec, ref.x)) + rng.normal(0.0, 0.5), 0.25
             if pattern == "mixed" and rng.uniform() < 0.1:
-                # the estimator's baro re-acquisition: open the height up before fusing
+                # the estimator's re-initialisation after a gap: a state set afresh
                 var = rng.uniform(0.5, 9.0)
-                flt.add_variance(0, var)
-                rec.injected(0, var)
-                ref.p[0, 0] += var
-                ref.prior_p[-1][0, 0] += var
+                i = int(rng.integers(0, N))
+                m = float(flt.state()[i])
+                flt.reset_state(i, m, var)
+                rec.modified(flt)
+                for pp in (ref.p, ref.prior_p[-1]):
+                    pp[i, :] = 0.0
+                    pp[:, i] = 0.0
+                    pp[i, i] = var
                 z += rng.uniform(-3.0, 3.0)
-            flt.update(hvec, z, r)
+            flt.fuse(flt.innovate(hvec, float(hvec @ flt.state()), z, r))
             ref.update(hvec, z, r)
             if rng.uniform() < 0.3:  # a second barometer sample at the same IMU time
                 z2 = z + rng.normal(0.0, 0.5)
-                flt.update(hvec, z2, r)
+                flt.fuse(flt.innovate(hvec, float(hvec @ flt.state()), z2, r))
                 ref.update(hvec, z2, r)
     propagate(None)  # what Estimator.smooth() does: close the last interval
     return flt, rec, ref, np.array(rec_h), np.array(rec_v)
 
 
-@pytest.mark.parametrize("pattern", ["baro", "zupt", "mixed"])
+@pytest.mark.parametrize("pattern", ["baro", "zupt", "mixed", "tilt"])
 def test_smooth_track_matches_per_step_rts(pattern: str) -> None:
     flt, rec, ref, rec_h, rec_v = _drive(11, pattern)
     # the forward fast filter equals the per-step textbook filter at the end
@@ -209,9 +258,13 @@ def _rest_scenario(est: Estimator, duration: float, seed: int = 3) -> None:
     rng = np.random.default_rng(seed)
     n = int(duration * 200)
     t = np.arange(1, n + 1) * 0.005
-    az = -G0 + 0.1 + rng.normal(0.0, 0.02, n)
+    # lifted by 1 m in 2 s half-way (a smooth bump of acceleration the IMU sees), then rest
+    t0 = duration / 2
+    s_ = np.clip((t - t0) / 2.0, 0.0, 1.0)
+    h_true = s_ - np.sin(2 * np.pi * s_) / (2 * np.pi)
+    a_true = np.where((t > t0) & (t < t0 + 2.0), np.pi * np.sin(2 * np.pi * s_) / 2.0, 0.0)
+    az = -G0 - a_true + 0.1 + rng.normal(0.0, 0.02, n)
     est.attitude(0.0, 0.0, 0.0)
-    h_true = np.where(t > duration / 2, 1.0, 0.0)  # a 1 m step: lifted, then rest again
     for i in range(n):
         ti = float(t[i])
         acc = az[i]
@@ -245,23 +298,26 @@ def test_estimator_without_record_refuses_to_smooth() -> None:
     assert math.isnan(Estimator(record=True).height)
 
 
-def test_smoothed_track_keeps_old_level_before_reacquired_step() -> None:
+def test_smoothed_track_across_a_gap_reinitialisation() -> None:
+    """A 10 s gap with a 3 m change across it: the smoothed track keeps the old level
+    before the gap and the new one after it (no smoothing through the re-initialisation)."""
     est = Estimator(record=True)
     rng = np.random.default_rng(5)
     est.attitude(0.0, 0.0, 0.0)
     n = 30 * 200
     for i in range(1, n + 1):
-        t = i * 0.005
+        t = i * 0.005 + (10.0 if i * 0.005 >= 15.0 else 0.0)
         est.imu(t, 0.0, 0.0, -G0 + rng.normal(0.0, 0.02))
         if i % 4 == 0:
             h = (3.0 if t >= 15.0 else 0.0) + rng.normal(0.0, 0.05)
             est.baro(t, isothermal_pressure(h, P0_PA, 15.0))
-    assert est.stats.baro_resets >= 1
+    assert est.height_resets == 1
     sm = est.smooth()
+    assert np.all(np.isfinite(sm["height"]))
     before = sm["t"] < 14.0
-    # nothing moved before the step: the smoothed track stays at the old level
     assert np.max(np.abs(sm["height"][before])) < 0.1
-    assert sm["height"][-1] == pytest.approx(3.0, abs=0.15)
+    after = sm["t"] > 26.0
+    assert np.max(np.abs(sm["height"][after] - 3.0)) < 0.15
 
 
 def test_estimator_smooth_has_no_jumps_at_zupt_samples() -> None:
@@ -271,5 +327,6 @@ def test_estimator_smooth_has_no_jumps_at_zupt_samples() -> None:
     _rest_scenario(est, 20.0)
     assert est.stats.zupt_updates > 100
     out = est.smooth()
-    assert np.max(np.abs(np.diff(out["height"]))) < 1e-3
-    assert np.max(np.abs(np.diff(out["vz"]))) < 5e-3
+    still = (out["t"][1:] < 10.0) | (out["t"][1:] > 12.5)  # the lift is 10–12 s
+    assert np.max(np.abs(np.diff(out["height"]))[still]) < 1e-3
+    assert np.max(np.abs(np.diff(out["vz"]))[still]) < 5e-3

@@ -1,42 +1,67 @@
 """Barometer measurement model.
 
-The barometric height (see :mod:`fusion.atmosphere`) measures ``h + b_p`` (the baro drift
-state absorbs slow errors: weather left after the reference, thermal drift, prop wash). A
-sample Δ seconds older than the filter's time measures ``h(t−Δ) ≈ h − vΔ``, hence
-``H = [1, −Δ, 0, 1]``.
+The barometric height ``z = s₀·ln(P₀/P)`` (the hypsometric equation at the scale s₀ the
+estimator chose, :mod:`fusion.sources.baro.scale`; or the paper's eq. 5) measures::
 
-Outliers: a normalised innovation ``|ν|/√S`` beyond the gate is rejected outright (χ² test
-with one degree of freedom); between ``huber_k`` and the gate the sample is down-weighted
-(Huber: R scaled by (|ν|/(k√S))²), so that no single sample can pull the height by more
-than a k-σ sample would.
+    z = (1 + k)·h(t − Δ) + d(t − Δ) + w(t − Δ) + c·u + n,     n ~ N(0, R)
+
+— the height scaled by the scale error k, the barometer's own drift d, the weather w and
+the rotor downwash on the static port, c·u with u = ā/g the mean vertical acceleration
+since the last sample in g while the motors run (thrust above or below hover; ArduPilot
+configures the same effect as ``BARO1_THST_SCALE``, here it is learned; 0 when disarmed)
+— for a sample Δ seconds older than the filter's time (``h(t − Δ) ≈ h − vΔ``, and so for d
+and w with their rates). Linearised at the mean (an EKF row)::
+
+    H = [1 + k̂, −(1 + k̂)Δ, 0, 1, −Δ, 1, −Δ, ĥ − v̂Δ, u, 0, 0, 0]
+
+The thrust term keeps the downwash of an oscillation (more thrust at the bottom, less at
+the top: the barometer's swing looks smaller than the IMU's) from posing as a scale error.
+
+Outliers: a sample whose test ratio exceeds 1 fails the gate; between ``huber_sigma`` and
+the gate the sample is down-weighted (Huber: R scaled by (|ν|/(k√S))²), so that no single
+sample can pull the height by more than a k-σ sample would.
 """
 
 from __future__ import annotations
 
 import math
 
-from fusion.atmosphere import hypsometric_scale, paper_height
+import numpy as np
+
+from fusion.atmosphere import paper_height
+from fusion.filters.height import C_, D_, DD_, H_, K_, N_STATES, V_, W_, WD_, HeightFilter
 
 
-def pressure_height(pressure_pa: float, p0_pa: float, temperature_c: float, formula: str) -> float:
+def pressure_height(pressure_pa: float, p0_pa: float, scale_m: float, formula: str) -> float:
     """Height (m, up) of ``pressure_pa`` above the datum pressure ``p0_pa``."""
     if formula == "paper":
         return paper_height(pressure_pa, p0_pa)
-    return hypsometric_scale(temperature_c) * math.log(p0_pa / pressure_pa)
+    return scale_m * math.log(p0_pa / pressure_pa)
 
 
-def baro_hvec(delay_s: float) -> tuple[float, float, float, float]:
-    """Measurement row for a sample ``delay_s`` seconds older than the filter state."""
-    return (1.0, -delay_s, 0.0, 1.0)
-
-
-def normalised_innovation(nu: float, hph: float, r: float) -> float:
-    """|ν| / √S with S = H P Hᵀ + R."""
-    return abs(nu) / math.sqrt(hph + r)
+def baro_row(flt: HeightFilter, age_s: float, thrust_u: float = 0.0
+             ) -> tuple[np.ndarray, float]:
+    """(H, predicted z) for a barometer sample ``age_s`` older than the (flushed) state,
+    ``thrust_u`` the mean vertical acceleration in g (0 with the motors off)."""
+    flt.flush()
+    k1 = 1.0 + flt.mean(K_)
+    h_then = flt.h - flt.v * age_s
+    hvec = np.zeros(N_STATES)
+    hvec[H_] = k1
+    hvec[V_] = -k1 * age_s
+    hvec[D_] = 1.0
+    hvec[DD_] = -age_s
+    hvec[W_] = 1.0
+    hvec[WD_] = -age_s
+    hvec[K_] = h_then
+    hvec[C_] = thrust_u
+    d_then = flt.mean(D_) - flt.mean(DD_) * age_s
+    w_then = flt.mean(W_) - flt.mean(WD_) * age_s
+    return hvec, k1 * h_then + d_then + w_then + flt.mean(C_) * thrust_u
 
 
 def huber_noise(r: float, nis: float, huber_k: float) -> float:
-    """R for a sample with normalised innovation ``nis`` (Huber down-weighting)."""
+    """R for a sample with normalised innovation ``nis`` = |ν|/√S (Huber down-weighting)."""
     if nis <= huber_k:
         return r
     return r * (nis / huber_k) ** 2

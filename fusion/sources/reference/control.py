@@ -1,117 +1,120 @@
 """When and how to use the reference barometer.
 
-* Time: samples arrive over a radio on the ground station's own clock. The driver maps
+* **Time**: samples arrive over a radio on the ground station's own clock. The driver maps
   their *arrival* onto the vehicle clock; here the configured latency is removed
-  (``t − latency_s``) and samples out of order are skipped and counted. The weather filter
-  is smooth, so the correction is evaluated at each vehicle-baro sample's own time.
-* Dropouts: the correction is held (extrapolated along its trend, uncertainty growing by
-  ``hold_growth_m_per_sqrt_s``) — state LOST after ``timeout_s``; after ``max_hold_s`` the
-  reference is DROPPED: the correction freezes and the filter's baro-drift state takes
-  over (its noise switches to the no-reference level).
-* Regained: the first correction after a loss may differ from the held one by what the
-  weather did meanwhile; the estimator moves that difference into the baro-drift state so
-  that the height does not step.
+  (``t − latency_s``) and samples out of order are skipped and counted.
+* **Start**: the first sample sets the reference's datum pressure; its offset r (the filter
+  state) starts at what the weather state says, with the sample's noise.
+* **Noise** is learned from second differences of its apparent height (it sits still: the
+  weather is smooth, what is left is its noise); the configured ``noise_m`` is the prior.
+* **Gate**: a sample outside the gate is rejected; a lasting step (rejections for
+  ``fault_after_s`` that agree) is a change of the reference's own offset — the ground
+  station was moved, or its sensor stepped — and the offset is learnt again (counted). It
+  never moves the height: the offset is the reference's, not the vehicle's.
+* **Loss**: ACTIVE while a sample came within ``timeout_s``; LOST after that. Nothing is
+  held or frozen: the weather state goes on with its process noise, so its σ grows
+  honestly, and a regained reference is simply fused again (its offset is still known).
 """
 
 from __future__ import annotations
 
 import math
+from enum import IntEnum
 
-from fusion.atmosphere import hypsometric_scale
 from fusion.config import ReferenceConfig
-from fusion.sources.reference.fusion import WeatherTrend, apparent_height, trend_process_noise
+from fusion.filters.height import Innovation
+from fusion.noise import NoiseEstimate, SecondDifferences
+from fusion.sources.baro.fusion import pressure_height
+from fusion.sources.gate import RejectionStreak
+from fusion.sources.status import AidSourceStatus
+
+MAX_AGE_S = 5.0  # a reference sample older than this (after latency) is not fused
 
 
 class ReferenceState:
     NONE = "none"  # never heard
     ACTIVE = "active"
-    LOST = "lost"  # stale, held
-    DROPPED = "dropped"  # stale too long: not used
+    LOST = "lost"  # stale: the weather state goes on alone
+
+
+class RefDecision(IntEnum):
+    FUSE = 0
+    REJECT = 1
+    RELEARN = 2  # a lasting step of the reference's own offset
 
 
 class ReferenceControl:
-    __slots__ = (
-        "_frozen",
-        "_interval",
-        "_p0",
-        "_scale",
-        "cfg",
-        "last_t",
-        "n_invalid",
-        "n_out_of_order",
-        "n_used",
-        "temperature_c",
-        "trend",
-    )
+    __slots__ = ("cfg", "last_t", "n_invalid", "n_out_of_order", "n_steps", "n_used",
+                 "noise", "offset_known", "p0", "status", "streak", "temperature_c")
 
     def __init__(self, cfg: ReferenceConfig) -> None:
         self.cfg = cfg
-        self.trend: WeatherTrend | None = None
-        self._p0 = math.nan
-        self._scale = hypsometric_scale(15.0)
-        self._interval = 0.1
-        self._frozen: tuple[float, float] | None = None
+        self.status = AidSourceStatus()
+        self.streak = RejectionStreak()
+        self.p0 = math.nan
         self.last_t = -math.inf
         self.temperature_c: float | None = None
+        self.offset_known = False  # the filter's offset state was initialised
         self.n_used = 0
         self.n_invalid = 0
         self.n_out_of_order = 0
+        self.n_steps = 0
+        lo, hi = cfg.min_noise_m, cfg.max_noise_m
+        self.noise = SecondDifferences(
+            NoiseEstimate(min(max(cfg.noise_m, lo), hi), cfg.noise_tau_s, lo=lo, hi=hi),
+            max_span_s=cfg.timeout_s)
 
-    def add(self, t_arrival: float, pressure_pa: float, temperature_c: float | None) -> bool:
-        """Take one reference sample (time on the vehicle clock, at arrival)."""
+    def accept(self, t_arrival: float, pressure_pa: float,
+               temperature_c: float | None) -> float | None:
+        """Validity and order of one sample; its measurement time, or None (counted)."""
         if not (10000.0 < pressure_pa < 120000.0 and -1e12 < t_arrival < 1e12):
             self.n_invalid += 1
-            return False
+            return None
         t = t_arrival - self.cfg.latency_s
         if t <= self.last_t:
             self.n_out_of_order += 1
-            return False
+            return None
         if temperature_c is not None and math.isfinite(temperature_c):
             self.temperature_c = temperature_c
-        if self.trend is None:
-            self._p0 = pressure_pa
-            if self.temperature_c is not None:
-                self._scale = hypsometric_scale(self.temperature_c)
-            sigma = max(self.cfg.noise_m, 1e-3)
-            q = trend_process_noise(sigma, self._interval, self.cfg.lowpass_tau_s)
-            self.trend = WeatherTrend(t, 0.0, sigma * sigma, q)
-        else:
-            dt = t - self.last_t
-            if dt < 5.0:
-                self._interval += 0.05 * (dt - self._interval)
-                self.trend.q = trend_process_noise(
-                    max(self.cfg.noise_m, 1e-3), self._interval, self.cfg.lowpass_tau_s
-                )
-            self.trend.update(t, apparent_height(pressure_pa, self._p0, self._scale))
+        if not math.isfinite(self.p0):
+            self.p0 = pressure_pa
         self.last_t = t
-        self._frozen = None
         self.n_used += 1
-        return True
+        return t
+
+    def apparent_height(self, pressure_pa: float, scale_m: float, formula: str) -> float:
+        return pressure_height(pressure_pa, self.p0, scale_m, formula)
+
+    def learn(self, t: float, y: float) -> None:
+        if self.cfg.learn_noise:
+            self.noise.add(t, y)
+
+    @property
+    def noise_var(self) -> float:
+        c = self.cfg
+        if not c.learn_noise:
+            return min(max(c.noise_m, c.min_noise_m), c.max_noise_m) ** 2
+        return self.noise.est.var
 
     def state(self, t: float) -> str:
-        if self.trend is None:
+        if not math.isfinite(self.p0):
             return ReferenceState.NONE
-        age = t - self.last_t
-        if age <= self.cfg.timeout_s:
+        if t - self.last_t <= self.cfg.timeout_s:
             return ReferenceState.ACTIVE
-        if age <= self.cfg.max_hold_s:
-            return ReferenceState.LOST
-        return ReferenceState.DROPPED
+        return ReferenceState.LOST
 
-    def correction(self, t: float, scale_m: float) -> tuple[float, float]:
-        """(c, var c): weather's apparent height at vehicle time t, in metres at the
-        vehicle's height scale ``scale_m``; (0, 0) before the first sample."""
-        if self.trend is None:
-            return 0.0, 0.0
-        ratio = scale_m / self._scale
-        age = t - self.last_t
-        cfg = self.cfg
-        if age > cfg.max_hold_s:
-            if self._frozen is None:
-                self._frozen = self.trend.predicted(self.last_t + cfg.max_hold_s)
-            c, var = self._frozen
-        else:
-            c, var = self.trend.predicted(max(t, self.last_t))
-            if age > cfg.timeout_s:
-                var += cfg.hold_growth_m_per_sqrt_s**2 * (age - cfg.timeout_s)
-        return c * ratio, var * ratio * ratio
+    def decide(self, t: float, y: float, inn: Innovation) -> RefDecision:
+        st = self.status
+        if st.record(t, y, inn.r, inn.nu, inn.s, self.cfg.gate_sigma):
+            self.streak.clear()
+            return RefDecision.FUSE
+        st.mark_rejected()
+        self.streak.add(t, inn.nu)
+        if self.streak.duration(t) >= self.cfg.fault_after_s and self.streak.consistent():
+            self.streak.clear()
+            self.n_steps += 1
+            return RefDecision.RELEARN
+        return RefDecision.REJECT
+
+    def fused(self, t: float) -> None:
+        self.status.mark_fused(t)

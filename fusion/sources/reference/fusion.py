@@ -1,66 +1,30 @@
-"""Weather model of the reference barometer: a level-and-trend Kalman filter.
+"""Reference barometer measurement model.
 
-The reference sits still, so its apparent height ``y = s·ln(P_ref,0 / P_ref)`` is weather
-alone (s: hypsometric scale at a nominal temperature). Weather moves on time scales of
-minutes, so y is low-passed with a local linear trend model::
+The reference sits still, so its apparent height ``y = s₀·ln(P_ref,0 / P_ref)`` (at the
+vehicle's scale s₀, so that both barometers speak the same metres) is the weather plus the
+reference's own offset — and it says nothing about the vehicle's height::
 
-    state [c, ċ],  c' = ċ,  ċ' = w,  w white with PSD q;   y = c + n,  n ~ N(0, r)
+    y = w(t − Δ) + r + n,   n ~ N(0, R_ref)       H = [0, 0, 0, 0, 0, 1, −Δ, 0, 0, 1, 0, 0]
 
-whose steady-state bandwidth is ω = (q / r_c)^{1/4} (r_c = r·Δt the measurement PSD). We
-pick q from the requested time constant τ = 1/ω: q = r_c / τ⁴. Unlike a first-order
-low-pass, this follows a steady pressure drift (the paper's +190 Pa/h) without lag.
+for a sample Δ seconds older than the filter. The weather w is the same state the vehicle's
+barometer sees (``z = (1 + k)·h + d + w``): how much of the reference's noise reaches the
+height follows from the noises and the weather's process noise, not from a hand-set time
+constant, and a reference whose noise is learned honestly cannot make the height worse
+than ignoring it.
 """
 
 from __future__ import annotations
 
-import math
+import numpy as np
+
+from fusion.filters.height import N_STATES, R_, W_, WD_, HeightFilter
 
 
-class WeatherTrend:
-    """Level + trend filter in metres of apparent reference height (plain floats)."""
-
-    __slots__ = ("c", "cd", "p00", "p01", "p11", "q", "r", "t")
-
-    def __init__(self, t: float, y: float, r: float, q: float) -> None:
-        self.t = t
-        self.c, self.cd = y, 0.0
-        self.r, self.q = r, q
-        self.p00, self.p01, self.p11 = r, 0.0, (0.01) ** 2  # trend prior: 1 cm/s
-
-    def predicted(self, t: float) -> tuple[float, float]:
-        """(c, var c) at time t ≥ self.t, without changing the state."""
-        dt = max(0.0, t - self.t)
-        q = self.q
-        c = self.c + self.cd * dt
-        var = self.p00 + 2.0 * dt * self.p01 + dt * dt * self.p11 + q * dt**3 / 3.0
-        return c, var
-
-    def update(self, t: float, y: float) -> float:
-        """Predict to t and fuse y; returns the innovation."""
-        dt = max(0.0, t - self.t)
-        q = self.q
-        p00 = self.p00 + 2.0 * dt * self.p01 + dt * dt * self.p11 + q * dt**3 / 3.0
-        p01 = self.p01 + dt * self.p11 + q * dt * dt / 2.0
-        p11 = self.p11 + q * dt
-        c = self.c + self.cd * dt
-        s = p00 + self.r
-        k0, k1 = p00 / s, p01 / s
-        nu = y - c
-        self.c = c + k0 * nu
-        self.cd += k1 * nu
-        self.p00 = p00 - k0 * p00
-        self.p01 = p01 - k0 * p01
-        self.p11 = p11 - k1 * p01
-        self.t = t
-        return nu
-
-
-def trend_process_noise(noise_m: float, interval_s: float, tau_s: float) -> float:
-    """q for a level-trend filter with time constant ``tau_s`` (see module docstring)."""
-    rc = noise_m * noise_m * max(interval_s, 1e-3)
-    return rc / tau_s**4
-
-
-def apparent_height(pressure_pa: float, p0_pa: float, scale_m: float) -> float:
-    """s·ln(P₀/P): the reference's apparent height change (weather) in metres."""
-    return scale_m * math.log(p0_pa / pressure_pa)
+def reference_row(flt: HeightFilter, age_s: float) -> tuple[np.ndarray, float]:
+    """(H, predicted y) for a reference sample ``age_s`` older than the (flushed) state."""
+    flt.flush()
+    hvec = np.zeros(N_STATES)
+    hvec[W_] = 1.0
+    hvec[WD_] = -age_s
+    hvec[R_] = 1.0
+    return hvec, flt.mean(W_) - flt.mean(WD_) * age_s + flt.mean(R_)

@@ -1,100 +1,166 @@
-"""Rest detection: when zero-velocity updates may be fused.
+"""Rest detection: when zero-velocity updates may be fused — and never during real motion.
 
-The test runs on the bias-corrected vertical acceleration ``e = a_up − b̂_a`` and the gyro:
+An accelerometer cannot tell rest from a steady climb, and a vehicle carried while
+disarmed moves although its motors are off. So rest is assumed only when *all* of these
+hold, for ``min_duration_s``:
 
-* instantaneous: ``|e| < accel_tol + 3σ(b̂_a)`` and ``|ω| < gyro_tol`` (catches the onset
-  of motion at once);
-* over a window (exponential, time constant ``min_duration_s / 2``): the mean of e within
-  ``0.3·accel_tol + 3σ(b̂_a)`` and its standard deviation below ``accel_tol / 2`` (a gentle
-  steady acceleration — an elevator — passes the norm test but not this one once the bias
-  is known);
-* the barometer's climb rate (a level-and-trend filter over ~2 s) consistent with zero: an
-  accelerometer cannot tell rest from a steady climb, the barometer can;
-* all for ``min_duration_s``.
+* **still**: the bias-corrected vertical acceleration ``e = a_up − b̂`` within
+  ``accel_tol + 3σ(b̂)`` and ``|ω| < gyro_tol`` (catches the onset of motion at once), and
+  over a short window (exponential, time constant ``min_duration_s / 2``) the mean of e
+  within ``0.3·accel_tol + 3σ(b̂)`` and its standard deviation below ``accel_tol / 2`` (a
+  gentle steady acceleration passes the first test but not this one);
+* **the barometer agrees**: its own climb rate (the slope of its heights over
+  ``climb_rate_window_s``, σ from the barometer's learned noise) within
+  3σ + ``climb_rate_tol``;
+* **the speed is known**: the filter's velocity σ at most ``max_velocity_std_mps`` — at a
+  start (or restart) in flight the speed is unknown, and no rest is assumed until the
+  barometer and the IMU have said what it is;
+* **not armed**: while armed the motors run.
 
-The tolerances widen with the bias uncertainty, so a large unknown bias (0.3 m/s² is common
-on hobby autopilots) does not keep the first rest from being detected, and they tighten
-as the zero-velocity updates themselves teach the filter the bias. While disarmed (known
-from the autopilot) the vehicle stands on the ground: tolerances three times wider. While
-armed the motors run: never at rest. With no arming information (a hand-held sensor, the
-paper's experiments) only the still test applies.
+Every zero-velocity update then passes an innovation test: a speed beyond the gate (and
+above ``min_speed_mps``: a few cm/s are the filter's own velocity error) means the vehicle
+moves, and rest is released at once. The estimator also releases rest when the barometer
+starts to disagree (see :mod:`fusion.estimator`), so the barometer is never locked out by
+a σ the zero-velocity updates gave the filter.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
+from enum import IntEnum
 
 from fusion.config import ZeroVelocityConfig
+from fusion.filters.height import Innovation
+from fusion.sources.status import AidSourceStatus
 
 
-class RestDetector:
-    __slots__ = (
-        "_alpha",
-        "_gyro_tol2",
-        "_mean",
-        "_t_prev",
-        "_tol",
-        "_var",
-        "armed",
-        "baro_still",
-        "cfg",
-        "last_zupt_t",
-        "still_since",
-    )
+class ClimbRate:
+    """The barometer's own climb rate: the least-squares slope of its heights over the last
+    ``climb_rate_window_s``, with the honest σ of that slope for white noise of the
+    barometer's learned σ_b (``σ_slope = σ_b / √Σ(tᵢ − t̄)²``). A window, not a recursive
+    filter: after the vehicle stops, the rate is back to zero one window later."""
+
+    __slots__ = ("_t", "_z", "cfg", "rate", "rate_std")
 
     def __init__(self, cfg: ZeroVelocityConfig) -> None:
         self.cfg = cfg
+        self._t: deque[float] = deque()
+        self._z: deque[float] = deque()
+        self.rate = math.nan
+        self.rate_std = math.inf
+
+    def reset(self) -> None:
+        self._t.clear()
+        self._z.clear()
+        self.rate = math.nan
+        self.rate_std = math.inf
+
+    def update(self, t: float, z: float, noise_std: float) -> None:
+        ts, zs = self._t, self._z
+        if ts and t <= ts[-1]:
+            self.reset()
+        ts.append(t)
+        zs.append(z)
+        w = self.cfg.climb_rate_window_s
+        while t - ts[0] > w:
+            ts.popleft()
+            zs.popleft()
+        n = len(ts)
+        if n < 3 or t - ts[0] < 0.5 * w:
+            self.rate, self.rate_std = math.nan, math.inf
+            return
+        tm = sum(ts) / n
+        zm = sum(zs) / n
+        stt = sum((ti - tm) ** 2 for ti in ts)
+        stz = sum((ti - tm) * (zi - zm) for ti, zi in zip(ts, zs, strict=True))
+        self.rate = stz / stt
+        self.rate_std = noise_std / math.sqrt(stt)
+
+    def still(self) -> bool:
+        """The climb rate is consistent with zero (False while it is not known)."""
+        return abs(self.rate) < 3.0 * self.rate_std + self.cfg.climb_rate_tol_mps
+
+
+class ZuptDecision(IntEnum):
+    FUSE = 0
+    REJECT = 1
+
+
+class RestDetector:
+    __slots__ = ("_alpha", "_mean", "_t_prev", "_var", "armed", "cfg", "climb", "last_zupt_t",
+                 "status", "still_since")
+
+    def __init__(self, cfg: ZeroVelocityConfig) -> None:
+        self.cfg = cfg
+        self.status = AidSourceStatus()
+        self.climb = ClimbRate(cfg)
         self.armed: bool | None = None
         self.still_since = math.inf
         self.last_zupt_t = -math.inf
-        self._tol = cfg.accel_tol_mps2
-        self._gyro_tol2 = cfg.gyro_tol_rps**2
         self._mean = 0.0
         self._var = 0.0
         self._t_prev = -math.inf
         self._alpha = 0.02
-        self.baro_still = True  # the barometer's climb rate is consistent with rest
 
     def set_armed(self, armed: bool) -> None:
         self.armed = armed
-        widen = 3.0 if (armed is False and self.cfg.disarmed_is_rest) else 1.0
-        self._tol = self.cfg.accel_tol_mps2 * widen
-        self._gyro_tol2 = (self.cfg.gyro_tol_rps * widen) ** 2
         if armed:
-            self.still_since = math.inf
+            self.release()
 
-    def sample(self, t: float, e: float, gyro_norm2: float, bias_std: float) -> bool:
+    def release(self) -> None:
+        """Motion (or doubt): no rest until the tests pass again for the full duration."""
+        self.still_since = math.inf
+
+    def sample(self, t: float, e: float, gyro_norm2: float, bias_std: float,
+               velocity_std: float) -> bool:
         """Feed one IMU sample (e: bias-corrected vertical acceleration); True when a
         zero-velocity update is due now."""
+        cfg = self.cfg
         dt = t - self._t_prev
         self._t_prev = t
         if 0.0 < dt < 0.1:
-            self._alpha = min(1.0, 2.0 * dt / self.cfg.min_duration_s)
+            self._alpha = min(1.0, 2.0 * dt / cfg.min_duration_s)
         a = self._alpha
         d = e - self._mean
         self._mean += a * d
         self._var += a * (d * d - self._var)
-        if self.armed or not self.cfg.enabled:
+        if self.armed or not cfg.enabled:
             return False
-        tol = self._tol
+        tol = cfg.accel_tol_mps2
         widen = 3.0 * bias_std
-        if (
-            self.baro_still
-            and -tol - widen < e < tol + widen
-            and gyro_norm2 < self._gyro_tol2
+        if not (
+            -tol - widen < e < tol + widen
+            and gyro_norm2 < cfg.gyro_tol_rps * cfg.gyro_tol_rps
             and abs(self._mean) < 0.3 * tol + widen
             and self._var < 0.25 * tol * tol
+            and self.climb.still()
+            and velocity_std <= cfg.max_velocity_std_mps
         ):
-            if self.still_since == math.inf:
-                self.still_since = t
-            if t - self.still_since >= self.cfg.min_duration_s and (
-                t - self.last_zupt_t >= self.cfg.interval_s
-            ):
-                self.last_zupt_t = t
-                return True
+            self.still_since = math.inf
             return False
-        self.still_since = math.inf
+        if self.still_since == math.inf:
+            self.still_since = t
+        if t - self.still_since >= cfg.min_duration_s and t - self.last_zupt_t >= cfg.interval_s:
+            self.last_zupt_t = t
+            return True
         return False
+
+    def decide(self, t: float, inn: Innovation) -> ZuptDecision:
+        """The innovation test of one zero-velocity update."""
+        cfg = self.cfg
+        st = self.status
+        passes = st.record(t, 0.0, inn.r, inn.nu, inn.s, cfg.gate_sigma)
+        if not passes and abs(inn.nu) > cfg.min_speed_mps:
+            # still, but the filter sees it moving (a steady climb): not at rest
+            st.mark_rejected()
+            self.release()
+            return ZuptDecision.REJECT
+        st.innovation_rejected = False
+        return ZuptDecision.FUSE
+
+    def fused(self, t: float) -> None:
+        self.status.mark_fused(t)
 
     def at_rest(self, t: float) -> bool:
         return t - self.still_since >= self.cfg.min_duration_s

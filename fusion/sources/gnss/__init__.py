@@ -1,0 +1,1 @@
+"""GNSS altitude: an absolute height that bounds the barometer's drift."""
