@@ -8,6 +8,8 @@ Messages used (ArduPilot's log definitions; old firmware in brackets):
 * ``BARO`` — ``Press`` Pa, ``Temp`` °C (instance ``I`` 0 in new logs; ``BAR2`` ignored).
 * ``ATT`` — ``Roll``, ``Pitch``, ``Yaw`` in **degrees** (converted to rad here).
 * ``EV`` — Id 10 armed, 11 disarmed.
+* ``GPS`` — ``Alt`` m (3-D fix: ``Status`` ≥ 3), ``VAcc`` m when logged; timed by ``T``
+  (boot ms) in old firmware — there ``TimeMS`` is the GPS time of week — or ``TimeUS``.
 * For comparison only (:func:`read_reference_heights`): ``EKF1.PD`` / ``XKF1.PD`` (core
   ``C`` 0) down position, and ``GPS.Alt`` timed by ``T`` (boot ms) in old firmware —
   there ``TimeMS`` is the GPS time of week — or by ``TimeUS``. ``MODE`` marks ACRO.
@@ -38,7 +40,7 @@ EV_ARMED = 10
 EV_DISARMED = 11
 COPTER_ACRO = 1
 
-_TYPES = ("IMU", "BARO", "ATT", "EV")
+_TYPES = ("IMU", "BARO", "ATT", "EV", "GPS")
 
 
 def _time_s(m: Any) -> float:
@@ -50,6 +52,16 @@ def _time_s(m: Any) -> float:
     if t is not None:
         return t * 1.0e-3
     return math.nan
+
+
+def _gps_time_s(m: Any) -> float:
+    """Boot time of a GPS message: ``T`` (ms) in old firmware (whose TimeMS is the GPS
+    time of week), else TimeUS."""
+    t = getattr(m, "T", None)
+    if t is not None:
+        return t * 1.0e-3
+    t = getattr(m, "TimeUS", None)
+    return t * 1.0e-6 if t is not None else math.nan
 
 
 def _instance(m: Any) -> int:
@@ -140,13 +152,14 @@ def run_pipeline_dataflash(path: str | Path, pipe: Any, progress: bool = False
     if chatter.lines:
         log.warning("DataFlash log damaged: %d reader complaints (first: %s)", chatter.lines,
                     chatter.first)
-    return {"frames": sum(counts[k] for k in ("IMU", "BARO", "ATT", "EV")),
+    return {"frames": sum(counts[k] for k in ("IMU", "BARO", "ATT", "EV", "GPS")),
             "crc_errors": 0, "bad_bytes": chatter.lines, "resyncs": 0, "truncated_tail": 0,
             **counts}
 
 
 def _feed(reader: Any, pipe: Any, path: str | Path) -> dict[str, int]:
-    counts = {"IMU": 0, "BARO": 0, "ATT": 0, "EV": 0, "other_instance": 0, "bad_time": 0}
+    counts = {"IMU": 0, "BARO": 0, "ATT": 0, "EV": 0, "GPS": 0, "other_instance": 0,
+              "bad_time": 0}
     peer = pipe.peer_log  # a list when the caller wants the autopilot's EKF height
     types = _TYPES + (("EKF1", "XKF1") if peer is not None else ())
     for m in iter_messages(reader, types):
@@ -157,7 +170,7 @@ def _feed(reader: Any, pipe: Any, path: str | Path) -> dict[str, int]:
                 counts["EV"] += 1
                 pipe.armed_sample(ev == EV_ARMED)
             continue
-        t = _time_s(m)
+        t = _gps_time_s(m) if name == "GPS" else _time_s(m)
         if not math.isfinite(t):
             counts["bad_time"] += 1
             continue
@@ -173,6 +186,14 @@ def _feed(reader: Any, pipe: Any, path: str | Path) -> dict[str, int]:
                 continue
             counts["BARO"] += 1
             pipe.baro_sample(t, m.Press, getattr(m, "Temp", None), source="BARO")
+        elif name == "GPS":
+            if _instance(m) != 0:
+                counts["other_instance"] += 1
+                continue
+            if getattr(m, "Status", 0) >= 3:
+                counts["GPS"] += 1
+                vacc = getattr(m, "VAcc", None)
+                pipe.gnss_sample(t, m.Alt, vacc if vacc else None)
         elif name == "ATT":
             counts["ATT"] += 1
             pipe.attitude_sample(t, m.Roll * DEG, m.Pitch * DEG, m.Yaw * DEG, source="ATT")
@@ -213,9 +234,7 @@ def _reference_heights(reader: Any) -> dict[str, Any]:
         elif name == "GPS":
             if getattr(m, "I", 0) not in (0, None) or getattr(m, "Status", 3) < 3:
                 continue
-            t = getattr(m, "T", None)
-            ts = t * 1.0e-3 if t is not None else _time_s(m)
-            gps_t.append(ts)
+            gps_t.append(_gps_time_s(m))
             gps_h.append(m.Alt)
         elif name == "MODE":
             mode = getattr(m, "ModeNum", getattr(m, "Mode", None))

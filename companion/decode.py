@@ -17,6 +17,11 @@ SCALED_PRESSURE / 2 / 3       time_boot_ms; press_abs hPa; temperature cdegC.
 HEARTBEAT                     base_mode bit 7 (MAV_MODE_FLAG_SAFETY_ARMED): armed;
                               autopilot MAV_AUTOPILOT_* (3 ArduPilot, 12 PX4).
 LOCAL_POSITION_NED            time_boot_ms; z, vz down-positive (→ up via fusion.frames).
+GPS_RAW_INT                   time_usec µs (the fix's boot time on ArduPilot and PX4); alt
+                              mm MSL; fix_type GPS_FIX_TYPE; v_acc mm (MAVLink 2
+                              extension, 0 = unknown). The receiver's own altitude, not the
+                              autopilot's estimate (GLOBAL_POSITION_INT holds that: its
+                              barometer is in it, so it is not fed to the estimator).
 ============================  ========================================================
 
 Accelerations in milli-g are converted with 1 mg = 9.80665e-3 m/s² (standard gravity, as
@@ -26,6 +31,8 @@ the autopilots scale them); the local-gravity difference is the estimator's busi
 from __future__ import annotations
 
 from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink
 
 from fusion.frames import down_to_up
 
@@ -53,8 +60,9 @@ AUTOPILOT_NAMES = {
 IMU_TYPES = ("HIGHRES_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "RAW_IMU")
 BARO_TYPES = ("SCALED_PRESSURE", "SCALED_PRESSURE2", "SCALED_PRESSURE3")
 ATTITUDE_TYPES = ("ATTITUDE", "ATTITUDE_QUATERNION")
+GNSS_TYPES = ("GPS_RAW_INT",)
 OTHER_TYPES = ("HEARTBEAT", "LOCAL_POSITION_NED")
-ALL_TYPES = IMU_TYPES + BARO_TYPES + ATTITUDE_TYPES + OTHER_TYPES
+ALL_TYPES = IMU_TYPES + BARO_TYPES + ATTITUDE_TYPES + GNSS_TYPES + OTHER_TYPES
 
 ImuTuple = tuple[float, float, float, float, float, float, float]
 
@@ -105,6 +113,15 @@ def baro_scaled_pressure(msg: Any) -> tuple[float, float, float]:
     """SCALED_PRESSURE/2/3 → (t, pressure Pa, temperature °C)."""
     return (msg.time_boot_ms * 1.0e-3, msg.press_abs * HPA_TO_PA,
             msg.temperature * CDEG_TO_DEG)
+
+
+def gnss_raw_int(msg: Any) -> tuple[float, float, float | None] | None:
+    """GPS_RAW_INT → (t, altitude m MSL, vertical accuracy m or None); None without a 3-D
+    fix."""
+    if msg.fix_type < mavlink.GPS_FIX_TYPE_3D_FIX:
+        return None
+    v_acc = getattr(msg, "v_acc", 0)
+    return (msg.time_usec * 1.0e-6, msg.alt * 1.0e-3, v_acc * 1.0e-3 if v_acc else None)
 
 
 def heartbeat(msg: Any) -> tuple[bool, int, int]:

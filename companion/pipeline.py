@@ -91,6 +91,8 @@ class Counters:
     reference_rejected: int = 0
     reference_revoked: int = 0  # a reference system that turned out to be a vehicle
     time_dropped: int = 0  # samples held/dropped by the timeline (jumps, non-finite)
+    gnss_no_fix: int = 0  # GPS_RAW_INT without a 3-D fix
+    gnss_rejected: int = 0  # GNSS altitudes the estimator did not use
     imu_switches: int = 0
     baro_switches: int = 0
     attitude_switches: int = 0
@@ -217,6 +219,8 @@ class Pipeline:
             self._handlers[name] = self._on_baro_msg
         for name in decode.ATTITUDE_TYPES:
             self._handlers[name] = self._on_attitude_msg
+        for name in decode.GNSS_TYPES:
+            self._handlers[name] = self._on_gnss_msg
         self._handlers["HEARTBEAT"] = self._on_heartbeat
         self._handlers["LOCAL_POSITION_NED"] = self._on_local_position
 
@@ -575,6 +579,33 @@ class Pipeline:
                 stream.used += 1
         return False
 
+    def _on_gnss_msg(self, recv_t: float | None, msg: Any) -> bool:
+        """GPS_RAW_INT of the vehicle: its fix time on the vehicle clock (or, when the
+        receiver stamps in another clock, its arrival mapped onto it)."""
+        sysid = msg.get_srcSystem()
+        stream = self._stream((msg.get_type(), sysid, msg.get_srcComponent()), recv_t)
+        if not self._is_vehicle(sysid):
+            return False
+        s = decode.gnss_raw_int(msg)
+        if s is None:
+            self.counters.gnss_no_fix += 1
+            return False
+        t = self.timeline.map(s[0], recv_t, drive=False)
+        if t is None and recv_t is not None:
+            t = self.clock.to_vehicle(recv_t)
+        if t is None:
+            self.counters.time_dropped += 1
+            return False
+        return self._feed_gnss(t, s[1], s[2], stream)
+
+    def _feed_gnss(self, t: float, alt_m: float, vacc_m: float | None,
+                   stream: StreamInfo) -> bool:
+        if self.est.gnss(t, alt_m, vacc_m):
+            stream.used += 1
+            return True
+        self.counters.gnss_rejected += 1
+        return False
+
     def _on_heartbeat(self, recv_t: float | None, msg: Any) -> bool:
         sysid = msg.get_srcSystem()
         key = ("HEARTBEAT", sysid, msg.get_srcComponent())
@@ -667,6 +698,17 @@ class Pipeline:
             stream.used += 1
             return True
         return False
+
+    def gnss_sample(self, t_raw: float, alt_m: float, vacc_m: float | None,
+                    source: str = "GPS") -> bool:
+        """A GNSS altitude (m) and vertical accuracy (m, None: unknown) from a DataFlash
+        log, on its boot clock."""
+        stream = self._stream((source, 0, 0), t_raw)
+        t = self.timeline.map(t_raw, None, drive=False)
+        if t is None:
+            self.counters.time_dropped += 1
+            return False
+        return self._feed_gnss(t, alt_m, vacc_m, stream)
 
     def armed_sample(self, armed: bool) -> None:
         """Arming state from a source without HEARTBEATs (DataFlash EV messages)."""

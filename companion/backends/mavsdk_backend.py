@@ -70,7 +70,8 @@ mavsdk_log = logging.getLogger("mavsdk")
 WANTED: tuple[str, ...] = (
     "HEARTBEAT", "HIGHRES_IMU", "RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3",
     "ATTITUDE", "ATTITUDE_QUATERNION", "SCALED_PRESSURE", "SCALED_PRESSURE2",
-    "SCALED_PRESSURE3", "LOCAL_POSITION_NED", "TIMESYNC", "COMMAND_ACK", "STATUSTEXT",
+    "SCALED_PRESSURE3", "LOCAL_POSITION_NED", "GPS_RAW_INT", "TIMESYNC", "COMMAND_ACK",
+    "STATUSTEXT",
 )
 MAX_QUEUE = 20_000  # messages waiting for recv() at most (≈ 40 s of our streams)
 MAX_BATCH = 2000  # messages returned per recv() call at most
