@@ -22,16 +22,16 @@ class FilterConfig:
     accel_noise_tau_s: float = 1.0  # time constant of the learned accel noise
     accel_noise_min_mps2: float = 0.002  # bounds of the learned accel noise
     accel_noise_max_mps2: float = 30.0
+    adapt_imu_noise: bool = True  # scale the IMU's noises up when the barometer disagrees
     tilt_error_std_rad: float = 0.0175  # AHRS inclination error (1σ), 1°
     accel_bias_init_std_mps2: float = 0.5  # prior 1σ of the accel bias (uncalibrated)
     accel_bias_calibrated_std_mps2: float = 0.01  # the same after a static calibration
     accel_bias_instability_mps2: float = 0.002  # bias random walk, σ per √s (IMU class)
-    accel_bias_instability_armed_mps2: float = 0.01  # the same with the motors running
     baro_drift_m_per_sqrt_s: float = 0.02  # the vehicle baro's own drift (thermal, wash)
-    baro_drift_rate_change_mps_per_sqrt_s: float = 3e-4  # random walk of the drift's rate
+    baro_drift_rate_change_mps_per_sqrt_s: float = 1e-4  # random walk of the drift's rate
     init_baro_drift_rate_std_mps: float = 0.002  # prior 1σ of the drift's rate
     weather_m_per_sqrt_s: float = 0.02  # random walk of the weather's apparent height
-    weather_rate_change_mps_per_sqrt_s: float = 1e-4  # random walk of the weather's rate
+    weather_rate_change_mps_per_sqrt_s: float = 3e-5  # random walk of the weather's rate
     init_weather_rate_std_mps: float = 0.005  # prior 1σ of the weather's rate (~2 hPa/h)
     scale_std_standard_atmosphere: float = 0.05  # prior 1σ of the scale error, ISA (±15 K)
     scale_std_air_known: float = 0.005  # the same with a known air temperature
@@ -104,11 +104,11 @@ class GnssConfig:
     """GNSS altitude: bounds the barometer's drift when no reference is heard."""
 
     enabled: bool = True
-    with_reference: bool = False  # also fused while a reference is active
+    with_reference: bool = True  # also fused while a reference is active
     delay_s: float = 0.0  # the fix describes the height this long before its time stamp
     noise_m: float = 0.3  # prior 1σ of its short-term (white) noise
     learn_noise: bool = True
-    min_noise_m: float = 0.05
+    min_noise_m: float = 0.1
     max_noise_m: float = 10.0
     default_vacc_m: float = 5.0  # its slow error's 1σ when the receiver reports none
     min_vacc_m: float = 0.3
@@ -133,6 +133,8 @@ class ZeroVelocityConfig:
     min_speed_mps: float = 0.05  # ... that rejects only a real speed
     climb_rate_window_s: float = 2.0  # the barometer's own climb rate (slope over this) ...
     climb_rate_tol_mps: float = 0.05  # ... tolerated beyond 3σ
+    creep_min_s: float = 5.0  # a rest this long is checked for a slow climb ...
+    creep_tol_mps: float = 0.02  # ... of more than this beyond 4σ (weather is slower)
 
 
 @dataclass(slots=True)

@@ -181,6 +181,7 @@ class EstimatorStats:
     gnss_steps: int = 0
     zupt_updates: int = 0
     zupt_rejected: int = 0
+    zupt_creeps: int = 0  # rests released as slow climbs
 
     def as_dict(self) -> dict[str, int]:
         return asdict(self)
@@ -407,7 +408,7 @@ class Estimator:
         if self.rest.decide(t, inn) == ZuptDecision.REJECT:
             self.stats.zupt_rejected += 1
             return
-        if flt.fuse(inn):
+        if flt.fuse(inn, self._scale_consider(t)):
             self.rest.fused(t)
             self.stats.zupt_updates += 1
 
@@ -493,8 +494,7 @@ class Estimator:
         lam = self._imu_factor()
         return HeightNoise(
             q_accel=sa2 * self._imu_dt * lam,
-            q_bias=(fc.accel_bias_instability_armed_mps2 if self._armed
-                    else fc.accel_bias_instability_mps2) ** 2 * lam,
+            q_bias=fc.accel_bias_instability_mps2**2 * lam,
             q_drift=fc.baro_drift_m_per_sqrt_s**2,
             q_drift_rate=fc.baro_drift_rate_change_mps_per_sqrt_s**2,
             q_weather=fc.weather_m_per_sqrt_s**2,
@@ -514,6 +514,8 @@ class Estimator:
         a loose mount), and both are scaled by it (at most ``_MAX_IMU_FACTOR``). The
         barometer's own noise is learned apart (second differences), so the excess is the
         IMU's."""
+        if not self.config.filter.adapt_imu_noise:
+            return 1.0
         return min(max(self._nis, 1.0), _MAX_IMU_FACTOR)
 
     def _propagate_noise(self) -> None:
@@ -594,7 +596,12 @@ class Estimator:
         # what passed the gate teaches the noise and the climb rate; what failed it is not
         # the barometer's white noise
         ctl.learn(t, z, z - self._dr_height(age))
-        self.rest.climb.update(t, z, math.sqrt(ctl.noise_var))
+        sb = math.sqrt(ctl.noise_var)
+        self.rest.climb.update(t, z, sb)
+        rest = self.rest
+        if rest.at_rest(t) and t - rest.status.time_last_fuse < _DOUBT_WINDOW_S \
+                and rest.creep.add(t, z, sb):
+            self._creeping(rest.creep.slope, rest.creep.duration)
         if not flt.fuse(inn, self._scale_consider(t)):
             self.stats.baro_rejected += 1
             return False
@@ -607,13 +614,14 @@ class Estimator:
         return True
 
     def _scale_consider(self, t: float) -> tuple[int, ...]:
-        """The scale error is learned from the IMU over excursions only with the motors off
-        (hand-held, carried, a bench, a staircase): in flight, vibration and attitude lag
-        make the IMU's long-term climb too uncertain to tell a scale from its own errors,
-        so there it is a *consider* state (its σ counts, the barometer does not move it)
-        unless GNSS altitude — which measures the true height — is being fused."""
-        if self._armed and not self.config.filter.learn_scale_armed \
-                and not self.gnss_ctl.active(t):
+        """The scale error is learned over excursions only with the motors off (hand-held,
+        carried, a bench, a staircase): in flight, vibration and attitude lag make the
+        IMU's long-term climb too uncertain to tell a scale from its own errors, and GNSS
+        altitude's errors (lag, multipath) correlate with the climbs too — on a simulator's
+        flight GNSS taught a 3.5 % scale error the barometer did not have. So with the
+        motors running k is a *consider* state: its σ counts in every barometer update
+        (the barometer is trusted less the higher it flies), but nothing moves it."""
+        if self._armed and not self.config.filter.learn_scale_armed:
             return (K_,)
         return ()
 
@@ -646,6 +654,19 @@ class Estimator:
         def widen(f: HeightFilter) -> None:
             f.add_variance(V_, max(vs * vs - f.velocity_var(), 0.0))
             f.add_variance(H_, max(nu * nu - f.height_var(), 0.0))
+
+        self._modify(widen)
+
+    def _creeping(self, slope: float, duration: float) -> None:
+        """The barometer climbs steadily through a "rest": it was a slow climb. Release
+        the rest; speed and height get the uncertainty of what the rest hid."""
+        self.rest.release()
+        self.rest.status.time_last_fuse = -math.inf
+        self.stats.zupt_creeps += 1
+
+        def widen(f: HeightFilter) -> None:
+            f.add_variance(V_, slope * slope)
+            f.add_variance(H_, (slope * duration) ** 2)
 
         self._modify(widen)
 
@@ -738,7 +759,7 @@ class Estimator:
             self._relearn_reference_offset(flt, y, age)
             hvec, pred = reference_row(flt, age)
             inn = flt.innovate(hvec, pred, y, r)
-        if flt.fuse(inn):
+        if flt.fuse(inn, self._scale_consider(t_m)):
             ctl.fused(t_m)
             st.reference_fused += 1
             return True
@@ -795,7 +816,7 @@ class Estimator:
             self._relearn_gnss_datum(flt, alt_amsl_m, age)
             hvec, pred = gnss_row(flt, age)
             inn = flt.innovate(hvec, pred, alt_amsl_m, r)
-        if flt.fuse(inn):
+        if flt.fuse(inn, self._scale_consider(t)):
             ctl.fused(t)
             st.gnss_used += 1
             return True

@@ -70,12 +70,15 @@ def test_short_flight_bounds_and_honest_sigma() -> None:
 
 def test_flight_without_unobservable_baro_errors_is_near_the_goal() -> None:
     """Thermal drift and prop wash are offsets of the vehicle's barometer that no IMU +
-    barometer filter can observe in flight; without them a short flight is near the
-    0.15 m goal (0.08–0.13 m over seeds 0–3)."""
+    barometer filter can observe in flight; without them, and with the air temperature
+    known (configured: in flight the scale is not learned), a short flight is near the
+    0.15 m goal."""
     ds = multicopter_flight(
         seed=1, duration_s=120.0, errors=ErrorSources().without("thermal_drift", "prop_wash")
     )
-    track, _ = ev.run_default(ds, ev.default_config(ds))
+    cfg = ev.default_config(ds)
+    cfg.site.air_temperature_c = ds.meta["air_temperature_c"]
+    track, _ = ev.run_default(ds, cfg)
     assert ev.metrics(ds, track).rms < 0.16
 
 

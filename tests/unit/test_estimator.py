@@ -396,3 +396,118 @@ def test_imu_gap_during_acceleration_reopens_velocity() -> None:
     dv, sv = first_after
     assert abs(dv) < 3.0 * sv, f"velocity error {dv:.2f} m/s against σ {sv:.3f} m/s"
     assert np.max(np.abs(errs)) < 0.5
+
+
+# ---------------------------------------------------------------- motion never clamped
+def _feed_motion(est: Estimator, t: np.ndarray, h: np.ndarray, a: np.ndarray, *,
+                 seed: int, accel_noise: float, baro_noise: float, baro_every: int = 4,
+                 armed: bool | None = None, gnss: tuple[np.ndarray, float] | None = None,
+                 ref_noise: float | None = None, weather_pa: np.ndarray | None = None):
+    """Feed a vertical motion (level vehicle); returns height, σ at every IMU sample."""
+    rng = np.random.default_rng(seed)
+    n = len(t)
+    w = np.zeros(n) if weather_pa is None else weather_pa
+    est.attitude(0.0, 0.0, 0.0)
+    if armed is not None:
+        est.set_armed(0.0, armed)
+    out_h, out_s = np.full(n, np.nan), np.full(n, np.nan)
+    for i in range(n):
+        ti = float(t[i])
+        est.imu(ti, 0.0, 0.0, float(-(G0 + a[i]) + rng.normal(0.0, accel_noise)))
+        if i % baro_every == 0:
+            hb = h[i] + rng.normal(0.0, baro_noise)
+            est.baro(ti, float(isothermal_pressure(hb, P0_PA, TEMP_C) + w[i]))
+            if ref_noise is not None and i >= 20:
+                hr = rng.normal(0.0, ref_noise)
+                est.reference(ti, float(isothermal_pressure(hr, 100800.0, TEMP_C) + w[i - 20]))
+        if gnss is not None and i % 40 == 0:
+            err, sig = gnss
+            est.gnss(ti, 500.0 + float(h[i] + err[i]) + rng.normal(0.0, sig), 1.0)
+        out_h[i], out_s[i] = est.height, est.height_std
+    return out_h, out_s
+
+
+def _profile(v0: float, seconds: float, *, sweep: float = 0.0, period: float = 8.0):
+    """Height starting at 0 with speed v0 (a start in flight), plus a sinusoidal sweep."""
+    t = np.arange(1, round(seconds / DT) + 1) * DT
+    w = 2.0 * math.pi / period
+    h = v0 * t + sweep * np.sin(w * t)
+    a = -sweep * w * w * np.sin(w * t)
+    return t, h, a
+
+
+def test_start_in_flight_with_unknown_speed_is_honest() -> None:
+    """Started (or restarted) while climbing at 0.9 m/s, armed, on a clean autopilot
+    (baro 0.05 m, IMU 0.03 m/s²): no rest is assumed, and the error stays within its σ."""
+    t, h, a = _profile(0.9, 20.0)
+    est = Estimator()
+    out_h, out_s = _feed_motion(est, t, h, a, seed=1, accel_noise=0.03, baro_noise=0.05,
+                                armed=True)
+    ok = np.isfinite(out_h)
+    err = np.abs(out_h[ok] - h[ok])
+    assert np.all(err < 3.0 * out_s[ok] + 0.02)
+    assert err[t[ok] > 6.0].max() < 0.1
+    assert est.stats.zupt_updates == 0
+    assert est.vz == pytest.approx(0.9, abs=0.05)
+
+
+def test_disarmed_but_carried_is_followed() -> None:
+    """Disarmed, carried through ±3 m: the height follows, no rest is declared in motion."""
+    t, h, a = _profile(0.0, 30.0, sweep=3.0, period=10.0)
+    est = Estimator()
+    out_h, out_s = _feed_motion(est, t, h, a, seed=2, accel_noise=0.05, baro_noise=0.1,
+                                armed=False)
+    late = t > 5.0
+    assert np.max(np.abs(out_h[late] - h[late])) < 0.3
+    assert np.all(np.abs(out_h - h)[np.isfinite(out_h)] < 3.0 * out_s[np.isfinite(out_h)] + 0.05)
+
+
+def test_low_rate_imu_degrades_to_a_barometer_led_honest_estimate() -> None:
+    """IMU and barometer at 2 Hz (a telemetry log): the estimate follows the barometer
+    and its σ stays honest."""
+    t, h, a = _profile(0.0, 120.0, sweep=2.0, period=20.0)
+    keep = np.arange(0, len(t), 100)  # 2 Hz
+    est = Estimator()
+    out_h, out_s = _feed_motion(est, t[keep], h[keep], a[keep], seed=3, accel_noise=0.05,
+                                baro_noise=0.3, baro_every=1)
+    ok = np.isfinite(out_h) & (t[keep] > 10.0)
+    e = out_h[ok] - h[keep][ok]
+    nees = float(np.mean((e / out_s[ok]) ** 2))
+    assert np.sqrt(np.mean(e**2)) < 0.5
+    assert 0.2 < nees < 3.0
+
+
+@pytest.mark.slow
+def test_gnss_bounds_the_weather_drift_without_a_reference() -> None:
+    """Ten minutes hovering (armed: no zero-velocity updates to pin the height), the
+    weather drifting −20 m/h: GNSS altitude (0.4 m off, 0.3 m white) keeps the height
+    within a metre; without it the drift passes."""
+    seconds = 600.0
+    t = np.arange(1, round(seconds / DT) + 1) * DT
+    h = np.zeros(len(t))
+    weather = 240.0 / 3600.0 * t  # +240 Pa/h ≈ −20 m/h
+    err = np.full(len(t), 0.4)  # the receiver's slow error
+    runs = {}
+    for name, gnss in (("gnss", (err, 0.3)), ("none", None)):
+        est = Estimator()
+        out_h, _ = _feed_motion(est, t, h, h, seed=4, accel_noise=0.03, baro_noise=0.2,
+                                gnss=gnss, weather_pa=weather, armed=True)
+        runs[name] = (abs(out_h[-1]), est)
+    assert runs["none"][0] > 2.0
+    assert runs["gnss"][0] < 1.0
+    assert runs["gnss"][1].stats.gnss_used > 1000
+    assert runs["gnss"][1].health & Health.GNSS_ACTIVE
+
+
+def test_a_reference_as_noisy_as_the_vehicle_barometer_does_not_make_it_worse() -> None:
+    """The paper's set-up: two identical barometers (1 m at 7 Hz), the table experiment's
+    motion. With its noise learned the reference helps or stays neutral."""
+    t, h, a = _profile(0.0, 60.0, sweep=1.0, period=6.0)
+    rms = {}
+    for name, ref in (("with", 1.0), ("without", None)):
+        est = Estimator()
+        out_h, _ = _feed_motion(est, t, h, a, seed=5, accel_noise=0.008, baro_noise=1.0,
+                                baro_every=28, ref_noise=ref)
+        ok = np.isfinite(out_h) & (t > 10.0)
+        rms[name] = float(np.sqrt(np.mean((out_h[ok] - h[ok]) ** 2)))
+    assert rms["with"] <= 1.05 * rms["without"]

@@ -237,7 +237,9 @@ def test_oracle_beats_paper_filter_and_default() -> None:
         m = pop.member(fam, seed)
         r = bm.evaluate_member(m.dataset, m.params)
         assert r.rms_oracle < r.rms_paper, r.name
-        assert r.rms_oracle <= 1.05 * r.rms_default, r.name
+        # a bound in the barometer's frame; against the true height a filter with GNSS
+        # (or whose errors cancel the offsets) can come out below it (fusion/sim/oracle.py)
+        assert r.rms_oracle_baro_frame <= 1.05 * r.rms_default_baro_frame, r.name
 
 
 # ------------------------------------------------------------------ runner
@@ -251,7 +253,6 @@ def test_small_population_run_is_finite_and_reported() -> None:
             assert math.isfinite(v) and v >= 0.0, r.name
         assert math.isfinite(r.rms_noref) == r.has_reference
         assert (r.case == "gap") == math.isfinite(r.after_gap_m)
-        assert r.rms_oracle <= 1.05 * r.rms_default, r.name
         assert r.rms_oracle_baro_frame <= 1.05 * r.rms_default_baro_frame, r.name
     text = bm.report(results, worst=3)
     for fam in pop.FAMILIES:

@@ -3,8 +3,9 @@
 * **Validity**: a finite altitude between −1000 m and 20 000 m; the vertical accuracy the
   receiver reports (``vacc``; ``default_vacc_m`` when it gives none), at least
   ``min_vacc_m``; a fix worse than ``max_vacc_m`` is skipped (counted).
-* **Policy**: fused while no reference barometer is active (``with_reference`` fuses it
-  alongside one too): it then observes the weather and drift the reference would.
+* **Policy**: without a reference barometer it observes the weather and drift the
+  reference would; with one it still observes the vehicle barometer's own drift (heat,
+  downwash), so by default it is fused alongside (``with_reference = false``: not).
 * **Time**: the fix describes the height ``delay_s`` before its time stamp; outside the
   delay window it is refused.
 * **Noise**: the receiver's vertical accuracy is the σ of the slow error e; the white part

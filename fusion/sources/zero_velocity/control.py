@@ -19,9 +19,12 @@ hold, for ``min_duration_s``:
 
 Every zero-velocity update then passes an innovation test: a speed beyond the gate (and
 above ``min_speed_mps``: a few cm/s are the filter's own velocity error) means the vehicle
-moves, and rest is released at once. The estimator also releases rest when the barometer
-starts to disagree (see :mod:`fusion.estimator`), so the barometer is never locked out by
-a σ the zero-velocity updates gave the filter.
+moves, and rest is released at once. During a rest the barometer's slope since it began
+(:class:`Creep`) is watched: a climb too slow for the windowed rate (a few cm/s on a noisy
+barometer, which the filter would otherwise put down to weather) releases the rest once
+it is resolved (beyond 4σ + ``creep_tol_mps`` after ``creep_min_s``). The estimator also
+releases rest when the barometer starts to disagree (see :mod:`fusion.estimator`), so the
+barometer is never locked out by a σ the zero-velocity updates gave the filter.
 """
 
 from __future__ import annotations
@@ -82,19 +85,62 @@ class ClimbRate:
         return abs(self.rate) < 3.0 * self.rate_std + self.cfg.climb_rate_tol_mps
 
 
+class Creep:
+    """The barometer's slope since a rest began (least squares, running sums): a steady
+    climb too slow for the windowed climb rate (a few cm/s on a noisy barometer) shows
+    here once the rest has lasted long enough to resolve it."""
+
+    __slots__ = ("_n", "_st", "_stt", "_stz", "_sz", "_t0", "_z0", "cfg", "slope", "slope_std")
+
+    def __init__(self, cfg: ZeroVelocityConfig) -> None:
+        self.cfg = cfg
+        self.reset()
+
+    def reset(self) -> None:
+        self._t0 = math.nan
+        self._z0 = 0.0
+        self._n = 0
+        self._st = self._sz = self._stt = self._stz = 0.0
+        self.slope = 0.0
+        self.slope_std = math.inf
+
+    @property
+    def duration(self) -> float:
+        return self._st / self._n * 2.0 if self._n else 0.0
+
+    def add(self, t: float, z: float, noise_std: float) -> bool:
+        """One barometer height during the rest; True when the rest is a slow climb."""
+        if self._n == 0:
+            self._t0, self._z0 = t, z
+        x, y = t - self._t0, z - self._z0
+        self._n += 1
+        self._st += x
+        self._sz += y
+        self._stt += x * x
+        self._stz += x * y
+        n = self._n
+        sxx = self._stt - self._st * self._st / n
+        if n < 10 or x < self.cfg.creep_min_s or sxx <= 0.0:
+            return False
+        self.slope = (self._stz - self._st * self._sz / n) / sxx
+        self.slope_std = noise_std / math.sqrt(sxx)
+        return abs(self.slope) > 4.0 * self.slope_std + self.cfg.creep_tol_mps
+
+
 class ZuptDecision(IntEnum):
     FUSE = 0
     REJECT = 1
 
 
 class RestDetector:
-    __slots__ = ("_alpha", "_mean", "_t_prev", "_var", "armed", "cfg", "climb", "last_zupt_t",
-                 "status", "still_since")
+    __slots__ = ("_alpha", "_mean", "_t_prev", "_var", "armed", "cfg", "climb", "creep",
+                 "last_zupt_t", "status", "still_since")
 
     def __init__(self, cfg: ZeroVelocityConfig) -> None:
         self.cfg = cfg
         self.status = AidSourceStatus()
         self.climb = ClimbRate(cfg)
+        self.creep = Creep(cfg)
         self.armed: bool | None = None
         self.still_since = math.inf
         self.last_zupt_t = -math.inf
@@ -111,6 +157,7 @@ class RestDetector:
     def release(self) -> None:
         """Motion (or doubt): no rest until the tests pass again for the full duration."""
         self.still_since = math.inf
+        self.creep.reset()
 
     def sample(self, t: float, e: float, gyro_norm2: float, bias_std: float,
                velocity_std: float) -> bool:
@@ -137,7 +184,7 @@ class RestDetector:
             and self.climb.still()
             and velocity_std <= cfg.max_velocity_std_mps
         ):
-            self.still_since = math.inf
+            self.release()
             return False
         if self.still_since == math.inf:
             self.still_since = t
