@@ -59,7 +59,7 @@ from fusion.sim.oracle import oracle_baro_height, run_oracle
 from fusion.sim.population import FAMILIES, draw, member, parse_member, population
 
 try:  # tqdm is a dependency of the package, not of fusion/: without it, no bar
-    from tqdm import tqdm
+    from tqdm import tqdm  # type: ignore[import-untyped]
 except ImportError:  # pragma: no cover
     tqdm = None
 
@@ -203,10 +203,11 @@ def evaluate_member(ds: Dataset, params) -> MemberResult:
     track, _ = ev.run_default(ds, member_config(ds, cal))
     m = ev.metrics(ds, track, window)
     res.rms_default, res.nees = m.rms, m.nees
-    started = np.isfinite(track.height) | np.isfinite(track.std)
+    std = track.std if track.std is not None else np.full_like(track.height, np.nan)
+    started = np.isfinite(track.height) | np.isfinite(std)
     if started.any():
         first = int(np.argmax(started))
-        bad = ~(np.isfinite(track.height[first:]) & np.isfinite(track.std[first:]))
+        bad = ~(np.isfinite(track.height[first:]) & np.isfinite(std[first:]))
         res.nonfinite_rows = int(bad.sum())
     else:
         res.nonfinite_rows = len(track.height)

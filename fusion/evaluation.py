@@ -60,7 +60,8 @@ def static_calibration(ds, seed: int = 0, bias_err_mps2: float = 1e-3,
     bias = np.array(m["accel_bias_mps2"]) + rng.normal(0.0, bias_err_mps2, 3)
     gain = np.array(m["accel_gain"]) * (1.0 + rng.normal(0.0, gain_err, 3))
     return AccelCalibration(
-        bias=tuple(float(v) for v in bias), gain=tuple(float(v) for v in gain),
+        bias=(float(bias[0]), float(bias[1]), float(bias[2])),
+        gain=(float(gain[0]), float(gain[1]), float(gain[2])),
         gravity=float(m["gravity_mps2"]), source="static pre-calibration (simulated)",
     )
 
@@ -117,9 +118,9 @@ def run_default(ds, config: EstimatorConfig | None = None, with_reference: bool 
     if use_armed is None:
         use_armed = bool(np.any(ds.armed[:, 1] > 0))
     est = Estimator(config or default_config(ds))
-    e_gnss = getattr(est, "gnss", None)
+    e_gnss = est.gnss
     gnss_rows = getattr(ds, "gnss", None)
-    _, kind, idx = _events(ds, with_reference, with_gnss=callable(e_gnss))
+    _, kind, idx = _events(ds, with_reference, with_gnss=True)
     imu = ds.imu.tolist()
     att = ds.attitude.tolist()
     baro = ds.baro.tolist()
@@ -211,10 +212,10 @@ def run_paper(ds, calibration: AccelCalibration | None = None,
     g = calibration.gravity if calibration is not None else G0
     acc = _accel_up_series(ds, calibration, g)
     tb, pb = ds.baro[:, 0], ds.baro[:, 1]
-    zb = paper_height(pb, pb[0])
+    zb = np.asarray(paper_height(pb, pb[0]))
     if with_reference and ds.reference is not None and len(ds.reference) > 1:
         tr, pr = ds.reference[:, 0] - 0.1, ds.reference[:, 1]
-        zr = paper_height(pr, pr[0])
+        zr = np.asarray(paper_height(pr, pr[0]))
         zb = zb - np.interp(tb, tr, zr)
     return _run_two_state(ds.imu[:, 0], acc, tb, zb, 0.008, 1.0)
 

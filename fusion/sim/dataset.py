@@ -74,7 +74,7 @@ class Dataset:
     @property
     def rest_intervals(self) -> list[tuple[float, float]]:
         """Intervals (t0, t1) in which the vehicle is truly stationary."""
-        return [tuple(map(float, r)) for r in self.meta.get("rest_intervals", [])]
+        return [(float(r[0]), float(r[1])) for r in self.meta.get("rest_intervals", [])]
 
     def rest_mask(self, t0: float = -np.inf, t1: float = np.inf) -> np.ndarray:
         """Boolean mask over the IMU samples with ``t0 <= t <= t1`` at which the vehicle is

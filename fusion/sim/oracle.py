@@ -283,10 +283,11 @@ def run_oracle(ds: Dataset,
     acc = ds.oracle_accel_up.tolist()
     tl = t.tolist()
     gap = _gap_threshold(t)
-    gm = ds.meta.get("gnss") if ds.gnss is not None else None
-    if gm is not None:
-        tg = ds.gnss[:, 0].tolist()
-        zg = (ds.gnss[:, 1] - float(ds.meta["altitude_m"])).tolist()
+    gnss = ds.gnss
+    gm = ds.meta.get("gnss") if gnss is not None else None
+    if gm is not None and gnss is not None:
+        tg = gnss[:, 0].tolist()
+        zg = (gnss[:, 1] - float(ds.meta["altitude_m"])).tolist()
         rg = max(float(gm["white_m"]) ** 2, 1e-12)
         gm_std, gm_tau = float(gm["correlated_m"]), float(gm["tau_s"])
     else:

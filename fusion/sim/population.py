@@ -514,16 +514,21 @@ _MOTIONS = {"table": _table, "staircase": _staircase, "multicopter": _multicopte
 
 
 # ------------------------------------------------------------------------------ build
+def _scaled3(s: float, v: tuple[float, float, float]) -> tuple[float, float, float]:
+    return (s * v[0], s * v[1], s * v[2])
+
+
 def grade(p: MemberParams) -> SensorGrade:
     """The member's sensors as a :class:`SensorGrade`."""
     base = MULTICOPTER if p.family == "multicopter" else PAPER
     vib = VibrationModel()
     if p.family == "multicopter":
         s = p.vibration_rms_mps2 / 0.45  # the MULTICOPTER model's vertical RMS at hover
-        vib = replace(base.vibration, rotor_hover_hz=p.rotor_hz, n_motors=p.n_motors,
-                      rotor_amp_mps2=tuple(s * a for a in base.vibration.rotor_amp_mps2),
-                      blade_amp_mps2=tuple(s * a for a in base.vibration.blade_amp_mps2),
-                      broadband_mps2=tuple(s * a for a in base.vibration.broadband_mps2),
+        bv = base.vibration
+        vib = replace(bv, rotor_hover_hz=p.rotor_hz, n_motors=p.n_motors,
+                      rotor_amp_mps2=_scaled3(s, bv.rotor_amp_mps2),
+                      blade_amp_mps2=_scaled3(s, bv.blade_amp_mps2),
+                      broadband_mps2=_scaled3(s, bv.broadband_mps2),
                       gyro_broadband_rps=s * base.vibration.gyro_broadband_rps)
     thermal = p.thermal_drift_m
     return replace(

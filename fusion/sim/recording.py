@@ -10,6 +10,7 @@ keeps every draw of the simulator unchanged by the cut (the same noise, the same
 from __future__ import annotations
 
 import copy
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -90,7 +91,7 @@ def start_at(ds: Dataset, t_start: float) -> Dataset:
 
 
 def lose_reference(ds: Dataset, rng: np.random.Generator, loss_prob: float,
-                   bursts: list[tuple[float, float]] = ()) -> Dataset:
+                   bursts: Sequence[tuple[float, float]] = ()) -> Dataset:
     """Lost reference packets: each independently with ``loss_prob``, and every packet that
     arrives inside one of the ``bursts`` (t0, t1) (a link outage)."""
     if ds.reference is None:

@@ -186,7 +186,7 @@ def _steps(b: MotionBuilder, dh: float, n: int = 3) -> None:
         b.hold(4.0)
 
 
-FLIGHT_BLOCKS: tuple[Callable[[MotionBuilder], None], ...] = (
+FLIGHT_BLOCKS: tuple[Callable[[MotionBuilder], object], ...] = (
     lambda b: (climb_to(b, 10.0), b.hold(4.0)),
     lambda b: (_osc(b), b.hold(2.0)),
     lambda b: (b.move(10.0, north=b.value("north") + 40.0), b.hold(3.0),
