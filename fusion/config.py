@@ -49,7 +49,8 @@ class FilterConfig:
     max_imu_gap_s: float = 0.5  # a larger gap is bridged with an unknown acceleration ...
     gap_accel_mps2: float = 2.0  # ... of this size (1σ) ...
     max_gap_s: float = 2.0  # ... up to this long; longer: re-initialised from the baro
-    max_time_jump_s: float = 3600.0  # a longer forward step is an epoch break
+    max_dead_reckoning_s: float = 30.0  # no barometer fused this long: the IMU stops
+    #                                      integrating; the height is held until it is back
     pause_accel_std_mps2: float = 1.0  # estimate_at: unknown acceleration in an input pause
     clip_accel_mps2: float = 150.0  # |accel| on any axis at or beyond this: clipping
     vibration_limit_mps2: float = 20.0  # learned accel noise beyond this: the IMU is suspect

@@ -127,7 +127,7 @@ _ACC_LIMIT = 2000.0  # m/s²: beyond any MEMS range; also rejects NaN/inf by com
 _GYRO_LIMIT = 100.0  # rad/s
 _UNKNOWN_VAR = 1.0e4  # m²: a state re-learnt from the next sample (σ 100 m)
 _RESET_FLAG_S = 5.0  # BARO_RESET shows this long after a height reset
-_DOUBT_WINDOW_S = 2.0  # barometer rejections this soon after rest put the rest in doubt
+_REST_RECENT_S = 2.0  # a zero-velocity update this recent: the vehicle is at rest
 _CLIP_WINDOW_S = 3.0  # clipping this recent makes the IMU suspect
 _REANCHOR_S = 60.0  # the IMU's dead-reckoned height is re-anchored this often
 _ACC_PRIOR_WEIGHT = 10.0  # the configured accel noise counts as this many samples
@@ -380,6 +380,14 @@ class Estimator:
             rec.posterior(flt)
         if dt > fc.max_imu_gap_s:
             self._gap(dt, flt)
+        elif t - self.baro_ctl.status.time_last_fuse > fc.max_dead_reckoning_s \
+                and t - self._t_init > fc.max_dead_reckoning_s:
+            # the IMU alone for this long says nothing about the height any more: hold it
+            # (counted as a re-initialisation: the barometer's return sets the height)
+            if self._reset_pending is None:
+                self._reinitialise(flt, flt.h, fc.gap_accel_mps2**2)
+            flt.v = 0.0
+            flt.predict(dt, flt.bias_up(row), row)
         else:
             self._imu_dt += 0.01 * (dt - self._imu_dt)
             flt.predict(dt, a_up, row)
@@ -567,7 +575,6 @@ class Estimator:
             self.stats.baro_faults += 1
         if decision == Decision.REJECT:
             self.stats.baro_rejected += 1
-            self._doubt_rest(t, inn, gate)
             return False
         if decision == Decision.RESET:
             # the IMU was shown wrong: the barometer's step is real, the height follows it
@@ -599,7 +606,7 @@ class Estimator:
         sb = math.sqrt(ctl.noise_var)
         self.rest.climb.update(t, z, sb)
         rest = self.rest
-        if rest.at_rest(t) and t - rest.status.time_last_fuse < _DOUBT_WINDOW_S \
+        if rest.at_rest(t) and t - rest.status.time_last_fuse < _REST_RECENT_S \
                 and rest.creep.add(t, z, sb):
             self._creeping(rest.creep.slope, rest.creep.duration)
         if not flt.fuse(inn, self._scale_consider(t)):
@@ -632,30 +639,6 @@ class Estimator:
             return
         a = min(1.0, dt / _NIS_TAU_S)
         self._nis += a * (min(inn.nu * inn.nu / inn.s, 25.0) - self._nis)
-
-    def _doubt_rest(self, t: float, inn: Innovation, gate: float) -> None:
-        """The barometer starts to disagree right after zero-velocity updates: the σ they
-        gave the filter may be its own making (a steady climb looks still). Release the
-        rest and give speed and height back the uncertainty the barometer needs to be
-        heard. Only for a gradual disagreement (just outside the gate): a step far beyond
-        it is no motion an accelerometer could miss, and goes the fault's way."""
-        rest = self.rest
-        if t - rest.status.time_last_fuse > _DOUBT_WINDOW_S:
-            return
-        nu = inn.nu
-        if abs(nu) > 2.0 * gate * math.sqrt(inn.s):
-            return
-        rest.release()
-        rest.status.time_last_fuse = -math.inf  # once per episode
-        flt = self.filter
-        assert flt is not None
-        vs = self.config.zero_velocity.max_velocity_std_mps
-
-        def widen(f: HeightFilter) -> None:
-            f.add_variance(V_, max(vs * vs - f.velocity_var(), 0.0))
-            f.add_variance(H_, max(nu * nu - f.height_var(), 0.0))
-
-        self._modify(widen)
 
     def _creeping(self, slope: float, duration: float) -> None:
         """The barometer climbs steadily through a "rest": it was a slow climb. Release

@@ -22,9 +22,11 @@ above ``min_speed_mps``: a few cm/s are the filter's own velocity error) means t
 moves, and rest is released at once. During a rest the barometer's slope since it began
 (:class:`Creep`) is watched: a climb too slow for the windowed rate (a few cm/s on a noisy
 barometer, which the filter would otherwise put down to weather) releases the rest once
-it is resolved (beyond 4σ + ``creep_tol_mps`` after ``creep_min_s``). The estimator also
-releases rest when the barometer starts to disagree (see :mod:`fusion.estimator`), so the
-barometer is never locked out by a σ the zero-velocity updates gave the filter.
+it is resolved (beyond 4σ + ``creep_tol_mps`` after ``creep_min_s``), with the speed and
+height given the uncertainty of what the rest hid. And should the barometer still come to
+disagree, a disagreement that grew into its gate is taken as the IMU path being wrong
+(:mod:`fusion.sources.baro.control`): the barometer is never locked out by a σ the
+zero-velocity updates gave the filter.
 """
 
 from __future__ import annotations
