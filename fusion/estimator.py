@@ -94,16 +94,13 @@ from fusion.smoother import EpochRecorder, smooth_track
 from fusion.sources.baro.control import BaroControl, BaroState, Decision
 from fusion.sources.baro.fusion import baro_row, pressure_height
 from fusion.sources.baro.scale import BaroScale, valid_temperature
-from fusion.sources.gnss.control import GnssControl, GnssDecision
+from fusion.sources.gate import OffsetDecision
+from fusion.sources.gnss.control import GnssControl
 from fusion.sources.gnss.fusion import gnss_row
 from fusion.sources.reference.control import (
     MAX_AGE_S as REF_MAX_AGE_S,
 )
-from fusion.sources.reference.control import (
-    RefDecision,
-    ReferenceControl,
-    ReferenceState,
-)
+from fusion.sources.reference.control import ReferenceControl, ReferenceState
 from fusion.sources.reference.fusion import reference_row
 from fusion.sources.status import AidSourceStatus
 from fusion.sources.zero_velocity.control import RestDetector, ZuptDecision
@@ -731,22 +728,38 @@ class Estimator:
         if not ctl.offset_known:
             self._relearn_reference_offset(flt, y, age)
             ctl.offset_known = True
-        hvec, pred = reference_row(flt, age)
-        inn = flt.innovate(hvec, pred, y, r)
-        decision = ctl.decide(t_m, y, inn)
-        if decision == RefDecision.REJECT:
+        d = self._fuse_offset_source(
+            ctl, t_m, y, r, lambda: reference_row(flt, age),
+            lambda: self._relearn_reference_offset(flt, y, age))
+        if d == OffsetDecision.REJECT:
             st.reference_rejected += 1
             return False
-        if decision == RefDecision.RELEARN:
-            st.reference_steps += 1
-            self._relearn_reference_offset(flt, y, age)
-            hvec, pred = reference_row(flt, age)
-            inn = flt.innovate(hvec, pred, y, r)
-        if flt.fuse(inn, self._scale_consider(t_m)):
-            ctl.fused(t_m)
+        st.reference_steps += d == OffsetDecision.RELEARN
+        if ctl.status.fused:
             st.reference_fused += 1
-            return True
-        return False
+        return ctl.status.fused
+
+    def _fuse_offset_source(
+        self, ctl: ReferenceControl | GnssControl, t: float, z: float, r: float,
+        row: Callable[[], tuple[np.ndarray, float]], relearn: Callable[[], None],
+    ) -> OffsetDecision:
+        """Gate and fuse a sample of a source with an offset of its own (reference, GNSS):
+        its control decides, a lasting step re-learns the offset first; the control's
+        status record says whether it was fused."""
+        flt = self.filter
+        assert flt is not None
+        hvec, pred = row()
+        inn = flt.innovate(hvec, pred, z, r)
+        decision = ctl.decide(t, z, inn)
+        if decision == OffsetDecision.REJECT:
+            return decision
+        if decision == OffsetDecision.RELEARN:
+            relearn()
+            hvec, pred = row()
+            inn = flt.innovate(hvec, pred, z, r)
+        if flt.fuse(inn, self._scale_consider(t)):
+            ctl.fused(t)
+        return decision
 
     def _relearn_reference_offset(self, flt: HeightFilter, y: float, age: float) -> None:
         w_then = flt.mean(W_) - flt.mean(WD_) * age
@@ -788,22 +801,16 @@ class Estimator:
         if not ctl.datum_known:
             self._relearn_gnss_datum(flt, alt_amsl_m, age)
             ctl.datum_known = True
-        hvec, pred = gnss_row(flt, age)
-        inn = flt.innovate(hvec, pred, alt_amsl_m, r)
-        decision = ctl.decide(t, alt_amsl_m, inn)
-        if decision == GnssDecision.REJECT:
+        d = self._fuse_offset_source(
+            ctl, t, alt_amsl_m, r, lambda: gnss_row(flt, age),
+            lambda: self._relearn_gnss_datum(flt, alt_amsl_m, age))
+        if d == OffsetDecision.REJECT:
             st.gnss_rejected += 1
             return False
-        if decision == GnssDecision.RELEARN:
-            st.gnss_steps += 1
-            self._relearn_gnss_datum(flt, alt_amsl_m, age)
-            hvec, pred = gnss_row(flt, age)
-            inn = flt.innovate(hvec, pred, alt_amsl_m, r)
-        if flt.fuse(inn, self._scale_consider(t)):
-            ctl.fused(t)
+        st.gnss_steps += d == OffsetDecision.RELEARN
+        if ctl.status.fused:
             st.gnss_used += 1
-            return True
-        return False
+        return ctl.status.fused
 
     def _relearn_gnss_datum(self, flt: HeightFilter, z: float, age: float) -> None:
         var_e = self.gnss_ctl.slow_error_var

@@ -17,8 +17,9 @@ from fusion.config import BaroConfig, GnssConfig, ReferenceConfig, ZeroVelocityC
 from fusion.filters.height import N_STATES, Innovation
 from fusion.sources.baro.control import BaroControl, BaroState, Decision
 from fusion.sources.baro.scale import BaroScale
-from fusion.sources.gnss.control import GnssControl, GnssDecision
-from fusion.sources.reference.control import RefDecision, ReferenceControl, ReferenceState
+from fusion.sources.gate import OffsetDecision
+from fusion.sources.gnss.control import GnssControl
+from fusion.sources.reference.control import ReferenceControl, ReferenceState
 from fusion.sources.zero_velocity.control import ClimbRate, RestDetector, ZuptDecision
 
 H0 = np.zeros(N_STATES)
@@ -151,10 +152,10 @@ def test_reference_latency_order_and_state() -> None:
 
 def test_reference_offset_is_relearnt_after_a_lasting_step() -> None:
     ctl = ReferenceControl(ReferenceConfig(fault_after_s=5.0))
-    assert ctl.decide(1.0, 0.0, _inn(0.01)) == RefDecision.FUSE
+    assert ctl.decide(1.0, 0.0, _inn(0.01)) == OffsetDecision.FUSE
     out = [ctl.decide(2.0 + 0.1 * i, 0.0, _inn(2.0 + 0.01 * (-1) ** i)) for i in range(60)]
-    assert out.count(RefDecision.RELEARN) == 1 and ctl.n_steps == 1
-    assert out[0] == RefDecision.REJECT and ctl.status.n_rejected > 0
+    assert out.count(OffsetDecision.RELEARN) == 1 and ctl.n_steps == 1
+    assert out[0] == OffsetDecision.REJECT and ctl.status.n_rejected > 0
 
 
 def test_reference_noise_learned_from_its_own_second_differences() -> None:
@@ -182,12 +183,12 @@ def test_gnss_accuracy_bounds_and_window() -> None:
 
 def test_gnss_datum_relearnt_after_a_lasting_step() -> None:
     ctl = GnssControl(GnssConfig(fault_after_s=5.0))
-    assert ctl.decide(1.0, 500.0, _inn(0.1, s=0.5)) == GnssDecision.FUSE
+    assert ctl.decide(1.0, 500.0, _inn(0.1, s=0.5)) == OffsetDecision.FUSE
     ctl.fused(1.0)
     assert ctl.active(3.0) and not ctl.active(10.0)
     out = [ctl.decide(2.0 + 0.2 * i, 500.0, _inn(30.0 + 0.1 * (-1) ** i, s=0.5))
            for i in range(40)]
-    assert out.count(GnssDecision.RELEARN) == 1 and ctl.n_steps == 1
+    assert out.count(OffsetDecision.RELEARN) == 1 and ctl.n_steps == 1
 
 
 # ---------------------------------------------------------------- rest

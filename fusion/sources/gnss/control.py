@@ -19,42 +19,25 @@
 from __future__ import annotations
 
 import math
-from enum import IntEnum
 
 from fusion.config import GnssConfig
-from fusion.filters.height import Innovation
-from fusion.noise import NoiseEstimate, SecondDifferences
-from fusion.sources.gate import RejectionStreak
-from fusion.sources.status import AidSourceStatus
+from fusion.sources.gate import OffsetSourceControl
 
 MAX_AGE_S = 2.0
 MAX_EARLY_S = 0.5
 
 
-class GnssDecision(IntEnum):
-    FUSE = 0
-    REJECT = 1
-    RELEARN = 2
-
-
-class GnssControl:
-    __slots__ = ("cfg", "datum_known", "last_t", "n_bad_accuracy", "n_invalid", "n_steps",
-                 "n_used", "noise", "status", "streak", "vacc_var")
+class GnssControl(OffsetSourceControl):
+    __slots__ = ("cfg", "datum_known", "last_t", "n_bad_accuracy", "n_invalid", "vacc_var")
 
     def __init__(self, cfg: GnssConfig) -> None:
+        super().__init__(cfg, 120.0, max_span_s=5.0)
         self.cfg = cfg
-        self.status = AidSourceStatus()
-        self.streak = RejectionStreak()
         self.datum_known = False
         self.last_t = -math.inf
         self.vacc_var = cfg.default_vacc_m ** 2
-        self.n_used = 0
         self.n_invalid = 0
         self.n_bad_accuracy = 0
-        self.n_steps = 0
-        lo, hi = cfg.min_noise_m, cfg.max_noise_m
-        self.noise = SecondDifferences(
-            NoiseEstimate(min(max(cfg.noise_m, lo), hi), 120.0, lo=lo, hi=hi), max_span_s=5.0)
 
     def accept(self, t: float, alt_m: float, vacc_m: float | None) -> bool:
         """Validity of one fix (counted when refused); sets its slow-error variance."""
@@ -79,37 +62,13 @@ class GnssControl:
             return None
         return max(age, 0.0)
 
-    def learn(self, t: float, z_minus_imu: float) -> None:
-        if self.cfg.learn_noise:
-            self.noise.add(t, z_minus_imu)
-
-    @property
-    def noise_var(self) -> float:
-        c = self.cfg
-        if not c.learn_noise:
-            return min(max(c.noise_m, c.min_noise_m), c.max_noise_m) ** 2
-        return self.noise.est.var
-
     @property
     def slow_error_var(self) -> float:
         """σ_e²: the reported accuracy less the white part (at least a tenth of it)."""
         return max(self.vacc_var - self.noise_var, 0.1 * self.vacc_var)
 
-    def decide(self, t: float, z: float, inn: Innovation) -> GnssDecision:
-        st = self.status
-        if st.record(t, z, inn.r, inn.nu, inn.s, self.cfg.gate_sigma):
-            self.streak.clear()
-            return GnssDecision.FUSE
-        st.mark_rejected()
-        self.streak.add(t, inn.nu)
-        if self.streak.duration(t) >= self.cfg.fault_after_s and self.streak.consistent():
-            self.streak.clear()
-            self.n_steps += 1
-            return GnssDecision.RELEARN
-        return GnssDecision.REJECT
-
     def fused(self, t: float) -> None:
-        self.status.mark_fused(t)
+        super().fused(t)
         self.n_used += 1
 
     def active(self, t: float) -> bool:

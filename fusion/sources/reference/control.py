@@ -19,14 +19,10 @@
 from __future__ import annotations
 
 import math
-from enum import IntEnum
 
 from fusion.config import ReferenceConfig
-from fusion.filters.height import Innovation
-from fusion.noise import NoiseEstimate, SecondDifferences
 from fusion.sources.baro.fusion import pressure_height
-from fusion.sources.gate import RejectionStreak
-from fusion.sources.status import AidSourceStatus
+from fusion.sources.gate import OffsetSourceControl
 
 MAX_AGE_S = 5.0  # a reference sample older than this (after latency) is not fused
 
@@ -37,32 +33,19 @@ class ReferenceState:
     LOST = "lost"  # stale: the weather state goes on alone
 
 
-class RefDecision(IntEnum):
-    FUSE = 0
-    REJECT = 1
-    RELEARN = 2  # a lasting step of the reference's own offset
-
-
-class ReferenceControl:
-    __slots__ = ("cfg", "last_t", "n_invalid", "n_out_of_order", "n_steps", "n_used",
-                 "noise", "offset_known", "p0", "status", "streak", "temperature_c")
+class ReferenceControl(OffsetSourceControl):
+    __slots__ = ("cfg", "last_t", "n_invalid", "n_out_of_order", "offset_known", "p0",
+                 "temperature_c")
 
     def __init__(self, cfg: ReferenceConfig) -> None:
+        super().__init__(cfg, cfg.noise_tau_s, max_span_s=cfg.timeout_s)
         self.cfg = cfg
-        self.status = AidSourceStatus()
-        self.streak = RejectionStreak()
         self.p0 = math.nan
         self.last_t = -math.inf
         self.temperature_c: float | None = None
         self.offset_known = False  # the filter's offset state was initialised
-        self.n_used = 0
         self.n_invalid = 0
         self.n_out_of_order = 0
-        self.n_steps = 0
-        lo, hi = cfg.min_noise_m, cfg.max_noise_m
-        self.noise = SecondDifferences(
-            NoiseEstimate(min(max(cfg.noise_m, lo), hi), cfg.noise_tau_s, lo=lo, hi=hi),
-            max_span_s=cfg.timeout_s)
 
     def accept(self, t_arrival: float, pressure_pa: float,
                temperature_c: float | None) -> float | None:
@@ -85,36 +68,9 @@ class ReferenceControl:
     def apparent_height(self, pressure_pa: float, scale_m: float, formula: str) -> float:
         return pressure_height(pressure_pa, self.p0, scale_m, formula)
 
-    def learn(self, t: float, y: float) -> None:
-        if self.cfg.learn_noise:
-            self.noise.add(t, y)
-
-    @property
-    def noise_var(self) -> float:
-        c = self.cfg
-        if not c.learn_noise:
-            return min(max(c.noise_m, c.min_noise_m), c.max_noise_m) ** 2
-        return self.noise.est.var
-
     def state(self, t: float) -> str:
         if not math.isfinite(self.p0):
             return ReferenceState.NONE
         if t - self.last_t <= self.cfg.timeout_s:
             return ReferenceState.ACTIVE
         return ReferenceState.LOST
-
-    def decide(self, t: float, y: float, inn: Innovation) -> RefDecision:
-        st = self.status
-        if st.record(t, y, inn.r, inn.nu, inn.s, self.cfg.gate_sigma):
-            self.streak.clear()
-            return RefDecision.FUSE
-        st.mark_rejected()
-        self.streak.add(t, inn.nu)
-        if self.streak.duration(t) >= self.cfg.fault_after_s and self.streak.consistent():
-            self.streak.clear()
-            self.n_steps += 1
-            return RefDecision.RELEARN
-        return RefDecision.REJECT
-
-    def fused(self, t: float) -> None:
-        self.status.mark_fused(t)
