@@ -75,6 +75,13 @@ H_, V_, BX_, BY_, BZ_, D_, DD_, W_, WD_, K_, C_, R_, GA_, GE_ = range(N_STATES)
 B_ = (BX_, BY_, BZ_)
 STATE_NAMES = ("h", "v", "bx", "by", "bz", "d", "dd", "w", "wd", "k", "c", "r", "a", "e")
 LEVEL = (0.0, 0.0, 1.0)  # the down row of a level vehicle
+_EYE = np.eye(N_STATES)
+_EYE.flags.writeable = False
+_Q_PAIRS = ((H_, H_), (H_, V_), (V_, V_), (H_, BX_), (H_, BY_), (H_, BZ_), (V_, BX_),
+            (V_, BY_), (V_, BZ_), (BX_, BX_), (BY_, BY_), (BZ_, BZ_), (D_, D_), (D_, DD_),
+            (DD_, DD_), (W_, W_), (W_, WD_), (WD_, WD_), (K_, K_), (C_, C_), (R_, R_),
+            (GE_, GE_))
+_Q_UPPER = np.array([i * N_STATES + j for i, j in _Q_PAIRS])
 
 
 @dataclass(slots=True, frozen=True)
@@ -228,8 +235,8 @@ class HeightFilter:
     accumulated interval by :meth:`flush`, which :meth:`innovate` calls first.
     """
 
-    __slots__ = ("_i1x", "_i1y", "_i1z", "_i2x", "_i2y", "_i2z", "_tau", "bx", "by", "bz",
-                 "h", "noise", "p", "row", "v", "x")
+    __slots__ = ("_c", "_i1x", "_i1y", "_i1z", "_i2x", "_i2y", "_i2z", "_tau", "bx", "by",
+                 "bz", "h", "noise", "p", "row", "v", "x")
 
     def __init__(self, noise: HeightNoise, x0: np.ndarray | list[float] | None = None,
                  p0_diag: np.ndarray | list[float] | None = None) -> None:
@@ -242,6 +249,19 @@ class HeightFilter:
         self.row = LEVEL  # the attitude's down row of the last prediction
         self._tau = 0.0  # time accumulated since the covariance was last propagated
         self._clear_integrals()
+        self._c: tuple[float, ...] = ()
+        self._cache()
+
+    def _cache(self) -> None:
+        """The (h, v, b) block of P as plain floats, for the hot-path closed forms."""
+        p = self.p
+        self._c = (
+            float(p[H_, H_]), float(p[H_, V_]), float(p[V_, V_]),
+            float(p[H_, BX_]), float(p[H_, BY_]), float(p[H_, BZ_]),
+            float(p[V_, BX_]), float(p[V_, BY_]), float(p[V_, BZ_]),
+            float(p[BX_, BX_]), float(p[BX_, BY_]), float(p[BX_, BZ_]),
+            float(p[BY_, BY_]), float(p[BY_, BZ_]), float(p[BZ_, BZ_]),
+        )
 
     def _clear_integrals(self) -> None:
         self._i1x = self._i1y = self._i1z = 0.0
@@ -295,7 +315,7 @@ class HeightFilter:
 
     def flush(self) -> None:
         """Propagate the covariance and the slow states' means over the pending interval:
-        ``P ← Φ P Φᵀ + Q`` with Φ applied as row and column operations."""
+        ``P ← Φ P Φᵀ + Q``."""
         tau = self._tau
         if tau <= 0.0:
             return
@@ -309,53 +329,37 @@ class HeightFilter:
         x[D_] += x[DD_] * tau
         x[W_] += x[WD_] * tau
         x[GE_] *= phi
-        p = self.p
-        # rows: A = Φ P (row h uses the old rows v and b, so it goes first)
-        p[H_] += tau * p[V_] - i2[0] * p[BX_] - i2[1] * p[BY_] - i2[2] * p[BZ_]
-        p[V_] -= i1[0] * p[BX_] + i1[1] * p[BY_] + i1[2] * p[BZ_]
-        p[D_] += tau * p[DD_]
-        p[W_] += tau * p[WD_]
-        p[GE_] *= phi
-        # columns: A Φᵀ
-        p[:, H_] += tau * p[:, V_] - i2[0] * p[:, BX_] - i2[1] * p[:, BY_] - i2[2] * p[:, BZ_]
-        p[:, V_] -= i1[0] * p[:, BX_] + i1[1] * p[:, BY_] + i1[2] * p[:, BZ_]
-        p[:, D_] += tau * p[:, DD_]
-        p[:, W_] += tau * p[:, WD_]
-        p[:, GE_] *= phi
+        # Φ and Q as matrices: P ← Φ P Φᵀ + Q (two small products beat row operations)
+        f = _EYE.copy()
+        f[H_, V_] = tau
+        f[H_, BX_], f[H_, BY_], f[H_, BZ_] = -i2[0], -i2[1], -i2[2]
+        f[V_, BX_], f[V_, BY_], f[V_, BZ_] = -i1[0], -i1[1], -i1[2]
+        f[D_, DD_] = tau
+        f[W_, WD_] = tau
+        f[GE_, GE_] = phi
         qa, qb = n.q_accel, n.q_bias
         t2 = tau * tau
         t3 = t2 * tau
         rx, ry, rz = i1[0] / tau, i1[1] / tau, i1[2] / tau
         rr = rx * rx + ry * ry + rz * rz
-        p[H_, H_] += qa * t3 / 3.0 + qb * rr * t3 * t2 / 20.0
-        hv = qa * t2 / 2.0 + qb * rr * t2 * t2 / 8.0
-        p[H_, V_] += hv
-        p[V_, H_] += hv
-        p[V_, V_] += qa * tau + qb * rr * t3 / 3.0
-        for b, r in ((BX_, rx), (BY_, ry), (BZ_, rz)):
-            hb = -qb * r * t3 / 6.0
-            p[H_, b] += hb
-            p[b, H_] += hb
-            vb = -qb * r * t2 / 2.0
-            p[V_, b] += vb
-            p[b, V_] += vb
-            p[b, b] += qb * tau
-        qdd = n.q_drift_rate
-        p[D_, D_] += n.q_drift * tau + qdd * t3 / 3.0
-        ddd = qdd * t2 / 2.0
-        p[D_, DD_] += ddd
-        p[DD_, D_] += ddd
-        p[DD_, DD_] += qdd * tau
-        qwd = n.q_weather_rate
-        p[W_, W_] += n.q_weather * tau + qwd * t3 / 3.0
-        wwd = qwd * t2 / 2.0
-        p[W_, WD_] += wwd
-        p[WD_, W_] += wwd
-        p[WD_, WD_] += qwd * tau
-        p[K_, K_] += n.q_scale * tau
-        p[C_, C_] += n.q_thrust * tau
-        p[R_, R_] += n.q_reference * tau
-        p[GE_, GE_] += n.gnss_var * (1.0 - phi * phi)
+        hb, vb = -qb * t3 / 6.0, -qb * t2 / 2.0
+        qdd, qwd = n.q_drift_rate, n.q_weather_rate
+        qv = np.zeros(N_STATES * N_STATES)
+        # the upper triangle's entries, in the order of _Q_UPPER
+        qv[_Q_UPPER] = (
+            qa * t3 / 3.0 + qb * rr * t3 * t2 / 20.0, qa * t2 / 2.0 + qb * rr * t2 * t2 / 8.0,
+            qa * tau + qb * rr * t3 / 3.0,
+            hb * rx, hb * ry, hb * rz, vb * rx, vb * ry, vb * rz, qb * tau, qb * tau, qb * tau,
+            n.q_drift * tau + qdd * t3 / 3.0, qdd * t2 / 2.0, qdd * tau,
+            n.q_weather * tau + qwd * t3 / 3.0, qwd * t2 / 2.0, qwd * tau,
+            n.q_scale * tau, n.q_thrust * tau, n.q_reference * tau,
+            n.gnss_var * (1.0 - phi * phi),
+        )
+        qu = qv.reshape(N_STATES, N_STATES)
+        q = qu + qu.T - np.diag(np.diag(qu))
+        p = f @ self.p @ f.T + q
+        self.p = 0.5 * (p + p.T)
+        self._cache()
 
     def _ahead(self, extra: float) -> tuple[float, np.ndarray, np.ndarray]:
         """(τ, I₁, I₂) of the pending interval extended by ``extra`` at the last attitude."""
@@ -368,43 +372,62 @@ class HeightFilter:
             tau += extra
         return tau, i1, i2
 
+    def _pending(self, extra: float) -> tuple[float, float, float, float, float, float, float]:
+        """(τ, I₁x, I₁y, I₁z, I₂x, I₂y, I₂z), plain floats, ``extra`` seconds ahead."""
+        tau = self._tau
+        a1x, a1y, a1z = self._i1x, self._i1y, self._i1z
+        a2x, a2y, a2z = self._i2x, self._i2y, self._i2z
+        if extra > 0.0:
+            rx, ry, rz = self.row
+            e2 = 0.5 * extra * extra
+            a2x += a1x * extra + rx * e2
+            a2y += a1y * extra + ry * e2
+            a2z += a1z * extra + rz * e2
+            a1x += rx * extra
+            a1y += ry * extra
+            a1z += rz * extra
+            tau += extra
+        return tau, a1x, a1y, a1z, a2x, a2y, a2z
+
     def height_var(self, extra: float = 0.0) -> float:
         """Var(h) now (or ``extra`` seconds ahead with the current noise and attitude),
-        without propagating: a closed form in the pending interval."""
-        tau, i1, i2 = self._ahead(extra)
-        p = self.p
+        without propagating: a closed form in the pending interval (plain floats: it is
+        read at every IMU sample)."""
+        (phh, phv, pvv, phx, phy, phz, pvx, pvy, pvz,
+         pxx, pxy, pxz, pyy, pyz, pzz) = self._c
+        tau, a1x, a1y, a1z, x, y, z = self._pending(extra)
         if tau <= 0.0:
-            return float(p[H_, H_])
+            return phh
         # h' = h + τ·v − I₂·b  (+ process noise)
-        b = p[BX_:BZ_ + 1]
-        pb_h = b[:, H_]
-        pb_v = b[:, V_]
-        pbb = b[:, BX_:BZ_ + 1]
+        ibb = (x * (pxx * x + pxy * y + pxz * z) + y * (pxy * x + pyy * y + pyz * z)
+               + z * (pxz * x + pyz * y + pzz * z))
         n = self.noise
         t2 = tau * tau
-        rr = float(i1 @ i1) / t2
-        return float(
-            p[H_, H_] + 2.0 * tau * p[H_, V_] + t2 * p[V_, V_]
-            - 2.0 * (i2 @ pb_h) - 2.0 * tau * (i2 @ pb_v) + i2 @ pbb @ i2
-            + n.q_accel * t2 * tau / 3.0 + n.q_bias * rr * t2 * t2 * tau / 20.0
-        )
+        rr = (a1x * a1x + a1y * a1y + a1z * a1z) / t2
+        return (phh + 2.0 * tau * phv + t2 * pvv
+                - 2.0 * (x * phx + y * phy + z * phz) - 2.0 * tau * (x * pvx + y * pvy + z * pvz)
+                + ibb + n.q_accel * t2 * tau / 3.0 + n.q_bias * rr * t2 * t2 * tau / 20.0)
 
     def velocity_var(self, extra: float = 0.0) -> float:
-        """Var(v) now (or ``extra`` seconds ahead), without propagating."""
-        tau, i1, _ = self._ahead(extra)
-        p = self.p
+        """Var(v) now (or ``extra`` seconds ahead), without propagating (plain floats)."""
+        (_, _, pvv, _, _, _, pvx, pvy, pvz,
+         pxx, pxy, pxz, pyy, pyz, pzz) = self._c
+        tau, x, y, z, _, _, _ = self._pending(extra)
         if tau <= 0.0:
-            return float(p[V_, V_])
-        b = p[BX_:BZ_ + 1]
+            return pvv
+        ibb = (x * (pxx * x + pxy * y + pxz * z) + y * (pxy * x + pyy * y + pyz * z)
+               + z * (pxz * x + pyz * y + pzz * z))
         n = self.noise
-        rr = float(i1 @ i1) / (tau * tau)
-        return float(p[V_, V_] - 2.0 * (i1 @ b[:, V_]) + i1 @ b[:, BX_:BZ_ + 1] @ i1
-                     + n.q_accel * tau + n.q_bias * rr * tau**3 / 3.0)
+        rr = (x * x + y * y + z * z) / (tau * tau)
+        return (pvv - 2.0 * (x * pvx + y * pvy + z * pvz) + ibb
+                + n.q_accel * tau + n.q_bias * rr * tau**3 / 3.0)
 
     def bias_up_var(self, row: tuple[float, float, float] | None = None) -> float:
         """Var(ρ·b) at attitude ``row`` (as of the last flush: the bias barely moves)."""
-        r = np.array(self.row if row is None else row)
-        return float(r @ self.p[BX_:BZ_ + 1, BX_:BZ_ + 1] @ r)
+        x, y, z = self.row if row is None else row
+        (_, _, _, _, _, _, _, _, _, pxx, pxy, pxz, pyy, pyz, pzz) = self._c
+        return (x * (pxx * x + pxy * y + pxz * z) + y * (pxy * x + pyy * y + pyz * z)
+                + z * (pxz * x + pyz * y + pzz * z))
 
     def var(self, index: int) -> float:
         """Var of one state now."""
@@ -476,9 +499,10 @@ class HeightFilter:
         self._sync_in()
         self.x += k * inn.nu
         self._sync_out()
-        a = np.eye(N_STATES) - np.outer(k, inn.hvec)
+        a = _EYE - np.outer(k, inn.hvec)
         p = a @ self.p @ a.T + inn.r * np.outer(k, k)
         self.p = 0.5 * (p + p.T)
+        self._cache()
         return True
 
     def _sync_in(self) -> None:
@@ -496,12 +520,14 @@ class HeightFilter:
         """Inject extra uncertainty on one state."""
         self.flush()
         self.p[index, index] += var
+        self._cache()
 
     def add_covariance(self, q: np.ndarray) -> None:
         """Inject extra process noise (a gap bridged with an unknown acceleration)."""
         self.flush()
         p = self.p + q
         self.p = 0.5 * (p + p.T)
+        self._cache()
 
     def reset_state(self, index: int, value: float, var: float) -> None:
         """Re-initialise one state: new mean and variance, no correlation with the rest."""
@@ -512,3 +538,4 @@ class HeightFilter:
         self.p[index, :] = 0.0
         self.p[:, index] = 0.0
         self.p[index, index] = var
+        self._cache()

@@ -46,40 +46,55 @@ class ClimbRate:
     barometer's learned σ_b (``σ_slope = σ_b / √Σ(tᵢ − t̄)²``). A window, not a recursive
     filter: after the vehicle stops, the rate is back to zero one window later."""
 
-    __slots__ = ("_t", "_z", "cfg", "rate", "rate_std")
+    __slots__ = ("_s", "_t", "_t0", "_z", "_z0", "cfg", "rate", "rate_std")
 
     def __init__(self, cfg: ZeroVelocityConfig) -> None:
         self.cfg = cfg
         self._t: deque[float] = deque()
         self._z: deque[float] = deque()
-        self.rate = math.nan
-        self.rate_std = math.inf
+        self.reset()
 
     def reset(self) -> None:
         self._t.clear()
         self._z.clear()
+        self._t0 = self._z0 = 0.0  # the origin of the running sums
+        self._s = [0.0, 0.0, 0.0, 0.0]  # Σx, Σy, Σx², Σxy of the window (x = t − t₀)
         self.rate = math.nan
         self.rate_std = math.inf
+
+    def _sums(self, x: float, y: float, sign: float) -> None:
+        s = self._s
+        s[0] += sign * x
+        s[1] += sign * y
+        s[2] += sign * x * x
+        s[3] += sign * x * y
 
     def update(self, t: float, z: float, noise_std: float) -> None:
         ts, zs = self._t, self._z
         if ts and t <= ts[-1]:
             self.reset()
+        if not ts or t - self._t0 > 600.0:
+            # a new origin keeps the running sums exact (recomputed from the window)
+            self._t0, self._z0 = t, z
+            self._s = [0.0, 0.0, 0.0, 0.0]
+            for ti, zi in zip(ts, zs, strict=True):
+                self._sums(ti - t, zi - z, 1.0)
         ts.append(t)
         zs.append(z)
+        self._sums(t - self._t0, z - self._z0, 1.0)
         w = self.cfg.climb_rate_window_s
         while t - ts[0] > w:
-            ts.popleft()
-            zs.popleft()
+            self._sums(ts.popleft() - self._t0, zs.popleft() - self._z0, -1.0)
         n = len(ts)
         if n < 3 or t - ts[0] < 0.5 * w:
             self.rate, self.rate_std = math.nan, math.inf
             return
-        tm = sum(ts) / n
-        zm = sum(zs) / n
-        stt = sum((ti - tm) ** 2 for ti in ts)
-        stz = sum((ti - tm) * (zi - zm) for ti, zi in zip(ts, zs, strict=True))
-        self.rate = stz / stt
+        sx, sy, sxx, sxy = self._s
+        stt = sxx - sx * sx / n
+        if stt <= 0.0:
+            self.rate, self.rate_std = math.nan, math.inf
+            return
+        self.rate = (sxy - sx * sy / n) / stt
         self.rate_std = noise_std / math.sqrt(stt)
 
     def still(self) -> bool:
