@@ -17,6 +17,11 @@ SCALED_PRESSURE / 2 / 3       time_boot_ms; press_abs hPa; temperature cdegC.
 HEARTBEAT                     base_mode bit 7 (MAV_MODE_FLAG_SAFETY_ARMED): armed;
                               autopilot MAV_AUTOPILOT_* (3 ArduPilot, 12 PX4).
 LOCAL_POSITION_NED            time_boot_ms; z, vz down-positive (→ up via fusion.frames).
+GPS_RAW_INT                   time_usec µs (the fix's boot time on ArduPilot and PX4); alt
+                              mm MSL; fix_type GPS_FIX_TYPE; v_acc mm (MAVLink 2
+                              extension, 0 = unknown). The receiver's own altitude, not the
+                              autopilot's estimate (GLOBAL_POSITION_INT holds that: its
+                              barometer is in it, so it is not fed to the estimator).
 ============================  ========================================================
 
 The units and message families are :mod:`companion.mavlink`'s.
@@ -30,7 +35,10 @@ IMU                           AccX/Y/Z m/s², GyrX/Y/Z rad/s, body FRD; TimeUS �
                               instance ``I`` (0: the primary); old logs: IMU, IMU2, IMU3.
 BARO                          Press Pa, Temp °C (instance ``I``; BAR2 in old logs).
 ATT                           Roll, Pitch, Yaw in **degrees**.
-EV                            Id 10 armed, 11 disarmed.
+EV                            Id 10 armed, 11 disarmed (old firmware: no time stamp).
+GPS                           Alt m MSL, Status ≥ 3 a 3-D fix, VAcc m when logged; boot
+                              time ``T`` ms in old firmware (TimeMS: GPS week time), else
+                              TimeUS.
 EKF1 / XKF1                   PD, VD down (core ``C`` 0): the autopilot's own height.
 ============================  ========================================================
 """
@@ -42,10 +50,12 @@ import math
 from companion.io.dataflash import DataflashMessage
 from companion.mavlink import (
     CDEG_TO_DEG,
+    GPS_FIX_TYPE_3D_FIX,
     HIGHRES_IMU_UPDATED_ACCEL,
     HPA_TO_PA,
     MAV_MODE_FLAG_SAFETY_ARMED,
     MG_TO_MPS2,
+    MM_TO_M,
     MRAD_TO_RAD,
     Message,
     is_autopilot,
@@ -103,6 +113,15 @@ def baro_scaled_pressure(msg: Message) -> tuple[float, float, float]:
             msg.temperature * CDEG_TO_DEG)
 
 
+def gnss_raw_int(msg: Message) -> tuple[float, float, float | None] | None:
+    """GPS_RAW_INT → (t, altitude m MSL, vertical accuracy m or None); None without a 3-D
+    fix."""
+    if msg.fix_type < GPS_FIX_TYPE_3D_FIX:
+        return None
+    v_acc = getattr(msg, "v_acc", 0)
+    return (msg.time_usec * 1.0e-6, msg.alt * MM_TO_M, v_acc * MM_TO_M if v_acc else None)
+
+
 def heartbeat(msg: Message) -> tuple[bool, int, int]:
     """HEARTBEAT → (armed, autopilot, type)."""
     return (bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED), msg.autopilot, msg.type)
@@ -121,6 +140,7 @@ def local_position_up(msg: Message) -> tuple[float, float, float]:
 # ------------------------------------------------------------------ DataFlash
 DF_EV_ARMED = 10
 DF_EV_DISARMED = 11
+DF_GPS_3D_FIX = 3  # GPS.Status (AP_GPS::GPS_OK_FIX_3D)
 DEG_TO_RAD = math.pi / 180.0
 
 
@@ -166,6 +186,18 @@ def df_armed(m: DataflashMessage) -> bool | None:
     if ev == DF_EV_DISARMED:
         return False
     return None
+
+
+def df_gnss(m: DataflashMessage) -> tuple[float, float, float | None] | None:
+    """GPS (instance 0, a 3-D fix: ``Status`` ≥ 3) → (boot time s, altitude m MSL, vertical
+    accuracy m or None); None otherwise. Old firmware times it by ``T`` (boot ms) — its
+    TimeMS is the GPS time of week — newer by TimeUS."""
+    if df_instance(m) != 0 or getattr(m, "Status", 0) < DF_GPS_3D_FIX:
+        return None
+    t = getattr(m, "T", None)
+    ts = float(t) * 1.0e-3 if t is not None else df_time_s(m)
+    vacc = getattr(m, "VAcc", None)
+    return (ts, m.Alt, float(vacc) if vacc else None)
 
 
 def df_ekf_height(m: DataflashMessage) -> tuple[float, float] | None:

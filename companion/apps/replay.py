@@ -39,7 +39,7 @@ from companion.pipeline import Pipeline
 
 log = logging.getLogger(__name__)
 
-DATAFLASH_TYPES = ("IMU", "BARO", "ATT", "EV")
+DATAFLASH_TYPES = ("IMU", "BARO", "ATT", "EV", "GPS")
 
 
 # ------------------------------------------------------------------------ one log
@@ -76,11 +76,24 @@ def run_pipeline_dataflash(path: str | Path, pipe: Pipeline) -> dict[str, Any]:
     """Feed a DataFlash log's IMU, BARO, ATT and arming events through the pipeline (its
     sample-level entry points: the log has only the vehicle clock); return the counts."""
     reader = DataflashReader(path)
-    counts = {"IMU": 0, "BARO": 0, "ATT": 0, "EV": 0, "other_instance": 0, "bad_time": 0}
+    counts = {"IMU": 0, "BARO": 0, "ATT": 0, "EV": 0, "GPS": 0, "other_instance": 0,
+              "bad_time": 0}
     peer = pipe.peer_log  # a list when the caller wants the autopilot's EKF height
     types = DATAFLASH_TYPES + (("EKF1", "XKF1") if peer is not None else ())
     for m in reader.messages(types):
         name = m.get_type()
+        if name == "EV":  # old firmware logs EV without a time: it applies now
+            armed = decode.df_armed(m)
+            if armed is not None:
+                counts["EV"] += 1
+                pipe.armed_sample(armed)
+            continue
+        if name == "GPS":
+            fix = decode.df_gnss(m)
+            if fix is not None and math.isfinite(fix[0]):
+                counts["GPS"] += 1
+                pipe.gnss_sample(*fix)
+            continue
         t = decode.df_time_s(m)
         if not math.isfinite(t):
             counts["bad_time"] += 1
@@ -97,11 +110,6 @@ def run_pipeline_dataflash(path: str | Path, pipe: Pipeline) -> dict[str, Any]:
         elif name == "ATT":
             counts["ATT"] += 1
             pipe.attitude_sample(t, *decode.df_attitude(m), source="ATT")
-        elif name == "EV":
-            armed = decode.df_armed(m)
-            if armed is not None:
-                counts["EV"] += 1
-                pipe.armed_sample(armed)
         elif peer is not None:
             ekf = decode.df_ekf_height(m)
             if ekf is not None:

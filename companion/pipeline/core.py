@@ -143,6 +143,8 @@ class Pipeline:
             self._handlers[name] = self._on_baro_msg
         for name in mavlink.ATTITUDE_TYPES:
             self._handlers[name] = self._on_attitude_msg
+        for name in mavlink.GNSS_TYPES:
+            self._handlers[name] = self._on_gnss_msg
         self._handlers["HEARTBEAT"] = self._on_heartbeat
         self._handlers["LOCAL_POSITION_NED"] = self._on_local_position
 
@@ -415,6 +417,33 @@ class Pipeline:
             stream.used += 1
         return False
 
+    def _on_gnss_msg(self, recv_t: float | None, msg: Message) -> bool:
+        """GPS_RAW_INT of the vehicle: its fix time on the vehicle clock (or, when the
+        receiver stamps in another clock, its arrival mapped onto it)."""
+        sysid = msg.get_srcSystem()
+        stream = self._stream((msg.get_type(), sysid, msg.get_srcComponent()), recv_t)
+        if not self.identity.is_vehicle(sysid):
+            return False
+        fix = decode.gnss_raw_int(msg)
+        if fix is None:
+            self.counters.gnss_no_fix += 1
+            return False
+        t = self.clock.follow(fix[0], recv_t)
+        if t is None and recv_t is not None:
+            t = self.clock.to_vehicle(recv_t)
+        if t is None:
+            self.counters.time_dropped += 1
+            return False
+        return self._feed_gnss(t, fix[1], fix[2], stream)
+
+    def _feed_gnss(self, t: float, alt_m: float, vacc_m: float | None,
+                   stream: StreamInfo) -> bool:
+        if self.est.gnss(t, alt_m, vacc_m):
+            stream.used += 1
+            return True
+        self.counters.gnss_rejected += 1
+        return False
+
     def _on_heartbeat(self, recv_t: float | None, msg: Message) -> bool:
         sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
         stream = self._stream(("HEARTBEAT", sysid, compid), recv_t)
@@ -496,6 +525,17 @@ class Pipeline:
             stream.used += 1
             return True
         return False
+
+    def gnss_sample(self, t_raw: float, alt_m: float, vacc_m: float | None,
+                    source: str = "GPS") -> bool:
+        """A GNSS altitude (m MSL) and vertical accuracy (m, None: unknown) on the vehicle
+        clock (DataFlash logs)."""
+        stream = self._stream((source, 0, 0), t_raw)
+        t = self.clock.follow(t_raw, None)
+        if t is None:
+            self.counters.time_dropped += 1
+            return False
+        return self._feed_gnss(t, alt_m, vacc_m, stream)
 
     def armed_sample(self, armed: bool) -> None:
         """The vehicle's arming state (its HEARTBEAT, or a DataFlash EV message)."""
