@@ -18,11 +18,20 @@ What the companion sends back is checked by
 :class:`~companion.simulated.acceptance.AcceptanceChecker`, a mirror of the autopilots'
 acceptance rules.
 
-Faults (:class:`Fault`): ``link_drop`` (silence both ways), ``reboot`` (the autopilot clock
-restarts, rates fall back to their defaults, TIMESYNC starts over), ``reference_silence``,
-``imu_drop`` (only every ``value``-th IMU sample), ``malformed`` (corrupted frames and
-garbage datagrams), ``baro_spike`` (``value`` Pa added to the barometer), ``stranger``
-(another autopilot, system :data:`STRANGER_SYSID`, streaming nonsense).
+Faults (:class:`Fault`, :data:`~companion.simulated.scenario.FAULT_HELP`): ``link_drop``
+(silence both ways), ``reboot`` (the autopilot clock restarts, rates fall back to their
+defaults, TIMESYNC starts over), ``reference_silence``, ``imu_drop`` (only every
+``value``-th IMU sample), ``malformed`` (corrupted frames and garbage datagrams),
+``baro_spike`` (``value`` Pa added to the barometer), ``stranger`` (another autopilot,
+system :data:`STRANGER_SYSID`, streaming nonsense), ``hiccup`` (the autopilot and its clock
+stall for ``duration`` wall seconds, as a lockstepped simulator on a loaded host),
+``burst`` (its messages held, then delivered at once), ``imu_gap`` (no IMU for a while),
+``timesync_delay`` (TIMESYNC held ``value`` s both ways: a round trip of seconds).
+
+Clocks: the dataset (physics) time and the autopilot's clock run at ``speed`` times the
+wall clock (``time.monotonic()``, which the companion on the same host stamps with), a
+hiccup excepted; :meth:`SimAutopilot.dataset_at_wall` is that true relation, which the
+acceptance checker measures the companion's stamps against.
 
 Everything that crosses the link is written to a tlog (8-byte big-endian µs time, then the
 frame); the tlog clock is the *simulated* one (``epoch + vehicle time``) so a time-compressed
@@ -78,6 +87,9 @@ STRANGER_SYSID = 7
 REFERENCE_CLOCK_OFFSET_S = 1234.5  # the reference barometer's own boot clock
 TIMESYNC_REQUEST_HZ = 20.0
 TIMESYNC_CONVERGED_AFTER = 10  # replies before PX4 maps time_usec through the offset
+# PX4 uses TIMESYNC samples with a round trip under 10 ms only (MAX_RTT_SAMPLE); this
+# simulator polls its socket every few milliseconds, so its bound is looser
+TIMESYNC_MAX_RTT_S = 0.05
 ARDUPILOT_ORIGIN_S = 3.0  # LOCAL_POSITION_NED starts this long after the dataset start
 ARDUPILOT_BARO_HZ = 10.0
 ARDUPILOT_MAX_PRESSURE_HZ = 20.0
@@ -117,6 +129,7 @@ class SimStats:
     statustext: list[str] = field(default_factory=list)
     timesync_replies: int = 0  # companion answers to our requests
     timesync_answered: int = 0  # companion requests we answered
+    timesync_slow: int = 0  # replies with a round trip too long to use (PX4 ignores them)
     bad_replies: int = 0
     lag_s: float = 0.0  # how far the sender fell behind its schedule at worst
 
@@ -163,6 +176,10 @@ class SimAutopilot:
         self.checker = AcceptanceChecker(flavour)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._held: list[tuple[bytes, tuple[str, int] | None]] = []  # a burst's frames
+        self._ts_held: list[tuple[float, Message]] = []  # delayed TIMESYNC (due wall time)
+        self._pauses: list[tuple[float, float]] = []  # hiccups: (wall start, duration)
+        self._hiccuped: set[int] = set()
         self._lock = threading.Lock()
         self._tlog_path = Path(tlog) if tlog else None
         self._tlog: BinaryIO | None = None
@@ -182,6 +199,7 @@ class SimAutopilot:
         self._t0 = float(dataset.imu[0, 0])
         self._t_end = float(dataset.imu[-1, 0])
         self._wall0 = 0.0
+        self._wall_start = 0.0
         self.t_sim = self._t0  # the dataset time being streamed
         self._reboot_shift = 0.0  # vehicle clock = t + BOOT_OFFSET_S - shift
         self._rebooted: list[Fault] = []
@@ -208,6 +226,12 @@ class SimAutopilot:
         """Dataset time now, from the wall clock."""
         return self._t0 + (time.monotonic() - self._wall0) * self.speed
 
+    def dataset_at_wall(self, wall: float) -> float:
+        """The dataset time at wall instant ``wall`` (``time.monotonic()`` s): the true
+        relation of the companion's clock to the autopilot's, hiccups included."""
+        paused = sum(min(max(wall - w0, 0.0), d) for w0, d in self._pauses)
+        return self._t0 + (wall - self._wall_start - paused) * self.speed
+
     def _faulty(self, kind: str, t: float) -> Fault | None:
         for f in self.faults:
             if f.kind == kind and f.active(t):
@@ -219,6 +243,16 @@ class SimAutopilot:
         t = self.t_sim
         if self._faulty("link_drop", t):
             return
+        if self._faulty("burst", t):
+            self._held.append((buf, target))
+            return
+        if self._held:
+            held, self._held = self._held, []
+            for b, tg in held:
+                self._deliver(b, tg, t)
+        self._deliver(buf, target, t)
+
+    def _deliver(self, buf: bytes, target: tuple[str, int] | None, t: float) -> None:
         if self._faulty("malformed", t) and self.rng.random() < 0.2:
             b = bytearray(buf)
             b[min(len(b) - 3, 12)] ^= 0x5A  # payload byte: the CRC no longer matches
@@ -275,7 +309,7 @@ class SimAutopilot:
         t_stop = self._t_end if duration is None else min(self._t_end, self._t0 + duration)
         streams = self._events()
         idx = [0] * len(streams)
-        self._wall0 = time.monotonic()
+        self._wall0 = self._wall_start = time.monotonic()
         try:
             while not self._stop.is_set():
                 k, t_next = -1, math.inf
@@ -285,6 +319,7 @@ class SimAutopilot:
                         k, t_next = i, float(times[j])
                 if k < 0 or t_next > t_stop:
                     break
+                self._hiccup(t_next)
                 self._wait_until(t_next)
                 self.t_sim = t_next
                 self._emit(streams[k][1], idx[k], t_next)
@@ -312,6 +347,21 @@ class SimAutopilot:
                 time.sleep(wait)
             else:
                 self._receive()
+
+    def _hiccup(self, t: float) -> None:
+        """A hiccup due by dataset time t: stall (nothing sent, nothing read) for its
+        duration in wall seconds, then go on where it stopped, the clock with it."""
+        for i, f in enumerate(self.faults):
+            if f.kind != "hiccup" or i in self._hiccuped or t < f.start:
+                continue
+            self._hiccuped.add(i)
+            w0 = time.monotonic()
+            end = w0 + max(f.duration, 0.0)
+            while not self._stop.is_set() and time.monotonic() < end:
+                time.sleep(min(0.01, max(end - time.monotonic(), 0.0)))
+            d = time.monotonic() - w0
+            self._pauses.append((w0, d))
+            self._wall0 += d
 
     def start(self, duration: float | None = None) -> threading.Thread:
         self._thread = threading.Thread(target=self.run, args=(duration,), daemon=True,
@@ -381,7 +431,7 @@ class SimAutopilot:
                 self._last_sent.clear()
                 self._ts_samples.clear()
                 self._ts_count = 0
-                self.checker.poisoned = False
+                self.checker.restart()
             return True
         return False
 
@@ -402,6 +452,8 @@ class SimAutopilot:
     def _emit_imu(self, i: int, t: float) -> None:
         row = self.ds.imu[i]
         self._last_gyro = (float(row[4]), float(row[5]), float(row[6]))
+        if self._faulty("imu_gap", t):
+            return
         drop = self._faulty("imu_drop", t)
         if drop is not None and i % max(2, int(drop.value or 4)) != 0:
             return
@@ -514,6 +566,8 @@ class SimAutopilot:
 
     # -- what the companion sends -----------------------------------------------------------
     def _receive(self) -> None:
+        if self._ts_held:
+            self._release_timesync()
         while True:
             try:
                 data, addr = self._sock.recvfrom(65535)
@@ -560,7 +614,11 @@ class SimAutopilot:
         elif kind == "COMMAND_LONG" and msg.command == MAV_CMD_SET_MESSAGE_INTERVAL:
             self._set_interval(msg)
         elif kind == "TIMESYNC":
-            self._timesync(msg, now_t)
+            delay = self._faulty("timesync_delay", now_t)
+            if delay is not None:
+                self._ts_held.append((time.monotonic() + (delay.value or 2.0), msg))
+            else:
+                self._timesync(msg, now_t)
         elif kind == "STATUSTEXT":
             text = msg.text if isinstance(msg.text, str) else msg.text.decode("ascii", "replace")
             self.stats.statustext.append(text.rstrip("\x00"))
@@ -568,13 +626,19 @@ class SimAutopilot:
             r, p = self._last_att[0], self._last_att[1]
             with self._lock:
                 self.checker.check(msg, now_t, self.to_vehicle if self.flavour == "px4" else
-                                   self._ardupilot_to_vehicle, self._truth_at,
-                                   math.cos(r) * math.cos(p), time.monotonic())
+                                   None, self._truth_at, math.cos(r) * math.cos(p),
+                                   time.monotonic(), self.dataset_at_wall)
 
-    def _ardupilot_to_vehicle(self, time_usec: int) -> float | None:
-        """ArduPilot jitter-corrects usec: it uses the sample's age, not its absolute value
-        (a sample stamped later than its arrival is taken at arrival). None: use arrival."""
-        return None
+    def _release_timesync(self) -> None:
+        """Process the delayed TIMESYNC messages that are due."""
+        now = time.monotonic()
+        due = [m for w, m in self._ts_held if w <= now]
+        if not due:
+            return
+        self._ts_held = [(w, m) for w, m in self._ts_held if w > now]
+        t = self.now_dataset()
+        for msg in due:
+            self._timesync(msg, t)
 
     def _truth_at(self, t: float) -> float:
         return float(np.interp(t, self.ds.truth[:, 0], self.ds.truth[:, 1]))
@@ -608,7 +672,8 @@ class SimAutopilot:
             return
         self._ts_pending.discard(msg.ts1)
         rtt = (now_ns - msg.ts1) * 1e-9
-        if rtt < 0:
+        if rtt < 0 or rtt > TIMESYNC_MAX_RTT_S:
+            self.stats.timesync_slow += rtt > 0
             return
         # PX4: offset = vehicle − companion, from the (ts1 + now)/2 midpoint
         offset = ((msg.ts1 + now_ns) / 2.0 - msg.tc1) * 1e-9

@@ -1,7 +1,8 @@
 """The simulated flights: a scenario by name, the faults to inject, and the truth to compare.
 
 A scenario is a :mod:`fusion.sim` dataset (``multicopter``, the paper's experiments, or a
-saved ``.npz``); a :class:`Fault` is something to go wrong at a time of the dataset;
+saved ``.npz``); a :class:`Fault` is something to go wrong at a time of the dataset (the
+kinds and what the simulated autopilot does for each: :data:`FAULT_HELP`);
 :func:`write_truth_csv` writes the true height on the simulated autopilot's own boot clock
 (the clock of its messages, reboots included), the truth of a recorded fixture.
 """
@@ -21,8 +22,23 @@ from fusion.sim.dataset import Dataset
 
 BOOT_OFFSET_S = 5.0  # the autopilot has been up this long when the dataset starts
 REBOOT_SILENCE_S = 1.5  # a reboot keeps the autopilot silent this long
-FAULT_KINDS = ("link_drop", "reboot", "reference_silence", "imu_drop", "malformed",
-               "baro_spike", "stranger")
+FAULT_HELP = {
+    "link_drop": "silence both ways for the duration",
+    "reboot": "the autopilot restarts: its clock, its stream rates and TIMESYNC start over",
+    "reference_silence": "the ground reference barometer says nothing",
+    "imu_drop": "only every value-th IMU sample is sent (default 4)",
+    "malformed": "corrupted frames and garbage datagrams",
+    "baro_spike": "value Pa added to the barometer (default 300)",
+    "stranger": "another autopilot streams nonsense",
+    "hiccup": "the autopilot stalls for the duration in wall seconds, its clock with it (a "
+              "simulator's lockstep on a loaded host): nothing is sent or read, then it "
+              "goes on where it stopped (time_usec contiguous)",
+    "burst": "the autopilot's messages are held for the duration, then delivered at once "
+             "(time_usec contiguous, arrival late)",
+    "imu_gap": "no IMU message for the duration (time_usec jumps by it)",
+    "timesync_delay": "TIMESYNC both ways is held value seconds (default 2) for the duration",
+}
+FAULT_KINDS = tuple(FAULT_HELP)
 
 
 @dataclass(slots=True, frozen=True)

@@ -47,8 +47,12 @@ def run_session(
     overrides: dict[str, Any] | None = None,
     timeout_s: float = 40.0,
     separate_reference: bool = False,
+    stalls: list[tuple[float, float]] | None = None,
 ) -> Session:
-    """Stream ``duration`` dataset seconds to a companion on a free port; both stop after."""
+    """Stream ``duration`` dataset seconds to a companion on a free port; both stop after.
+
+    ``stalls``: (at, for) in wall seconds after the start: the companion's loop is blocked
+    that long then (a host stall: the loop does nothing, its output thread goes on)."""
     ds = copy.copy(dataset())
     if not reference:
         ds.reference = None
@@ -68,9 +72,13 @@ def run_session(
     t0 = time.monotonic()
     done = threading.Event()
 
+    pending = sorted(stalls or [])
+
     def companion_loop() -> None:
         try:
             while not done.is_set():
+                if pending and time.monotonic() - t0 >= pending[0][0]:
+                    time.sleep(pending.pop(0)[1])  # the loop blocked
                 comp.step(0.01)
         finally:
             comp.close()
