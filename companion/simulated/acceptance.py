@@ -153,11 +153,16 @@ class AcceptanceChecker:
     """A mirror of the PX4 / ArduPilot acceptance rules for our height messages.
 
     ``posxy_extnav``: ArduPilot takes its horizontal position from external navigation too
-    (EK3_SRC1_POSXY = 6), so a changed reset_counter resets its height.
+    (EK3_SRC1_POSXY = 6), so a changed reset_counter resets its height. ``remote_rate``:
+    how many autopilot seconds one second of our stamps is worth *by construction* (a
+    time-compressed simulation runs the autopilot's clock that much faster; a real link has
+    1): EKF3's jitter correction sees the stamps scaled by it, so that only a real skew is
+    left for it to see.
     """
 
     autopilot: str
     posxy_extnav: bool = False
+    remote_rate: float = 1.0
     violations: dict[str, int] = field(default_factory=dict)
     accepted: list[HeightRecord] = field(default_factory=list)
     counts: dict[str, int] = field(default_factory=dict)
@@ -360,7 +365,7 @@ class AcceptanceChecker:
 
     def _ardupilot_time(self, stamp: float, now_v: float) -> tuple[float, bool] | None:
         """EKF3's time of the sample (jitter-corrected, whole ms), None when it drops it."""
-        t_v = self._jitter.correct(stamp, now_v)
+        t_v = self._jitter.correct(stamp * self.remote_rate, now_v)
         t_ms = math.floor(t_v * 1000.0)
         if self._newest is not None:
             last_ms = math.floor(self._newest * 1000.0)

@@ -90,6 +90,7 @@ TIMESYNC_CONVERGED_AFTER = 10  # replies before PX4 maps time_usec through the o
 # PX4 uses TIMESYNC samples with a round trip under 10 ms only (MAX_RTT_SAMPLE); this
 # simulator polls its socket every few milliseconds, so its bound is looser
 TIMESYNC_MAX_RTT_S = 0.05
+COMPRESSION_MIN = 0.1  # a speed this far from 1 or farther is time compression, not skew
 ARDUPILOT_ORIGIN_S = 3.0  # LOCAL_POSITION_NED starts this long after the dataset start
 ARDUPILOT_BARO_HZ = 10.0
 ARDUPILOT_MAX_PRESSURE_HZ = 20.0
@@ -173,7 +174,10 @@ class SimAutopilot:
         self.rng = random.Random(seed)
         self.np_rng = np.random.default_rng(seed)
         self.stats = SimStats()
-        self.checker = AcceptanceChecker(flavour)
+        # a speed far from 1 compresses time (scaled out of EKF3's jitter correction); one
+        # within COMPRESSION_MIN of 1 is a clock running fast or slow (left for it to see)
+        self.checker = AcceptanceChecker(
+            flavour, remote_rate=self.speed if abs(self.speed - 1.0) > COMPRESSION_MIN else 1.0)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._held: list[tuple[bytes, tuple[str, int] | None]] = []  # a burst's frames
