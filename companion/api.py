@@ -222,10 +222,12 @@ class HeightFuse:
         ``time_usec``: the time the estimate is valid for on the clock of your TIMESYNC
         replies; default: the newest IMU sample's time on the clock of ``t`` in
         :meth:`feed`, in µs, never later than that sample's arrival."""
+        now = time.monotonic() if now is None else now
         if self.why_silent(now) is not None:
             return None
-        try:
-            return self.gate.encode(time_usec)
+        self.gate.take_datum()  # before the estimate is taken
+        try:  # through an input pause: the prediction to now (see the output gate)
+            return self.gate.encode(time_usec, self.gate.predicted(now))
         except EncodeError as exc:
             log.debug("not encodable: %s", exc)
             return None

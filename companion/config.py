@@ -50,6 +50,9 @@ class OutputConfig:
     distance_min_cm: int = 1
     distance_max_cm: int = 10000
     status_period_s: float = 5.0
+    bridge_max_s: float = 2.0  # an input pause is bridged with predictions this long ...
+    bridge_max_std_m: float = 1.5  # ... while their σ stays below this; then silent
+    max_speed_mps: float = 30.0  # step guard: |Δh| ≤ this × Δt + 3σ between healthy outputs
 
 
 @dataclass(slots=True)

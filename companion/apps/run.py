@@ -13,10 +13,16 @@ encoding) lets the estimate out and it is sent.
 
 Never mislead the autopilot:
 
-* nothing is sent while the gate says why not (not converged, time-outs, no IMU, no clock
-  map) or the link is down; each change between sending and silence is said in STATUSTEXT
-  (so are initialisation, reference lost/regained, low rates, reboots), and sending resumes
-  only after :data:`RESUME_HOLDOFF_S` of health;
+* nothing is sent while the gate says why not (not converged, time-outs, no clock map, a
+  step held) or the link is down; each change between sending and silence is said in
+  STATUSTEXT (so are initialisation, reference lost/regained, barometer faults, height
+  resets, low rates, reboots);
+* an input pause is bridged, not a silence: at the output rate the gate's prediction goes
+  out (σ growing) until its bounds, and sending resumes on the first sample after it — no
+  hold-off; only a real loss silences it;
+* the schedule never sends two messages back to back after a late turn (the next one is
+  at least half a period later), and the gate keeps each autopilot's minimum interval
+  between stamps;
 * no NaN: the encoder refuses non-finite values; x, y are always finite;
 * never stale: every message carries a new IMU sample's estimate, stamped with that
   sample's time on the clock of our TIMESYNC replies and never later than its arrival;
@@ -58,7 +64,7 @@ from fusion.samples import Health
 
 log = logging.getLogger(__name__)
 
-RESUME_HOLDOFF_S = 1.0  # healthy this long (wall clock) before sending starts or resumes
+BRIDGE_LATE_FRACTION = 0.5  # no new IMU sample this far past a due send: predict instead
 POLL_PERIOD_S = 0.02  # link housekeeping (heartbeat, requests, time-outs) at 50 Hz
 HEALTH_CHECK_PERIOD_S = 0.05  # while sending, health is re-checked this often without IMU
 
@@ -103,7 +109,7 @@ class Companion:
         self._new_imu = False
         self._next_out = -math.inf
         self._last_status = -math.inf
-        self._healthy_since: float | None = None
+        self._baro_fault = False
         self._last_check = -math.inf
         self._last_poll = -math.inf
         self._initialised = False
@@ -222,7 +228,6 @@ class Companion:
         return self.gate.why_silent(now)
 
     def _set_silent(self, reason: str) -> None:
-        self._healthy_since = None
         if self.sending:
             self.say(f"height off: {reason}", MAV_SEVERITY_CRITICAL)
         self.sending = False
@@ -241,27 +246,32 @@ class Companion:
             elif ref == "lost":
                 self.say("reference baro lost", MAV_SEVERITY_WARNING)
             self._ref_state = ref
+        fault = bool(h & Health.BARO_FAULT)
+        if fault != self._baro_fault:
+            self._baro_fault = fault
+            if fault:
+                self.say("baro fault: held, height on IMU", MAV_SEVERITY_WARNING)
+            else:
+                self.say("baro fault cleared", MAV_SEVERITY_NOTICE)
 
     def _maybe_send(self, now: float) -> None:
-        if not self._new_imu or now < self._next_out:
+        """At the output rate: right after a new IMU sample, or — when none came within
+        :data:`BRIDGE_LATE_FRACTION` of a period past the due time — the gate's prediction
+        (an input pause bridged)."""
+        if now < self._next_out:
+            return
+        period = 1.0 / self.cfg.output.rate_hz if self.cfg.output.rate_hz > 0 else 0.0
+        if not self._new_imu and (self.gate.last_imu_rx is None
+                                  or now < self._next_out + BRIDGE_LATE_FRACTION * period):
             return
         self._track_health(now)
-        period = 1.0 / self.cfg.output.rate_hz if self.cfg.output.rate_hz > 0 else 0.0
-        self._next_out = max(self._next_out + period, now - period) if period else now
+        # never two back to back after a late turn: the next one at least half a period on
+        self._next_out = max(self._next_out + period, now + 0.5 * period) if period else now
         reason = self.why_silent(now)
         if reason is not None:
-            self._healthy_since = None
             if self.sending or reason != self.reason:
                 self._set_silent(reason)
             return
-        if not self.sending:
-            # settle before (re)starting: after a gap the first estimates are predictions
-            if self._healthy_since is None:
-                self._healthy_since = now
-            if now - self._healthy_since < RESUME_HOLDOFF_S:
-                self.reason = "settling"
-                return
-        self._new_imu = False
         self._send_estimate(now)
 
     def _send_estimate(self, now: float) -> None:
@@ -269,11 +279,23 @@ class Companion:
         if datum is not None:
             self.say(f"datum from autopilot: {datum:.2f} m")
         try:
-            enc = self.gate.encode()
+            out = self.gate.next(now)
         except EncodeError as exc:
             self.refused += 1
             self._set_silent(str(exc))
             return
+        for text in self.gate.events:
+            self.say(text, MAV_SEVERITY_WARNING)
+        self.gate.events.clear()
+        if isinstance(out, str):
+            if out.startswith("too soon"):
+                self._next_out = now  # the next sample may go: the stamps were too close
+                return
+            if self.sending or out != self.reason:
+                self._set_silent(out)
+            return
+        self._new_imu = False
+        enc = out.encoded
         if enc.clamped:
             self.clamped += 1
             if self.clamped == 1:
@@ -287,14 +309,16 @@ class Companion:
         sent_at = self.clock()
         if self.record_latency and self.gate.last_imu_rx is not None:
             self.latencies.append(sent_at - self.gate.last_imu_rx)
-        e = self.pipeline.est
+        e = out.estimate
         self.sent += 1
         self.out_rates.tick("out", sent_at)
-        self.last_sent = {"name": enc.name, "height": e.height, "sigma": e.height_std}
+        self.last_sent = {"name": enc.name, "height": e.height_m, "sigma": e.height_std_m,
+                          "time_usec": out.time_usec, "bridged": out.bridged,
+                          "reset_counter": self.gate.reset_counter}
         if not self.sending:
             self.sending = True
             self.reason = ""
-            self.say(f"height on: {e.height:.2f} m sigma {e.height_std:.2f}")
+            self.say(f"height on: {e.height_m:.2f} m sigma {e.height_std_m:.2f}")
 
     # -- reporting ---------------------------------------------------------------------------
     def say(self, text: str, severity: int = MAV_SEVERITY_INFO) -> None:

@@ -3,10 +3,25 @@
 One gate for ``heightfuse run`` and the library API (:class:`companion.api.HeightFuse`):
 
 * **The silence rule** (:meth:`OutputGate.why_silent`): nothing is sent before the
-  autopilot's type is known, when no IMU sample arrived within ``filter.imu_timeout_s``,
-  before the filter is initialised and converged, while the IMU or the barometer timed out
-  or the barometer has been rejected too long, for a non-finite estimate, or without a
-  clock map to stamp it with.
+  autopilot's type is known, before the filter is initialised and converged, while the
+  barometer timed out or has been rejected too long, for a non-finite estimate, or without
+  a clock map to stamp it with.
+* **Bridging an input pause**: when no IMU sample arrived within ``filter.imu_timeout_s``
+  (a host stall, an autopilot stream hiccup) the estimate is *predicted* to now
+  (:meth:`fusion.estimator.Estimator.estimate_at`: the last speed, σ growing with an
+  unknown acceleration) and sent on time, for up to ``output.bridge_max_s`` and while the
+  predicted σ stays under ``output.bridge_max_std_m``; the health is then the one of the
+  newest sample (the pause's own time-outs are what is being bridged). Beyond either bound
+  it is a real loss: silent. The first sample after the pause is sent at once.
+* **Each autopilot's timing rules** (:data:`MIN_INTERVAL_S`): stamps strictly increasing
+  and at least EKF2's 8 ms / EKF3's 20 ms apart with a margin (a stamp that would be too
+  close is moved later, never past now; if it cannot be, the message waits).
+* **No step sent as healthy**: a change of height between two consecutive outputs beyond
+  ``output.max_speed_mps`` × Δt + 3σ trips the step guard (counted; not sent). When the
+  estimate had to jump (the estimator's ``height_resets``; or a step the guard held),
+  the message that carries the new height has its ``reset_counter`` incremented — the
+  autopilots' reset protocol (EKF2 resets its height to a sample with a changed counter,
+  EKF3 records a reset time) — and :attr:`OutputGate.events` says so.
 * **The datum**: before the first message, and again after every new epoch of the vehicle
   clock (a reboot restarts the autopilot's own height), our zero is the autopilot's own
   LOCAL_POSITION_NED height when it is fresh (``output.datum_from_autopilot``), so the
@@ -21,17 +36,48 @@ from __future__ import annotations
 
 import logging
 import math
+from dataclasses import dataclass
 
 from companion.config import OutputConfig
-from companion.mavlink import AUTOPILOTS
+from companion.mavlink import ARDUPILOT, AUTOPILOTS, PX4
 from companion.output.encode import OUTPUTS, Encoded, VehicleContext, default_output, encode
 from companion.pipeline import Pipeline
 from companion.pipeline.authority import Epoch
-from fusion.samples import Health
+from fusion.samples import Estimate, Health
 
 log = logging.getLogger(__name__)
 
 DATUM_MAX_AGE_S = 1.0  # LOCAL_POSITION_NED older than this (vehicle time) is not a datum
+# the least time between two stamps: EKF2 drops an EV sample less than 8 ms after the
+# previous one, EKF3 an external-nav sample less than 20 ms after (extNavIntervalMin_ms);
+# with margins for the autopilots' own rounding and clock rate
+MIN_INTERVAL_S = {PX4: 0.008 + 0.004, ARDUPILOT: 0.020 + 0.005}
+STEP_SIGMAS = 3.0  # the step guard's allowance in σ
+COUNTER_MOD = 256  # reset_counter is a uint8
+
+
+@dataclass(slots=True)
+class GateStats:
+    """What the gate did (counts since start)."""
+
+    sent: int = 0
+    bridged: int = 0  # predicted through an input pause
+    stamp_moved: int = 0  # a stamp moved later to keep the minimum interval
+    too_soon: int = 0  # held: the stamp could not be kept apart from the previous one
+    step_trips: int = 0  # held by the step guard
+    resets: int = 0  # resets announced with reset_counter
+    max_step_m: float = 0.0  # the largest |Δh| between consecutive healthy outputs
+
+
+@dataclass(slots=True)
+class Outgoing:
+    """One message the gate let out, and what it carries."""
+
+    encoded: Encoded
+    estimate: Estimate
+    time_usec: int
+    bridged: bool
+    reset: bool
 
 
 class OutputGate:
@@ -56,6 +102,12 @@ class OutputGate:
         self.imu_timeout_s = pipeline.config.filter.imu_timeout_s
         self.last_imu_rx: float | None = None  # arrival of the newest IMU sample used
         self.datum_set = False
+        self.reset_counter = 0
+        self.stats = GateStats()
+        self.events: list[str] = []  # what to tell the autopilot (STATUSTEXT), oldest first
+        self._last: tuple[float, float, float] | None = None  # stamp (s), height, σ sent
+        self._resets_seen: int | None = None  # the estimator's height_resets announced
+        self._reset_pending = False  # the next message must carry a new reset_counter
         pipeline.clock.listeners.append(self._on_epoch)
 
     # ------------------------------------------------------------------ what and to whom
@@ -78,6 +130,41 @@ class OutputGate:
 
     def _on_epoch(self, epoch: Epoch) -> None:
         self.datum_set = False  # the autopilot's height restarted: take it again
+        self._last = None  # ... and its EKF with it: no previous output, no counter to keep
+        self._reset_pending = False
+
+    @property
+    def min_interval_s(self) -> float:
+        """The least time between two stamps for this autopilot (:data:`MIN_INTERVAL_S`)."""
+        return MIN_INTERVAL_S.get(self.autopilot or PX4, max(MIN_INTERVAL_S.values()))
+
+    def pause_s(self, now: float) -> float:
+        """How long no IMU sample has arrived (receive clock); inf before the first."""
+        return math.inf if self.last_imu_rx is None else now - self.last_imu_rx
+
+    def bridging(self, now: float) -> bool:
+        """An input pause is being bridged with predictions at ``now``: no IMU sample for
+        ``filter.imu_timeout_s`` of the receive clock, or of the vehicle clock (``now``
+        mapped onto it; a backlog delivered at once is still a pause until it is read)."""
+        if self.pause_s(now) > self.imu_timeout_s:
+            return True
+        return bool(self.pipeline.health_at_receive(now) & Health.IMU_TIMEOUT)
+
+    def horizon(self, now: float) -> float:
+        """How far (vehicle s) the newest estimate must be predicted to be valid at ``now``:
+        ``now`` mapped onto the vehicle clock, else the receive-clock pause."""
+        pipe = self.pipeline
+        v = pipe.clock.to_vehicle(now)
+        ahead = v - pipe.est.t if v is not None else self.pause_s(now)
+        return max(ahead, 0.0) if math.isfinite(ahead) else 0.0
+
+    def predicted(self, now: float) -> Estimate:
+        """The estimate for ``now`` (receive clock): the newest one, or predicted through
+        an input pause (:meth:`horizon`)."""
+        est = self.pipeline.est
+        if not self.bridging(now):
+            return est.estimate()
+        return est.estimate_at(est.t + self.horizon(now))
 
     # ------------------------------------------------------------------ the silence rule
     def why_silent(self, now: float) -> str | None:
@@ -85,10 +172,17 @@ class OutputGate:
         why not (see the module docstring)."""
         if self.output_type is None:
             return "autopilot type unknown (no HEARTBEAT yet)"
-        if self.last_imu_rx is None or now - self.last_imu_rx > self.imu_timeout_s:
+        pause = self.pause_s(now)
+        if not math.isfinite(pause):
             return "no IMU data"
+        bridging = self.bridging(now)
         pipe = self.pipeline
-        h = pipe.health_at_receive(now)
+        if bridging:
+            pause = max(pause, self.horizon(now))
+            if pause > self.config.bridge_max_s:
+                return f"no IMU data for {pause:.1f} s"
+        # bridging: the health of the newest sample (the pause's time-outs are bridged)
+        h = pipe.est.health & ~Health.IMU_TIMEOUT if bridging else pipe.health_at_receive(now)
         if not h & Health.INITIALISED:
             return "not initialised (no barometer yet)"
         for flag, text in ((Health.IMU_TIMEOUT, "IMU timeout"),
@@ -103,6 +197,10 @@ class OutputGate:
             return "estimate not finite"
         if pipe.clock.to_receive(est.t) is None:
             return "no clock map yet"
+        if bridging:
+            sigma = self.predicted(now).height_std_m
+            if not sigma <= self.config.bridge_max_std_m:
+                return f"no IMU data for {pause:.1f} s (predicted sigma {sigma:.2f} m)"
         return None
 
     # ------------------------------------------------------------------ the message
@@ -122,7 +220,75 @@ class OutputGate:
             return peer[1]
         return None
 
-    def encode(self, time_usec: int | None = None) -> Encoded:
+    def natural_stamp(self, now: float) -> float | None:
+        """The time (receive clock, s) the estimate for ``now`` is valid for: the newest
+        IMU sample's time mapped through the clock, never after its arrival; through a
+        pause, the predicted time mapped so (never after now)."""
+        t_rx = self.pipeline.clock.to_receive(self.pipeline.est.t)
+        if t_rx is None or self.last_imu_rx is None:
+            return None
+        stamp = min(t_rx, self.last_imu_rx)
+        if self.bridging(now):
+            ahead = self.pipeline.clock.to_receive(self.pipeline.est.t + self.horizon(now))
+            stamp = min(ahead if ahead is not None else stamp + self.pause_s(now), now)
+        return stamp
+
+    def next(self, now: float) -> Outgoing | str:
+        """The message to send at ``now`` (receive clock), or why none is sent (the
+        silence rule, then the timing rules and the step guard; see the module
+        docstring). Call it at the output rate."""
+        reason = self.why_silent(now)
+        if reason is not None:
+            return reason
+        self.take_datum()
+        stamp = self.natural_stamp(now)
+        if stamp is None:
+            return "no clock map yet"
+        gap = self.min_interval_s
+        if self._last is not None and stamp < self._last[0] + gap:
+            moved = self._last[0] + gap
+            if moved > now:  # it cannot be apart yet without a stamp in the future
+                self.stats.too_soon += 1
+                return "too soon after the previous message"
+            self.stats.stamp_moved += 1
+            stamp = moved
+        bridged = self.bridging(now)
+        e = self.predicted(now)
+        est = self.pipeline.est
+        reset = self._reset_pending
+        if self._resets_seen is None:
+            self._resets_seen = est.height_resets
+        elif est.height_resets != self._resets_seen:
+            self._resets_seen = est.height_resets
+            reset = True
+            self.events.append(f"height reset {est.last_reset_m:+.2f} m")
+        if self._last is not None and not reset:
+            dt = stamp - self._last[0]
+            step = abs(e.height_m - self._last[1])
+            allowed = self.config.max_speed_mps * dt \
+                + STEP_SIGMAS * max(e.height_std_m, self._last[2])
+            if step > allowed:
+                self.stats.step_trips += 1
+                if not self._reset_pending:
+                    self.events.append(f"height step {step:.1f} m held")
+                self._reset_pending = True
+                return f"step guard: {step:.2f} m in {dt:.2f} s"
+            self.stats.max_step_m = max(self.stats.max_step_m, step)
+        enc = self.encode(int(stamp * 1e6), e)  # raises EncodeError: nothing is recorded
+        if reset:
+            self.reset_counter = (self.reset_counter + 1) % COUNTER_MOD
+            self.stats.resets += 1
+            self._reset_pending = False
+            log.info("reset_counter %d: height %.2f m", self.reset_counter, e.height_m)
+        if "reset_counter" in enc.fields:
+            enc.fields["reset_counter"] = self.reset_counter
+        self._last = (stamp, e.height_m, e.height_std_m)
+        self.stats.sent += 1
+        self.stats.bridged += bridged
+        return Outgoing(enc, e, int(stamp * 1e6), bridged, reset)
+
+    def encode(self, time_usec: int | None = None, estimate: Estimate | None = None
+               ) -> Encoded:
         """The message for the newest estimate (the datum taken first): ``time_usec`` the
         time it is valid for on the clock of the TIMESYNC replies, by default the newest
         IMU sample's time on the receive clock. Call it only when :meth:`why_silent` said
@@ -130,15 +296,20 @@ class OutputGate:
         cannot be encoded safely."""
         self.take_datum()
         pipe = self.pipeline
-        e = pipe.est.estimate()
+        e = pipe.est.estimate() if estimate is None else estimate
         if time_usec is None:
             t_rx = pipe.clock.to_receive(e.t)
             assert t_rx is not None and self.last_imu_rx is not None
-            time_usec = int(min(t_rx, self.last_imu_rx) * 1e6)  # never after its arrival
+            # never after its arrival (a prediction: after the newest sample's, by as much)
+            ahead = max(e.t - pipe.est.t, 0.0)
+            time_usec = int(min(t_rx, self.last_imu_rx + ahead) * 1e6)
         ap, out = self.autopilot, self.output_type
         assert ap is not None and out is not None
         oc = self.config
         xy = pipe.vehicle_xy if (pipe.vehicle_xy and oc.echo_local_xy) else (0.0, 0.0)
         ctx = VehicleContext(x=xy[0], y=xy[1], attitude=pipe.vehicle_attitude)
-        return encode(e, ap, out, int(time_usec), ctx, quality=oc.quality,
-                      distance_min_cm=oc.distance_min_cm, distance_max_cm=oc.distance_max_cm)
+        enc = encode(e, ap, out, int(time_usec), ctx, quality=oc.quality,
+                     distance_min_cm=oc.distance_min_cm, distance_max_cm=oc.distance_max_cm)
+        if "reset_counter" in enc.fields:
+            enc.fields["reset_counter"] = self.reset_counter
+        return enc

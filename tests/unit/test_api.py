@@ -101,9 +101,14 @@ def test_estimates_health_and_px4_output() -> None:
     # stamped with the newest IMU sample's arrival-clock time, never after its arrival
     assert f["time_usec"] <= int(hf.gate.last_imu_rx * 1e6)
     assert f["time_usec"] == pytest.approx((500.0 + 19.995 + 0.001) * 1e6, abs=3000)
-    # once the IMU stops, the output stops
-    assert hf.output(now=now + 1.0) is None
-    assert hf.why_silent(now + 1.0) == "no IMU data"
+    # an input pause is bridged with a prediction whose σ grows, within its bounds
+    bridged = hf.output(now=now + 0.5)
+    assert bridged is not None
+    assert bridged.fields["pose_covariance"][11] > f["pose_covariance"][11]
+    assert bridged.fields["time_usec"] == pytest.approx((now + 0.5) * 1e6, abs=6000)  # to now
+    # a real loss (beyond output.bridge_max_s) stops the output
+    assert hf.output(now=now + 2.5) is None
+    assert hf.why_silent(now + 2.5) == "no IMU data for 2.5 s"
 
 
 def test_ardupilot_and_distance_output() -> None:
