@@ -11,6 +11,21 @@ once the companion is sending:
   the frame is parsed) to the return of the send of the estimate propagated to it, p50/p99.
 
 Goals: ≤ 5 % of one core, p99 ≤ 2 ms. Printed, never asserted.
+
+**Pauses** (:func:`measure_pauses`, in-process, real time): the simulated autopilot and
+the companion through three kinds of pause of 0.2–0.8 s (drawn from ``--seed``), each
+autopilot, what its timing rules (the acceptance checker) made of our output:
+
+* *input stall* — the host holds the autopilot's messages, then delivers them at once
+  (``burst``: time_usec contiguous, arrival late; the companion runs on);
+* *stream hiccup* — the autopilot stalls with its clock (``hiccup``, a lockstepped
+  simulator on a loaded host);
+* *loop stall* — the companion's own loop is blocked (nothing can send meanwhile).
+
+Printed: output gaps > 100 ms (on the autopilot's clock), EV samples dropped as closer
+than the EKF's minimum interval (8 ms PX4, 20 ms ArduPilot), mapping jumps > 10 ms, the
+EKF's fallbacks and resets, steps, and the first height's latency (from the first
+message the autopilot sent to the first height it kept). Goals: 0, 0, 0, ≤ 2 s.
 """
 
 from __future__ import annotations
@@ -18,8 +33,10 @@ from __future__ import annotations
 import argparse
 import gc
 import os
+import random
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -31,10 +48,16 @@ from companion.io.transport import Received
 from companion.mavlink import dialect as mav2
 from companion.simulated.autopilot import SimAutopilot
 from companion.simulated.loopback import free_udp_port
-from companion.simulated.scenario import load_scenario
+from companion.simulated.scenario import Fault, load_scenario
 
 GOAL_CPU = 5.0
 GOAL_P99_MS = 2.0
+GOAL_FIRST_S = 2.0
+PAUSE_KINDS = ("input stall", "stream hiccup", "loop stall")
+PAUSES = 3  # pauses per session, one every PAUSE_EVERY_S from PAUSE_FIRST_S
+PAUSE_FIRST_S = 8.0
+PAUSE_EVERY_S = 4.0
+PAUSE_RANGE_S = (0.2, 0.8)
 
 
 def measure(duration_s: float = 30.0, backend: str = "pymavlink", rate_hz: float = 30.0,
@@ -126,6 +149,76 @@ def measure_offline(seconds: float = 30.0, backend: str = "pymavlink") -> dict[s
             "sent": float(sent.count("ODOMETRY"))}
 
 
+def measure_pauses(flavour: str, kind: str, seed: int = 1,
+                   duration_s: float = 8.0 + PAUSES * PAUSE_EVERY_S + 2.0
+                   ) -> dict[str, float]:
+    """One real-time session of ``kind`` (:data:`PAUSE_KINDS`) on ``flavour``: the
+    acceptance checker's timing figures (see the module docstring)."""
+    rng = random.Random(seed)
+    lengths = [rng.uniform(*PAUSE_RANGE_S) for _ in range(PAUSES)]
+    starts = [PAUSE_FIRST_S + i * PAUSE_EVERY_S for i in range(PAUSES)]
+    faults: list[Fault] = []
+    stalls: list[tuple[float, float]] = []  # (wall s after start, s) of the loop blocked
+    if kind == "input stall":
+        faults = [Fault("burst", t, d) for t, d in zip(starts, lengths, strict=True)]
+    elif kind == "stream hiccup":
+        faults = [Fault("hiccup", t, d) for t, d in zip(starts, lengths, strict=True)]
+    elif kind == "loop stall":
+        stalls = list(zip(starts, lengths, strict=True))
+    else:
+        raise ValueError(f"kind must be one of {PAUSE_KINDS}")
+    port = free_udp_port()
+    cfg = load_config([], {"output.status_period_s": 3600.0})
+    cfg.link.connect = f"udpin:127.0.0.1:{port}"
+    comp = Companion(cfg, status_stream=None)
+    comp.open()
+    ds = load_scenario("multicopter", seed, max(60.0, duration_s + 1.0))
+    sim = SimAutopilot(ds, flavour=flavour, target=("127.0.0.1", port), speed=1.0,
+                       faults=faults, seed=seed)
+    done = threading.Event()
+    t0 = time.monotonic()
+
+    def loop() -> None:
+        pending = sorted(stalls)
+        while not done.is_set():
+            if pending and time.monotonic() - t0 >= pending[0][0]:
+                time.sleep(pending.pop(0)[1])  # the loop blocked
+            comp.step(0.01)
+
+    th = threading.Thread(target=loop, daemon=True, name="bench-companion")
+    th.start()
+    try:
+        sim.start(duration=duration_s)
+        sim.join(duration_s + 30.0)
+    finally:
+        sim.close()
+        done.set()
+        th.join(5.0)
+        comp.close()
+    c = sim.checker
+    tm = c.finish()
+    first = (c.accepted[0].recv_wall - sim._wall_start) if c.accepted else float("nan")
+    return {**tm.as_dict(), "first_height_s": first, "bridged": float(comp.gate.stats.bridged),
+            "refused": float(sum(c.violations.values())),
+            "pauses_s": float(sum(lengths)), "longest_s": max(lengths)}
+
+
+def print_pauses(seed: int = 1) -> None:
+    print(f"pauses of {PAUSE_RANGE_S[0]:g}–{PAUSE_RANGE_S[1]:g} s ({PAUSES} per session, "
+          f"seed {seed}), real time; goals: 0 gaps > 100 ms, 0 EV samples too close, "
+          f"0 mapping jumps > 10 ms, first height ≤ {GOAL_FIRST_S:g} s")
+    print(f"  {'autopilot':9} {'pause':13} {'gaps>100ms':>10} {'too close':>9} "
+          f"{'map jumps':>9} {'fallbacks':>9} {'resets':>6} {'steps':>5} {'bridged':>7} "
+          f"{'refused':>7} {'first s':>7}")
+    for flavour in ("px4", "ardupilot"):
+        for kind in PAUSE_KINDS:
+            r = measure_pauses(flavour, kind, seed)
+            print(f"  {flavour:9} {kind:13} {r['gaps_100ms']:10.0f} {r['too_fast']:9.0f} "
+                  f"{r['mapping_jumps']:9.0f} {r['fallbacks']:9.0f} {r['resets']:6.0f} "
+                  f"{r['steps']:5.0f} {r['bridged']:7.0f} {r['refused']:7.0f} "
+                  f"{r['first_height_s']:7.2f}", flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="heightfuse bench live", description=__doc__.split("\n")[0])
     p.add_argument("--duration", type=float, default=30.0, help="measured seconds (default 30)")
@@ -133,9 +226,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rate", type=float, default=30.0, help="output rate, Hz (default 30)")
     p.add_argument("--offline-only", action="store_true",
                    help="only the per-frame cost without sockets")
+    p.add_argument("--pauses", action="store_true",
+                   help="also the pauses: input stalls, stream hiccups and loop stalls of "
+                        "0.2-0.8 s against each autopilot's timing rules (~4 minutes)")
+    p.add_argument("--pauses-only", action="store_true", help="only the pauses")
+    p.add_argument("--seed", type=int, default=1, help="the pauses' draw (default 1)")
     if argv and argv[0] == "--":  # `heightfuse bench live -- --duration 20`
         argv = argv[1:]
     args = p.parse_args(argv)
+    if args.pauses_only:
+        print_pauses(args.seed)
+        return 0
     o = measure_offline(args.duration)
     print(f"offline, {o['frames_per_s']:.0f} frames/s of PX4 traffic: pymavlink parse "
           f"{o['parse_us']:.1f} µs/frame + companion {o['companion_us']:.1f} µs/frame = "
@@ -152,6 +253,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  latency IMU arrival → estimate sent: p50 {r['latency_p50_ms']:.2f} ms, "
           f"p99 {r['latency_p99_ms']:.2f} ms, max {r['latency_max_ms']:.2f} ms over "
           f"{r['samples']:.0f} messages ({lat_ok} the goal p99 ≤ {GOAL_P99_MS:g} ms)")
+    if args.pauses:
+        print_pauses(args.seed)
     return 0
 
 
