@@ -43,7 +43,7 @@ class FilterConfig:
     init_baro_bias_std_m: float = 0.1  # baro offset at start beyond its noise
     init_vz_std_mps: float = 2.0  # unknown at start: no rest assumed until the data say so
     converged_height_std_m: float = 0.6  # healthy only below this σ ...
-    converged_min_time_s: float = 3.0  # ... and after this long since start
+    converged_min_time_s: float = 1.5  # ... and after this long since start
     converged_lost_std_m: float = 3.0  # latched until σ exceeds this (divergence)
     imu_timeout_s: float = 0.2
     max_imu_gap_s: float = 0.5  # a larger gap is bridged with an unknown acceleration ...

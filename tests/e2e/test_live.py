@@ -28,7 +28,7 @@ from companion.simulated.scenario import Fault
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
 RATE_HZ = 20.0
-CONVERGED_MIN_S = 3.0  # fusion.config.FilterConfig.converged_min_time_s
+CONVERGED_MIN_S = 1.5  # fusion.config.FilterConfig.converged_min_time_s
 
 
 def height_bound(sigma: float) -> float:
