@@ -12,10 +12,15 @@ One gate for ``heightfuse run`` and the library API (:class:`companion.api.Heigh
   unknown acceleration) and sent on time, for up to ``output.bridge_max_s`` and while the
   predicted σ stays under ``output.bridge_max_std_m``; the health is then the one of the
   newest sample (the pause's own time-outs are what is being bridged). Beyond either bound
-  it is a real loss: silent. The first sample after the pause is sent at once.
+  it is a real loss: silent. The first sample after the pause is sent at once. Shorter
+  delays are predicted the same way: a send that finds no new sample since the last
+  message, or only one older than :data:`PREDICT_AFTER_S`, sends the estimate predicted
+  to the send time.
 * **Each autopilot's timing rules** (:data:`MIN_INTERVAL_S`): stamps strictly increasing
   and at least EKF2's 8 ms / EKF3's 20 ms apart with a margin (a stamp that would be too
-  close is moved later, never past now; if it cannot be, the message waits).
+  close is moved later by less than the interval, never past now; if it cannot be, the
+  message waits; an estimate older than the previous message — the backlog after a
+  pause bridged with predictions — is never sent).
 * **No step sent as healthy**: a change of height between two consecutive outputs beyond
   ``output.max_speed_mps`` × Δt + 3σ trips the step guard (counted; not sent). When the
   estimate had to jump (the estimator's ``height_resets``; or a step the guard held),
@@ -52,6 +57,7 @@ DATUM_MAX_AGE_S = 1.0  # LOCAL_POSITION_NED older than this (vehicle time) is no
 # previous one, EKF3 an external-nav sample less than 20 ms after (extNavIntervalMin_ms);
 # with margins for the autopilots' own rounding and clock rate
 MIN_INTERVAL_S = {PX4: 0.008 + 0.004, ARDUPILOT: 0.020 + 0.005}
+PREDICT_AFTER_S = 0.05  # the newest sample older than this at a send: predicted to now
 STEP_SIGMAS = 3.0  # the step guard's allowance in σ
 COUNTER_MOD = 256  # reset_counter is a uint8
 
@@ -61,9 +67,10 @@ class GateStats:
     """What the gate did (counts since start)."""
 
     sent: int = 0
-    bridged: int = 0  # predicted through an input pause
+    bridged: int = 0  # predicted to the send time (no new sample, or an input pause)
     stamp_moved: int = 0  # a stamp moved later to keep the minimum interval
     too_soon: int = 0  # held: the stamp could not be kept apart from the previous one
+    behind: int = 0  # held: older than the previous message (after predictions)
     step_trips: int = 0  # held by the step guard
     resets: int = 0  # resets announced with reset_counter
     max_step_m: float = 0.0  # the largest |Δh| between consecutive healthy outputs
@@ -106,6 +113,7 @@ class OutputGate:
         self.stats = GateStats()
         self.events: list[str] = []  # what to tell the autopilot (STATUSTEXT), oldest first
         self._last: tuple[float, float, float] | None = None  # stamp (s), height, σ sent
+        self._last_src_t: float | None = None  # the newest sample behind the last message
         self._resets_seen: int | None = None  # the estimator's height_resets announced
         self._reset_pending = False  # the next message must carry a new reset_counter
         pipeline.clock.listeners.append(self._on_epoch)
@@ -131,6 +139,7 @@ class OutputGate:
     def _on_epoch(self, epoch: Epoch) -> None:
         self.datum_set = False  # the autopilot's height restarted: take it again
         self._last = None  # ... and its EKF with it: no previous output, no counter to keep
+        self._last_src_t = None
         self._reset_pending = False
 
     @property
@@ -150,6 +159,15 @@ class OutputGate:
             return True
         return bool(self.pipeline.health_at_receive(now) & Health.IMU_TIMEOUT)
 
+    def predicting(self, now: float) -> bool:
+        """The estimate for ``now`` must be predicted: bridging, or no new IMU sample since
+        the last message, or the newest one more than :data:`PREDICT_AFTER_S` old."""
+        if self.bridging(now):
+            return True
+        if self._last_src_t is not None and self.pipeline.est.t <= self._last_src_t:
+            return True
+        return self.horizon(now) > PREDICT_AFTER_S
+
     def horizon(self, now: float) -> float:
         """How far (vehicle s) the newest estimate must be predicted to be valid at ``now``:
         ``now`` mapped onto the vehicle clock, else the receive-clock pause."""
@@ -162,7 +180,7 @@ class OutputGate:
         """The estimate for ``now`` (receive clock): the newest one, or predicted through
         an input pause (:meth:`horizon`)."""
         est = self.pipeline.est
-        if not self.bridging(now):
+        if not self.predicting(now):
             return est.estimate()
         return est.estimate_at(est.t + self.horizon(now))
 
@@ -228,7 +246,7 @@ class OutputGate:
         if t_rx is None or self.last_imu_rx is None:
             return None
         stamp = min(t_rx, self.last_imu_rx)
-        if self.bridging(now):
+        if self.predicting(now):
             ahead = self.pipeline.clock.to_receive(self.pipeline.est.t + self.horizon(now))
             stamp = min(ahead if ahead is not None else stamp + self.pause_s(now), now)
         return stamp
@@ -246,13 +264,16 @@ class OutputGate:
             return "no clock map yet"
         gap = self.min_interval_s
         if self._last is not None and stamp < self._last[0] + gap:
-            moved = self._last[0] + gap
+            if stamp <= self._last[0]:  # older than what was sent (a prediction): wait
+                self.stats.behind += 1
+                return "too soon: older than the message before"
+            moved = self._last[0] + gap  # mislabelled by less than the interval
             if moved > now:  # it cannot be apart yet without a stamp in the future
                 self.stats.too_soon += 1
                 return "too soon after the previous message"
             self.stats.stamp_moved += 1
             stamp = moved
-        bridged = self.bridging(now)
+        bridged = self.predicting(now)
         e = self.predicted(now)
         est = self.pipeline.est
         reset = self._reset_pending
@@ -283,6 +304,7 @@ class OutputGate:
         if "reset_counter" in enc.fields:
             enc.fields["reset_counter"] = self.reset_counter
         self._last = (stamp, e.height_m, e.height_std_m)
+        self._last_src_t = est.t
         self.stats.sent += 1
         self.stats.bridged += bridged
         return Outgoing(enc, e, int(stamp * 1e6), bridged, reset)
