@@ -217,9 +217,14 @@ class VehicleClock:
         self.last_imu_t = t
         return t
 
-    def follow(self, t_raw: float, recv: float | None) -> float | None:
+    def follow(self, t_raw: float, recv: float | None, stream: object = None
+               ) -> float | None:
         """The continuous time of another vehicle stream's sample (barometer, attitude,
-        position): it follows the IMU's epochs; None when it does not fit them."""
+        position): it follows the IMU's epochs; None when it does not fit them. In a log
+        without a receive clock, ``stream`` (its key) lets a stream that still fits its
+        own history go on when the IMU's clock jumped alone."""
+        if recv is None and stream is not None:
+            return self.timeline.follow_log(stream, t_raw)
         return self.timeline.map(t_raw, recv, drive=False)
 
     def _new_epoch(self, t: float) -> None:

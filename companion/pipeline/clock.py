@@ -13,6 +13,14 @@ goes on by the receive-time gap (the estimator then sees an ordinary gap). Candi
 do not confirm are dropped and counted. Smaller backwards steps (duplicates, jitter) pass
 through: the vehicle clock drops them.
 
+A log without a receive clock (DataFlash, ULog) has its other streams as the witness: a
+forward jump of the driving stream by more than ``log_jump_s`` is held too, and the first
+other stream to speak decides — one that jumped as well makes it a pause of the whole log
+(kept as a gap), one that did not makes it a jump of the driving stream alone, which then
+starts a new epoch that continues by the stream's own sample period (never dead-reckoned
+across). An other stream that no longer fits the driving stream's epoch continues on its
+own history (:meth:`Timeline.follow_log`).
+
 :class:`ClockMap` — a running map between the receive clock r (the tlog timestamp, or
 ``time.monotonic()`` live) and the vehicle clock v. The offset o = r − v is the transport
 latency plus a clock offset that drifts: a crystal's ppm, or a simulator running at 0.95×
@@ -36,6 +44,9 @@ from collections import deque
 from dataclasses import dataclass
 
 REBOOT_BACKSTEP_S = 1.0  # the boot clock going back more than this is a reboot candidate
+LOG_JUMP_S = 10.0  # a log's clock going forward more than this between two samples is held
+LOG_HOLD_MAX = 64  # samples held at most for another stream of a log to speak
+MAX_PERIOD_S = 1.0  # the longest sample period a new epoch of a log continues by
 
 
 @dataclass(slots=True)
@@ -43,24 +54,32 @@ class TimelineStats:
     epochs: int = 0  # new epochs started (reboots or time jumps)
     dropped: int = 0  # samples dropped as unconfirmed jumps (incl. the confirming ones)
     last_jump: tuple[float, float] | None = None  # boot time before and after the last epoch
+    pauses: int = 0  # forward jumps of a whole log (every stream): kept as gaps
+    realigned: int = 0  # samples of another stream placed by that stream's own history
 
 
 class Timeline:
     """Vehicle boot time → continuous vehicle time over reboots and time jumps."""
 
-    __slots__ = ("_cand", "_last_cont", "_last_raw", "_last_recv", "back_tol_s", "confirm",
-                 "jump_tol_s", "shift", "stats")
+    __slots__ = ("_cand", "_contradicted", "_last_cont", "_last_raw", "_last_recv", "_own",
+                 "_period", "back_tol_s", "confirm", "jump_tol_s", "log_jump_s", "shift",
+                 "stats")
 
     def __init__(self, jump_tol_s: float = 2.0, confirm: int = 5,
-                 back_tol_s: float = REBOOT_BACKSTEP_S) -> None:
+                 back_tol_s: float = REBOOT_BACKSTEP_S, log_jump_s: float = LOG_JUMP_S
+                 ) -> None:
         self.jump_tol_s = jump_tol_s
         self.back_tol_s = back_tol_s
+        self.log_jump_s = log_jump_s
         self.confirm = confirm
         self.shift = 0.0  # continuous = raw + shift
         self._last_raw: float | None = None
         self._last_recv = 0.0
         self._last_cont = 0.0
+        self._period = 1e-3  # the driving stream's last sample period (a log's new epoch)
         self._cand: list[tuple[float, float]] = []
+        self._contradicted = False  # another stream of a log spoke on the old time
+        self._own: dict[object, tuple[float, float]] = {}  # a log's streams: (raw, cont)
         self.stats = TimelineStats()
 
     def map(self, t_raw: float, recv: float | None, drive: bool = True) -> float | None:
@@ -78,7 +97,15 @@ class Timeline:
             self._last_cont = t_raw + self.shift
             return self._last_cont
         if recv is None:
-            consistent = t_raw > last - self.back_tol_s
+            # a log: no receive clock to say how much time passed; a jump far forward is
+            # held until another stream confirms or contradicts it
+            consistent = last - self.back_tol_s < t_raw <= last + self.log_jump_s
+            if not drive and self._held_forward():
+                if t_raw >= self._cand[0][0] - self.jump_tol_s:
+                    last = self._pause()  # another stream jumped too: the whole log paused
+                    consistent = last - self.back_tol_s < t_raw <= last + self.log_jump_s
+                elif consistent:
+                    self._contradicted = True  # it did not: the driving stream jumped
         else:
             # the vehicle clock may not go back, nor run ahead of the receive clock (which
             # may itself jump: a host clock step is no vehicle event)
@@ -90,7 +117,10 @@ class Timeline:
                 if self._cand:  # the held candidates were outliers after all
                     self.stats.dropped += len(self._cand)
                     self._cand.clear()
+                    self._contradicted = False
                 if t_raw > last:
+                    if t_raw - last <= MAX_PERIOD_S:
+                        self._period = t_raw - last
                     self._last_raw, self._last_recv = t_raw, (recv if recv is not None else 0.0)
                     self._last_cont = t_raw + self.shift
             return t_raw + self.shift
@@ -101,16 +131,25 @@ class Timeline:
         if cand:
             c_raw, c_recv = cand[-1]
             ok = (t_raw >= c_raw - 1e-6) and (
-                recv is None or abs((t_raw - c_raw) - (recv - c_recv)) <= self.jump_tol_s)
+                t_raw - c_raw <= self.log_jump_s if recv is None
+                else abs((t_raw - c_raw) - (recv - c_recv)) <= self.jump_tol_s)
             if not ok:
                 self.stats.dropped += len(cand)
                 cand.clear()
+                self._contradicted = False
         cand.append((t_raw, recv if recv is not None else 0.0))
         if len(cand) < self.confirm:
             return None
+        if recv is None and self._held_forward() and not self._contradicted:
+            # a log's clock jumped forward: a new epoch only when another stream says the
+            # driving stream jumped alone; none speaking for long is a pause of the log
+            if len(cand) < LOG_HOLD_MAX:
+                return None
+            return self._pause(keep_last=True) + self.shift
+        self._contradicted = False
         # confirmed: a new epoch continuing the continuous time by the receive-time gap
         first_raw, first_recv = cand[0]
-        gap = (first_recv - self._last_recv) if recv is not None else 0.001
+        gap = (first_recv - self._last_recv) if recv is not None else self._period
         gap = max(gap, 1e-3)
         self.shift = self._last_cont + gap - first_raw
         self.stats.epochs += 1
@@ -120,6 +159,52 @@ class Timeline:
         self._last_raw, self._last_recv = t_raw, (recv if recv is not None else 0.0)
         self._last_cont = t_raw + self.shift
         return self._last_cont
+
+
+    def _held_forward(self) -> bool:
+        """A jump forward of a log's driving stream is held (not a step back)."""
+        last = self._last_raw
+        return bool(self._cand) and last is not None and \
+            self._cand[0][0] > last + self.log_jump_s
+
+    def _pause(self, keep_last: bool = False) -> float:
+        """The held forward jump was the whole log's: a gap, kept as one (the held samples
+        dropped, but the last with ``keep_last``). Returns the boot time the log goes on
+        from."""
+        raw, _ = self._cand[-1]
+        self.stats.pauses += 1
+        self.stats.dropped += len(self._cand) - (1 if keep_last else 0)
+        self._cand.clear()
+        self._contradicted = False
+        self._last_raw = raw
+        self._last_cont = raw + self.shift
+        return raw
+
+    def follow_log(self, key: object, t_raw: float) -> float | None:
+        """Continuous time of a sample of stream ``key`` (not the driving one) of a log
+        without a receive clock: the driving stream's epoch when the sample fits it, else
+        the stream's own history (the driving stream's clock jumped alone), else None."""
+        t = self.map(t_raw, None, drive=False) if self._fits_log(t_raw) else None
+        own = self._own.get(key)
+        if t is None and own is not None and math.isfinite(t_raw):
+            raw, cont = own
+            if raw - self.back_tol_s < t_raw <= raw + self.log_jump_s:
+                t = cont + (t_raw - raw)
+                self.stats.realigned += 1
+        if t is None:
+            self.stats.dropped += 1
+            return None
+        if own is None or t_raw > own[0]:
+            self._own[key] = (t_raw, t)
+        return t
+
+    def _fits_log(self, t_raw: float) -> bool:
+        last = self._last_raw
+        if last is None or not math.isfinite(t_raw):
+            return last is None and math.isfinite(t_raw)
+        if self._held_forward() and t_raw >= self._cand[0][0] - self.jump_tol_s:
+            return True  # confirms a held jump (a pause)
+        return last - self.back_tol_s < t_raw <= last + self.log_jump_s
 
 
 @dataclass(slots=True)

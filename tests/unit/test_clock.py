@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import math
 
 import numpy as np
 import pytest
@@ -137,3 +138,76 @@ def test_timeline_ignores_a_receive_clock_step() -> None:
     tr[1500:] -= 60.0  # ... and back
     out = _feed(tl, tv, tr)
     assert out == pytest.approx(list(tv)) and tl.stats.epochs == 0
+
+
+# ---------------------------------------------------------------- a log without receive clock
+
+def _log(tl: Timeline, rows: list[tuple[str, float]]) -> list[tuple[str, float | None]]:
+    """Feed a log's rows (stream, boot time) in file order: "imu" drives, others follow."""
+    out = []
+    for name, t in rows:
+        v = tl.map(t, None, drive=True) if name == "imu" else tl.follow_log(name, t)
+        out.append((name, v))
+    return out
+
+
+def _interleaved(t0: float, t1: float, imu_shift: float = 0.0, baro_shift: float = 0.0,
+                 from_t: float = math.inf) -> list[tuple[str, float]]:
+    """IMU at 50 Hz and a barometer at 10 Hz; from ``from_t`` on their boot times shifted."""
+    rows = []
+    for i, t in enumerate(np.arange(t0, t1, 0.02)):
+        t = float(t)
+        rows.append(("imu", t + (imu_shift if t >= from_t else 0.0)))
+        if i % 5 == 2:
+            rows.append(("baro", t + 0.005 + (baro_shift if t >= from_t else 0.0)))
+    return rows
+
+
+def test_log_clock_jump_of_one_stream_is_a_new_epoch_not_a_gap() -> None:
+    """The IMU's boot time jumps 1e6 s ahead while the barometer's goes on: the IMU starts
+    a new epoch continuing by its own period (no 11-day gap to dead-reckon across), the
+    barometer keeps its place beside it."""
+    tl = Timeline()
+    out = _log(tl, _interleaved(10.0, 30.0, imu_shift=1e6, from_t=20.0))
+    assert tl.stats.epochs == 1 and tl.stats.pauses == 0
+    imu = [v for n, v in out if n == "imu" and v is not None]
+    assert all(b > a for a, b in itertools.pairwise(imu)) and max(imu) < 31.0
+    baro = [(i, v) for i, (n, v) in enumerate(out) if n == "baro"]
+    assert all(v is not None for _, v in baro)  # none dropped
+    # each barometer sample sits within one IMU period or two of its IMU neighbours
+    for i, v in baro:
+        prev = next(x for n, x in reversed(out[:i]) if n == "imu" and x is not None)
+        assert abs(v - prev) < 0.1
+
+
+def test_log_pause_of_every_stream_is_kept_as_a_gap() -> None:
+    """Logging paused for 60 s (every stream jumps): a gap of 60 s, no new epoch."""
+    tl = Timeline()
+    rows = _interleaved(10.0, 20.0) + _interleaved(80.0, 90.0)
+    out = _log(tl, rows)
+    assert tl.stats.epochs == 0 and tl.stats.pauses == 1
+    vals = [v for _, v in out if v is not None]
+    assert max(vals) == pytest.approx(90.0, abs=0.05)
+    dropped = sum(v is None for _, v in out)
+    assert 0 < dropped <= 5  # the IMU samples held until the barometer spoke
+
+
+def test_log_isolated_huge_times_are_dropped() -> None:
+    """A few records with absurd times (uint32 overflow) between normal ones."""
+    tl = Timeline()
+    rows = _interleaved(10.0, 20.0)
+    for k in (40, 41, 300):
+        rows[k] = ("imu", 4294967.295)
+    out = _log(tl, rows)
+    assert tl.stats.epochs == 0
+    assert [out[k][1] for k in (40, 41, 300)] == [None, None, None]
+    vals = [v for _, v in out if v is not None]
+    assert max(vals) < 20.1
+
+
+def test_log_jump_without_any_other_stream_is_a_pause() -> None:
+    tl = Timeline()
+    out = [tl.map(float(t), None) for t in np.arange(0.0, 5.0, 0.01)]
+    out += [tl.map(float(t), None) for t in np.arange(100.0, 105.0, 0.01)]
+    assert tl.stats.pauses == 1 and tl.stats.epochs == 0
+    assert max(v for v in out if v is not None) == pytest.approx(105.0, abs=0.02)
