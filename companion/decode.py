@@ -21,25 +21,39 @@ LOCAL_POSITION_NED            time_boot_ms; z, vz down-positive (→ up via fusi
 
 The units and message families are :mod:`companion.mavlink`'s.
 
-ArduPilot DataFlash messages (DFReader objects; ArduPilot's log definitions, old firmware in
-brackets) decode with the ``df_*`` functions:
+ArduPilot DataFlash logs are decoded a block of records at a time: the ``df_*`` functions
+take the column arrays of one message type (:meth:`companion.io.dataflash_parser.
+DataFlashLog.blocks`) and return float64 arrays in SI units; a value a hostile log makes
+absurd stays what it is (NaN, huge) for the pipeline and the estimator to refuse and count.
+ArduPilot's log definitions, old firmware in brackets:
 
 ============================  ========================================================
 IMU                           AccX/Y/Z m/s², GyrX/Y/Z rad/s, body FRD; TimeUS µs
                               [TimeMS ms]. New logs carry every IMU in one type with
                               instance ``I`` (0: the primary); old logs: IMU, IMU2, IMU3.
 BARO                          Press Pa, Temp °C (instance ``I``; BAR2 in old logs).
+CTUN                          BarAlt [ArduCopter ≤ 3.2] / BAlt m: the barometer's
+                              altitude, the only barometer of ArduCopter 3.1 logs (which
+                              time no CTUN record); turned into a pressure through the
+                              standard atmosphere.
 ATT                           Roll, Pitch, Yaw in **degrees**.
 EV                            Id 10 armed, 11 disarmed.
-EKF1 / XKF1                   PD, VD down (core ``C`` 0): the autopilot's own height.
+EKF1 / NKF1 / XKF1            PD, VD down (core ``C`` 0 where logged): the autopilot's
+                              own height (EKF1: the first EKF, NKF1: EKF2, XKF1: EKF3).
+GPS                           Alt m (AMSL), Status ≥ 3 (3-D fix), VAcc m where logged,
+                              instance ``I``; boot time ``T`` ms in old firmware (there
+                              ``TimeMS`` is the GPS time of week), else TimeUS.
 ============================  ========================================================
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
+from typing import Any
 
-from companion.io.dataflash import DataflashMessage
+import numpy as np
+
 from companion.mavlink import (
     CDEG_TO_DEG,
     HIGHRES_IMU_UPDATED_ACCEL,
@@ -50,6 +64,7 @@ from companion.mavlink import (
     Message,
     is_autopilot,
 )
+from fusion.atmosphere import isa_pressure
 from fusion.frames import down_to_up
 
 ImuTuple = tuple[float, float, float, float, float, float, float]
@@ -121,56 +136,111 @@ def local_position_up(msg: Message) -> tuple[float, float, float]:
 # ------------------------------------------------------------------ DataFlash
 DF_EV_ARMED = 10
 DF_EV_DISARMED = 11
+DF_GPS_FIX_3D = 3
 DEG_TO_RAD = math.pi / 180.0
 
-
-def df_time_s(m: DataflashMessage) -> float:
-    """Boot time of a DataFlash message: TimeUS (µs) or TimeMS (ms); NaN without either."""
-    t = getattr(m, "TimeUS", None)
-    if t is not None:
-        return float(t) * 1.0e-6
-    t = getattr(m, "TimeMS", None)
-    if t is not None:
-        return float(t) * 1.0e-3
-    return math.nan
+Columns = Mapping[str, np.ndarray]
+Array = np.ndarray
 
 
-def df_instance(m: DataflashMessage) -> int:
-    """The sensor instance ``I`` of a DataFlash IMU/BARO message (0 when absent)."""
-    try:
-        return int(getattr(m, "I", 0))
-    except (TypeError, ValueError):
-        return 0
+def _f64(cols: Columns, name: str, n: int, default: float = math.nan) -> Array:
+    """Column ``name`` as float64 (``default`` where the record has no such column)."""
+    a = cols.get(name)
+    if a is None:
+        return np.full(n, default)
+    return np.asarray(a, dtype=np.float64)
 
 
-def df_imu(m: DataflashMessage) -> tuple[float, float, float, float, float, float]:
-    """IMU → (ax, ay, az, gx, gy, gz) in m/s² and rad/s (already SI)."""
-    return (m.AccX, m.AccY, m.AccZ, m.GyrX, m.GyrY, m.GyrZ)
+def df_rows(cols: Columns) -> int:
+    """Number of records in a block of columns."""
+    return len(cols["_offset"]) if "_offset" in cols else len(next(iter(cols.values()), ()))
 
 
-def df_baro(m: DataflashMessage) -> tuple[float, float | None]:
-    """BARO → (pressure Pa, temperature °C or None)."""
-    return (m.Press, getattr(m, "Temp", None))
-
-
-def df_attitude(m: DataflashMessage) -> tuple[float, float, float]:
-    """ATT → (roll, pitch, yaw) in rad."""
-    return (m.Roll * DEG_TO_RAD, m.Pitch * DEG_TO_RAD, m.Yaw * DEG_TO_RAD)
-
-
-def df_armed(m: DataflashMessage) -> bool | None:
-    """EV → True (armed), False (disarmed), None (another event)."""
-    ev = getattr(m, "Id", None)
-    if ev == DF_EV_ARMED:
-        return True
-    if ev == DF_EV_DISARMED:
-        return False
+def df_time_s(cols: Columns) -> Array | None:
+    """Boot time (s): TimeUS (µs) or TimeMS (ms); None when the type logs no time."""
+    if "TimeUS" in cols:
+        return np.asarray(cols["TimeUS"], dtype=np.float64) * 1.0e-6
+    if "TimeMS" in cols:
+        return np.asarray(cols["TimeMS"], dtype=np.float64) * 1.0e-3
     return None
 
 
-def df_ekf_height(m: DataflashMessage) -> tuple[float, float] | None:
-    """EKF1 / XKF1 of the primary core → (height up m, vertical speed up m/s); None for
-    another core."""
-    if getattr(m, "C", 0) not in (0, None):
-        return None
-    return (down_to_up(m.PD), down_to_up(getattr(m, "VD", 0.0)))
+def df_gps_time_s(cols: Columns) -> Array | None:
+    """Boot time (s) of GPS records: ``T`` (ms) in old firmware, whose TimeMS is the GPS
+    time of week, else TimeUS."""
+    if "T" in cols:
+        return np.asarray(cols["T"], dtype=np.float64) * 1.0e-3
+    if "TimeUS" in cols:
+        return np.asarray(cols["TimeUS"], dtype=np.float64) * 1.0e-6
+    return None
+
+
+def df_primary(cols: Columns) -> Array:
+    """Rows of the primary sensor: instance ``I`` (or core ``C``) 0; all without one."""
+    n = df_rows(cols)
+    for name in ("I", "C"):
+        if name in cols:
+            primary: Array = np.asarray(cols[name]) == 0
+            return primary
+    return np.ones(n, dtype=bool)
+
+
+def df_imu(cols: Columns) -> tuple[Array, Array, Array, Array, Array, Array]:
+    """IMU → (ax, ay, az, gx, gy, gz), m/s² and rad/s (logged in SI; a missing gyro
+    column reads 0)."""
+    n = df_rows(cols)
+    return (_f64(cols, "AccX", n), _f64(cols, "AccY", n), _f64(cols, "AccZ", n),
+            _f64(cols, "GyrX", n, 0.0), _f64(cols, "GyrY", n, 0.0), _f64(cols, "GyrZ", n, 0.0))
+
+
+def df_baro(cols: Columns) -> tuple[Array, Array | None]:
+    """BARO → (pressure Pa, temperature °C or None without a Temp column)."""
+    n = df_rows(cols)
+    temp = _f64(cols, "Temp", n) if "Temp" in cols else None
+    return _f64(cols, "Press", n), temp
+
+
+CTUN_BARO_COLUMNS = ("BarAlt", "BAlt")
+
+
+def df_ctun_baro(cols: Columns) -> Array:
+    """CTUN's barometer altitude (m) → the standard atmosphere's pressure at it (Pa): the
+    barometer of logs that have no BARO (the altitude is relative to the ground, so the
+    pressure level is nominal; the estimator refers heights to its start anyway)."""
+    n = df_rows(cols)
+    name = next((c for c in CTUN_BARO_COLUMNS if c in cols), CTUN_BARO_COLUMNS[0])
+    alt: Any = _f64(cols, name, n)  # isa_pressure is element-wise on arrays
+    with np.errstate(invalid="ignore", over="ignore"):
+        out: Array = np.asarray(isa_pressure(alt), dtype=np.float64)
+    return out
+
+
+def df_attitude(cols: Columns) -> tuple[Array, Array, Array]:
+    """ATT → (roll, pitch, yaw) in rad (logged in degrees)."""
+    n = df_rows(cols)
+    return (_f64(cols, "Roll", n) * DEG_TO_RAD, _f64(cols, "Pitch", n) * DEG_TO_RAD,
+            _f64(cols, "Yaw", n, 0.0) * DEG_TO_RAD)
+
+
+def df_armed(cols: Columns) -> tuple[Array, Array]:
+    """EV → (rows that are arming events, armed) — Id 10 armed, 11 disarmed."""
+    ev = np.asarray(cols.get("Id", np.zeros(df_rows(cols), np.int64)))
+    return (ev == DF_EV_ARMED) | (ev == DF_EV_DISARMED), ev == DF_EV_ARMED
+
+
+def df_ekf_height(cols: Columns) -> tuple[Array, Array, Array]:
+    """EKF1 / NKF1 / XKF1 → (rows of the primary core, height up m, vertical speed up
+    m/s)."""
+    n = df_rows(cols)
+    return (df_primary(cols), down_to_up(_f64(cols, "PD", n)),
+            down_to_up(_f64(cols, "VD", n, 0.0)))
+
+
+def df_gnss(cols: Columns) -> tuple[Array, Array, Array]:
+    """GPS → (rows of the primary receiver with a 3-D fix, altitude AMSL m, vertical
+    accuracy m (NaN: not logged or 0))."""
+    n = df_rows(cols)
+    status = _f64(cols, "Status", n, 0.0)
+    vacc = _f64(cols, "VAcc", n)
+    vacc = np.where(vacc > 0, vacc, math.nan)
+    return df_primary(cols) & (status >= DF_GPS_FIX_3D), _f64(cols, "Alt", n), vacc

@@ -51,7 +51,7 @@ from companion.bounds import (
 from companion.config import LinkConfig
 from companion.errors import UsageError
 from companion.io.connect import make_backend
-from companion.io.dataflash import DataflashReader
+from companion.io.dataflash_parser import DataFlashError, DataFlashLog
 from companion.io.logs import DATAFLASH, detect_kind
 from companion.io.tlog import TlogReader
 from companion.link import Link
@@ -106,11 +106,21 @@ def _imu_streams(path: Path) -> tuple[str, dict[tuple[int, str], list[decode.Imu
     streams: dict[tuple[int, str], list[decode.ImuTuple]] = {}
     kind = detect_kind(path)
     if kind == DATAFLASH:
-        for m in DataflashReader(path).messages(("IMU",)):
-            t = decode.df_time_s(m)
-            if math.isfinite(t):
-                streams.setdefault((decode.df_instance(m), "IMU"), []).append(
-                    (t, *decode.df_imu(m)))
+        try:
+            with DataFlashLog(path, types=("IMU",)) as lg:
+                blocks = list(lg.blocks({"IMU": None})) if lg.types().get("IMU") else []
+        except DataFlashError as exc:
+            raise _usage_error(str(exc)) from None
+        for block in blocks:
+            cols = block["IMU"]
+            t = decode.df_time_s(cols)
+            if t is None:
+                continue
+            inst = np.asarray(cols["I"]) if "I" in cols else np.zeros(t.size, np.int64)
+            rows = np.column_stack((t, *decode.df_imu(cols)))
+            for i, row in zip(inst.tolist(), rows.tolist(), strict=True):
+                if math.isfinite(row[0]):
+                    streams.setdefault((int(i), "IMU"), []).append(tuple(row))
         return kind, streams
     with ByteProgress(path) as bar:
         for m in TlogReader(path, IMU_TYPES, progress=bar.tick):

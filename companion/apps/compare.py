@@ -37,7 +37,8 @@ import numpy as np
 
 from companion import decode
 from companion.apps.replay import load_app_config, replay_file
-from companion.io.dataflash import DataflashReader
+from companion.io.dataflash import DataflashInput
+from companion.io.dataflash_parser import DataFlashLog
 from companion.io.tlog import TlogReader
 from fusion.atmosphere import hypsometric_height
 
@@ -145,36 +146,40 @@ def compare_sitl(path: Path, smooth: bool = False, use_reference: bool = True,
 
 
 def read_reference_heights(path: str | Path) -> dict[str, Any]:
-    """A DataFlash log's own heights for comparison: the EKF's (−PD of EKF1, or XKF1 core
-    0), GPS altitude (3-D fix only; timed by ``T``, boot ms, in old firmware, where
-    ``TimeMS`` is the GPS time of week), and the boot time of the first ACRO switch."""
+    """A DataFlash log's own heights for comparison: the autopilot EKF's (XKF1, NKF1 or
+    EKF1, see :mod:`companion.io.dataflash`), GPS altitude (3-D fix only), and the boot
+    time of the first ACRO switch (MODE)."""
     ekf_t: list[float] = []
     ekf_h: list[float] = []
     gps_t: list[float] = []
     gps_h: list[float] = []
-    stress_from = math.inf
-    for m in DataflashReader(path).messages(("EKF1", "XKF1", "GPS", "MODE")):
-        name = m.get_type()
-        if name in ("EKF1", "XKF1"):
-            ekf = decode.df_ekf_height(m)
-            if ekf is not None:
-                ekf_t.append(decode.df_time_s(m))
-                ekf_h.append(ekf[0])
-        elif name == "GPS":
-            if getattr(m, "I", 0) not in (0, None) or getattr(m, "Status", 3) < 3:
-                continue
-            t = getattr(m, "T", None)
-            gps_t.append(t * 1.0e-3 if t is not None else decode.df_time_s(m))
-            gps_h.append(m.Alt)
-        elif name == "MODE":
-            mode = getattr(m, "ModeNum", getattr(m, "Mode", None))
-            if mode == COPTER_ACRO and not math.isfinite(stress_from):
-                stress_from = decode.df_time_s(m)
+    with DataflashInput(path, ekf=True, gnss=True) as src:
+        for ev in src.events():
+            if ev[0] == "ekf_height":
+                ekf_t.append(ev[1])
+                ekf_h.append(ev[2])
+            elif ev[0] == "gnss":
+                gps_t.append(ev[1])
+                gps_h.append(ev[2])
     return {
         "ekf": Series(np.array(ekf_t), np.array(ekf_h)),
         "gps": Series(np.array(gps_t), np.array(gps_h)),
-        "stress_from": stress_from,
+        "stress_from": acro_from(path),
     }
+
+
+def acro_from(path: str | Path) -> float:
+    """Boot time (s) of a DataFlash log's first switch to ACRO (inf: none)."""
+    with DataFlashLog(path, types=("MODE",)) as lg:
+        if not lg.types().get("MODE"):
+            return math.inf
+        cols = lg.columns("MODE")
+    mode = cols.get("ModeNum", cols.get("Mode"))
+    t = decode.df_time_s(cols)
+    if mode is None or t is None:
+        return math.inf
+    hits = np.flatnonzero(np.asarray(mode) == COPTER_ACRO)
+    return float(t[hits[0]]) if hits.size else math.inf
 
 
 def compare_dataflash(path: Path, smooth: bool = False,

@@ -1,9 +1,14 @@
 """``heightfuse replay LOG --out est.csv``: a recorded flight through the one pipeline.
 
 LOG is a MAVLink tlog (read by the fast :mod:`companion.io.tlog` reader), an ArduPilot
-DataFlash ``.bin`` (:mod:`companion.io.dataflash`), or a directory of them (replayed in
-parallel with ``--jobs`` processes, or on a Dask cluster with ``--dask ADDRESS``; one CSV —
-and plot — per log into the ``--out`` directory, and a fleet summary table).
+DataFlash ``.bin`` (:mod:`companion.io.dataflash`, on the project's own DataFlash reader),
+or a directory of them (replayed in parallel with ``--jobs`` processes, or on a Dask
+cluster with ``--dask ADDRESS``; one CSV — and plot — per log into the ``--out``
+directory, and a fleet summary table). The kind is told by the file's bytes.
+
+Hostile input: LOG must be a regular file (a FIFO or a device is refused, never waited
+on); the outputs are checked before any work (a missing directory, ``/proc``, a full
+device); every error a reader or a writer meets is one line and exit status 2.
 
 A thin composition: a reader (:mod:`companion.io`) drives the pipeline with the log's own
 clock, a :class:`~companion.output.track.TrackRecorder` keeps one row per IMU sample, and
@@ -15,31 +20,33 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 import multiprocessing as mp
 import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
-from companion import decode
 from companion.apps.progress import ByteProgress, items
 from companion.config import AppConfig, load_config
 from companion.errors import UsageError
-from companion.io.dataflash import DataflashReader
-from companion.io.logs import TLOG, detect_kind, find_logs
+from companion.io.dataflash import DataflashInput
+from companion.io.dataflash_parser import DataFlashError
+from companion.io.logs import DATAFLASH, TLOG, detect_kind, find_logs
 from companion.io.tlog import TlogReader
 from companion.output import plots, report
+from companion.output.files import check_directory, check_writable, write_error
 from companion.output.report import ReplayResult
 from companion.output.track import TrackRecorder, track_arrays, write_csv
 from companion.pipeline import Pipeline
 
 log = logging.getLogger(__name__)
 
-DATAFLASH_TYPES = ("IMU", "BARO", "ATT", "EV")
+# the stream names a log's samples carry in the pipeline, per log kind
+LOG_SOURCES = {DATAFLASH: {"imu": "IMU", "baro": "BARO", "attitude": "ATT", "ekf": "EKF"}}
+READ_ERRORS = (DataFlashError, OSError)
 
 
 # ------------------------------------------------------------------------ one log
@@ -72,44 +79,60 @@ def run_pipeline_tlog(path: str | Path, pipe: Pipeline, recorder: TrackRecorder 
     return reader.stats.as_dict()
 
 
-def run_pipeline_dataflash(path: str | Path, pipe: Pipeline) -> dict[str, Any]:
-    """Feed a DataFlash log's IMU, BARO, ATT and arming events through the pipeline (its
-    sample-level entry points: the log has only the vehicle clock); return the counts."""
-    reader = DataflashReader(path)
-    counts = {"IMU": 0, "BARO": 0, "ATT": 0, "EV": 0, "other_instance": 0, "bad_time": 0}
-    peer = pipe.peer_log  # a list when the caller wants the autopilot's EKF height
-    types = DATAFLASH_TYPES + (("EKF1", "XKF1") if peer is not None else ())
-    for m in reader.messages(types):
-        name = m.get_type()
-        t = decode.df_time_s(m)
-        if not math.isfinite(t):
-            counts["bad_time"] += 1
-            continue
-        if name in ("IMU", "BARO") and decode.df_instance(m) != 0:
-            counts["other_instance"] += 1
-            continue
-        if name == "IMU":
-            counts["IMU"] += 1
-            pipe.imu_sample(t, *decode.df_imu(m), source="IMU")
-        elif name == "BARO":
-            counts["BARO"] += 1
-            pipe.baro_sample(t, *decode.df_baro(m), source="BARO")
-        elif name == "ATT":
-            counts["ATT"] += 1
-            pipe.attitude_sample(t, *decode.df_attitude(m), source="ATT")
-        elif name == "EV":
-            armed = decode.df_armed(m)
-            if armed is not None:
-                counts["EV"] += 1
-                pipe.armed_sample(armed)
-        elif peer is not None:
-            ekf = decode.df_ekf_height(m)
-            if ekf is not None:
-                peer.append((t, *ekf))
-    if counts["IMU"] == 0:
-        raise UsageError(f"{path}: DataFlash log without IMU messages")
-    return {"frames": sum(counts[k] for k in DATAFLASH_TYPES), "crc_errors": 0,
-            "bad_bytes": reader.complaints, "resyncs": 0, "truncated_tail": 0, **counts}
+def run_pipeline_samples(events: Iterable[tuple[Any, ...]], pipe: Pipeline,
+                         sources: dict[str, str], gnss: list[tuple[float, float]] | None
+                         ) -> None:
+    """Feed a log's samples (:meth:`companion.io.dataflash.DataflashInput.events`) through
+    the pipeline's sample-level entry points (the log has only the vehicle clock).
+    ``gnss``: a list to collect GNSS altitudes in (continuous vehicle time) for comparison."""
+    imu, baro = pipe.imu_sample, pipe.baro_sample
+    src_imu, src_baro, src_att = sources["imu"], sources["baro"], sources["attitude"]
+    src_ekf = sources["ekf"]
+    gnss_key = ("GNSS", 0, 0)
+    for ev in events:
+        kind = ev[0]
+        if kind == "imu":
+            imu(ev[1], ev[2], ev[3], ev[4], ev[5], ev[6], ev[7], src_imu)
+        elif kind == "baro":
+            baro(ev[1], ev[2], ev[3], src_baro)
+        elif kind == "attitude":
+            pipe.attitude_sample(ev[1], ev[2], ev[3], ev[4], src_att)
+        elif kind == "attitude_q":
+            pipe.attitude_quaternion_sample(ev[1], ev[2], ev[3], ev[4], ev[5], src_att)
+        elif kind == "armed":
+            pipe.armed_sample(bool(ev[2]))
+        elif kind == "ekf_height":
+            pipe.peer_sample(ev[1], ev[2], ev[3], src_ekf)
+        elif kind == "gnss" and gnss is not None:
+            t = pipe.clock.follow(ev[1], None, gnss_key)
+            if t is not None:
+                gnss.append((t, ev[2]))
+    pipe.end_of_input()
+
+
+def run_pipeline_dataflash(path: str | Path, pipe: Pipeline,
+                           gnss: list[tuple[float, float]] | None = None) -> dict[str, Any]:
+    """Feed a DataFlash log's IMU, barometer, attitude and arming samples through the
+    pipeline (and the autopilot's EKF height when ``pipe.peer_log`` is a list, GPS
+    altitude into ``gnss``); return the reader's counts."""
+    with DataflashInput(path, ekf=pipe.peer_log is not None, gnss=gnss is not None) as src:
+        sources = dict(LOG_SOURCES[DATAFLASH])
+        sources["baro"] = src.stream("baro") or sources["baro"]
+        sources["ekf"] = src.stream("ekf_height") or sources["ekf"]
+        run_pipeline_samples(src.events(), pipe, sources, gnss)
+        stats = src.read_stats()
+    for note in stats["notes"][:5]:
+        log.warning("%s: %s", path, note)
+    return stats
+
+
+def check_outputs(out: str | Path | None, plot: str | Path | None) -> None:
+    """The CSV and the plot can be written (UsageError, one line, before any work)."""
+    if out is not None:
+        check_writable(out, "--out", make_parent=True)
+    if plot is not None:
+        plots.check_available()
+        check_writable(plot, "--plot", make_parent=True)
 
 
 def replay_file(
@@ -125,25 +148,33 @@ def replay_file(
     progress: bool = False,
     keep_track: bool = False,
 ) -> ReplayResult:
-    """Replay one log: the per-log job of the CLI, of ``--jobs`` and of ``--dask``."""
+    """Replay one log: the per-log job of the CLI, of ``--jobs`` and of ``--dask``.
+    UsageError (one line) for anything a user can mend: an unreadable, non-regular or
+    foreign LOG, a log without the data replay needs, an output that cannot be written."""
     t0 = time.perf_counter()
     p = Path(path)
+    check_outputs(out, plot)
     kind = detect_kind(p)
     cfg = load_app_config(config_files, use_reference)
     recorder = TrackRecorder()
     pipe = Pipeline(cfg.estimator, vehicle_sysid=vehicle_sysid,
                     reference_sysid=reference_sysid, use_reference=use_reference,
                     record=smooth, on_imu=recorder)
-    if plot is not None:
-        pipe.peer_log = []  # the autopilot's own height, for the figure
-    if kind == TLOG:
-        read_stats = run_pipeline_tlog(p, pipe, recorder, progress=progress)
-    else:
-        read_stats = run_pipeline_dataflash(p, pipe)
+    want_lines = plot is not None or keep_track
+    if want_lines:
+        pipe.peer_log = []  # the autopilot's own height, for the figure and compare
+    gnss: list[tuple[float, float]] | None = [] if want_lines else None
+    try:
+        if kind == TLOG:
+            read_stats = run_pipeline_tlog(p, pipe, recorder, progress=progress)
+        else:
+            read_stats = run_pipeline_dataflash(p, pipe, gnss)
+    except READ_ERRORS as exc:
+        raise UsageError(_one_line(p, exc)) from None
     track = recorder.track
     if len(track) == 0:
         raise UsageError(f"{p}: no usable IMU and barometer data from a vehicle "
-                         f"({pipe.sel.imu[0] if pipe.sel.imu else 'no IMU messages'})")
+                         f"({_why_no_rows(pipe)})")
     cols = track_arrays(track)
     if smooth:
         sm = pipe.est.smooth()
@@ -155,7 +186,10 @@ def replay_file(
             log.warning("smoothed track has %d rows, causal %d: writing the causal track",
                         len(sm["t"]), len(cols["time_s"]))
     if out is not None:
-        write_csv(out, cols)
+        try:
+            write_csv(out, cols)
+        except OSError as exc:
+            raise write_error("--out", out, exc) from None
     summary = pipe.summary()
     info = {k: str(v) for k, v in pipe.est.info().items()}
     info["config"] = cfg.source
@@ -170,15 +204,51 @@ def replay_file(
         "before_init": float(track.before_init),
         "temperature_c": float(pipe.est.temperature.value_c),
     }
+    lines = _lines(pipe, gnss) if want_lines else {}
     plot_path = None
     if plot is not None:
-        plot_path = str(plots.plot_replay(cols, plot, title=p.name,
-                                          peer=pipe.peer_log))
+        try:
+            plot_path = str(plots.plot_replay(cols, plot, title=p.name, lines=lines))
+        except OSError as exc:
+            raise write_error("--plot", plot, exc) from None
     res = ReplayResult(path=str(p), kind=kind, out=str(out) if out is not None else None,
                        rows=len(track), summary=summary, read_stats=read_stats,
                        wall_s=time.perf_counter() - t0, info=info, final=final,
-                       plot=plot_path, cols=cols if keep_track else None)
+                       plot=plot_path, cols=cols if keep_track else None,
+                       lines=lines if keep_track else {})
     return res
+
+
+def _one_line(path: Path, exc: BaseException) -> str:
+    """A reader's error as one line that names the file."""
+    text = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+    if isinstance(exc, OSError) and exc.strerror:
+        text = exc.strerror
+    return text if str(path) in text else f"{path}: {text}"
+
+
+def _why_no_rows(pipe: Pipeline) -> str:
+    """What was missing when a replay produced no row (for its error message)."""
+    sel = pipe.sel
+    if sel.imu is None:
+        return "no IMU messages from a vehicle"
+    if sel.baro is None:
+        return f"IMU {sel.imu[0]}, but no barometer from the vehicle"
+    c = pipe.counters
+    return (f"IMU {sel.imu[0]} and barometer {sel.baro[0]}, but the filter never started: "
+            f"{c.imu_rejected} IMU samples refused, {c.baro_rejected} barometer samples "
+            f"refused, {c.time_dropped} off the vehicle clock")
+
+
+def _lines(pipe: Pipeline, gnss: list[tuple[float, float]] | None
+           ) -> dict[str, tuple[list[float], list[float]]]:
+    """The log's own heights beside ours: the autopilot's EKF, GNSS altitude."""
+    lines = {}
+    if pipe.peer_log:
+        lines["ekf"] = ([x[0] for x in pipe.peer_log], [x[1] for x in pipe.peer_log])
+    if gnss:
+        lines["gnss"] = ([x[0] for x in gnss], [x[1] for x in gnss])
+    return lines
 
 
 def _replay_job(args: tuple[str, str, dict[str, Any]]) -> ReplayResult:
@@ -204,10 +274,10 @@ def replay_fleet(
     """Replay every log of ``directory``: one CSV (and plot) each into ``out_dir``."""
     logs = find_logs(directory)
     if not logs:
-        raise UsageError(f"{directory}: no *.tlog or *.bin logs in it")
-    if out_dir.exists() and not out_dir.is_dir():
-        raise UsageError(f"{out_dir}: --out must be a directory when LOG is a directory")
-    out_dir.mkdir(parents=True, exist_ok=True)
+        raise UsageError(f"{directory}: no *.tlog, *.bin or *.ulg logs in it")
+    check_directory(out_dir, "--out")
+    if plot_dir is not None:
+        check_directory(plot_dir, "--plot")
     tasks = []
     used_names: set[str] = set()
     for p in logs:
@@ -295,7 +365,7 @@ def run(args: argparse.Namespace) -> int:
     if src.is_dir():
         plot_dir = Path(args.plot) if args.plot else None
         if plot_dir is not None:
-            plot_dir.mkdir(parents=True, exist_ok=True)
+            plots.check_available()
         t0 = time.perf_counter()
         results = replay_fleet(src, Path(args.out), jobs=args.jobs, dask_address=args.dask,
                                plot_dir=plot_dir, **kw)
@@ -303,8 +373,6 @@ def run(args: argparse.Namespace) -> int:
         return 0 if all(r.error is None for r in results) else 2
     if args.dask:
         raise UsageError("--dask needs a directory of logs")
-    if Path(args.out).is_dir():
-        raise UsageError(f"{args.out}: is a directory (give a CSV file name)")
     res = replay_file(src, args.out, plot=args.plot,
                       progress=not args.no_progress and sys.stderr.isatty(), **kw)
     print(report.format_report(res))

@@ -61,7 +61,6 @@ import logging
 import mmap
 import operator
 import os
-import stat
 import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
@@ -70,6 +69,8 @@ from typing import Any, cast
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
+
+from companion.io.files import open_regular
 
 log = logging.getLogger(__name__)
 
@@ -286,28 +287,6 @@ class _Definitions:
         self.versions.append(f)
         self.current[t] = len(self.versions) - 1
         self.lens[t] = length
-
-
-# --------------------------------------------------------------------------- opening
-
-def open_regular(path: str | os.PathLike[str], error: type[Exception]) -> int:
-    """A read-only descriptor on ``path`` if it is a regular file (a FIFO, a device or a
-    directory gives ``error`` at once: opened non-blocking, checked before any read)."""
-    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0)
-    try:
-        fd = os.open(path, flags)
-    except (OSError, ValueError) as exc:
-        why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
-        raise error(f"{path}: cannot open ({why})") from None
-    try:
-        mode = os.fstat(fd).st_mode
-    except OSError as exc:
-        os.close(fd)
-        raise error(f"{path}: cannot stat ({exc.strerror})") from None
-    if not stat.S_ISREG(mode):
-        os.close(fd)
-        raise error(f"{path}: not a regular file")
-    return fd
 
 
 # --------------------------------------------------------------------------- records

@@ -29,6 +29,7 @@ import binascii
 import logging
 import mmap
 import operator
+import os
 import struct
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict, dataclass
@@ -36,6 +37,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from companion.bounds import plausible_receive_time_us
+from companion.io.files import open_regular, read_head
 from companion.mavlink import dialect, msg_id
 
 _mcrf4xx_fast: Callable[[bytes, int], int] | None
@@ -291,9 +293,9 @@ def _open_buffer(source: str | Path | bytes | bytearray | memoryview
     if isinstance(source, bytes | bytearray | memoryview):
         return bytes(source), None
     p = Path(source)
-    fh = p.open("rb")
+    fh = os.fdopen(open_regular(p, OSError), "rb")  # never blocks on a FIFO
     try:
-        size = p.stat().st_size
+        size = os.fstat(fh.fileno()).st_size
         if size == 0:
             fh.close()
             return b"", None
@@ -531,11 +533,14 @@ def read_tlog(source: str | Path | bytes, types: Iterable[str] | None = None
     return records, reader.stats
 
 
-def looks_like_tlog(path: str | Path, probe_bytes: int = 65536) -> bool:
-    """True when the first ``probe_bytes`` hold at least one CRC-valid record whose
-    timestamp is a plausible epoch time (1990..2100)."""
-    with Path(path).open("rb") as fh:
-        head = fh.read(probe_bytes)
+def looks_like_tlog(source: str | Path | bytes, probe_bytes: int = 65536) -> bool:
+    """True when the first ``probe_bytes`` of a file (or of ``source`` bytes already
+    read) hold at least one CRC-valid record whose timestamp is a plausible epoch time
+    (1990..2100)."""
+    if isinstance(source, bytes):
+        head = source[:probe_bytes]
+    else:
+        head, _ = read_head(source, probe_bytes, OSError)
     if len(head) < TS_LEN + 8:
         return False
     reader = TlogReader(head, types=())

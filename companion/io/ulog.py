@@ -45,7 +45,8 @@ from typing import Any, NamedTuple, cast
 
 import numpy as np
 
-from companion.io.dataflash_parser import open_regular
+from companion.io.events import merged
+from companion.io.files import open_regular
 from fusion.atmosphere import pressure_altitude
 from fusion.frames import down_to_up
 
@@ -172,27 +173,8 @@ class ULogData:
         wanted = [k for k in KINDS if k in self.streams and (kinds is None or k in kinds
                                                              or EVENT_NAMES[k] in kinds)]
         cols = {k: _event_columns(k, self.streams[k]) for k in wanted}
-        cols = {k: c for k, c in cols.items() if c["t"].size}
-        if not cols:
-            return
-        order_kinds = list(cols)
-        t_all = np.concatenate([cols[k]["t"] for k in order_kinds])
-        k_all = np.concatenate([np.full(cols[k]["t"].size, i, np.int8)
-                                for i, k in enumerate(order_kinds)])
-        ks = k_all[np.argsort(t_all, kind="stable")]
-        cursor = [0] * len(order_kinds)
-        for b in range(0, ks.size, block):
-            part = ks[b:b + block]
-            counts = np.bincount(part, minlength=len(order_kinds)).tolist()
-            its = []
-            for i, k in enumerate(order_kinds):
-                lo, hi = cursor[i], cursor[i] + counts[i]
-                cursor[i] = hi
-                c = cols[k]
-                lists = [c[name][lo:hi].tolist() for name in EVENT_COLUMNS[k]]
-                its.append(zip([EVENT_NAMES[k]] * (hi - lo), *lists, strict=True))
-            for i in part.tolist():
-                yield next(its[i])
+        yield from merged([(EVENT_NAMES[k], c["t"], [c[name] for name in EVENT_COLUMNS[k]])
+                           for k, c in cols.items()], block)
 
     def reference_heights(self) -> dict[str, Track]:
         """Heights to compare against: ``"ekf"`` (EKF2's −z where z is valid, relative to

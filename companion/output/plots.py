@@ -18,13 +18,26 @@ from typing import Any
 
 import numpy as np
 
+from companion.errors import UsageError
 from fusion.samples import Health
+
+PLOTS_HINT = "pip install 'heightfuse[plots]'"
+
+
+def check_available() -> None:
+    """UsageError unless matplotlib (the ``plots`` extra) can be imported."""
+    try:
+        import matplotlib  # noqa: F401 - the optional plots extra
+    except ImportError:
+        raise UsageError(f"--plot needs matplotlib: {PLOTS_HINT}") from None
 
 
 def plot_replay(cols: dict[str, Any], out: str | Path, title: str = "",
-                peer: list[tuple[float, float, float]] | None = None,
+                lines: dict[str, tuple[list[float], list[float]]] | None = None,
                 max_points: int = 20000) -> Path:
-    """Write the PNG; returns its path. ``cols`` as :func:`companion.output.track.track_arrays`."""
+    """Write the PNG; returns its path. ``cols`` as :func:`companion.output.track.track_arrays`;
+    ``lines``: the log's own heights ("ekf", "gnss": times and heights on the vehicle
+    clock), drawn shifted to our height where they start."""
     import matplotlib  # the optional plots extra
 
     matplotlib.use("Agg", force=True)
@@ -54,13 +67,13 @@ def plot_replay(cols: dict[str, Any], out: str | Path, title: str = "",
     ax.fill_between(t[sl], (h - std)[sl], (h + std)[sl], color="C0", alpha=0.2, lw=0,
                     label="±1σ")
     ax.plot(t[sl], h[sl], color="C0", lw=1.2, label="fused height")
-    if peer:
-        pa = np.asarray(peer)
-        if len(pa):
-            # the peer's own zero differs: refer it to our height at its first sample
-            h0 = np.interp(pa[0, 0], t, h) if n else 0.0
-            ax.plot(pa[:, 0], pa[:, 1] - pa[0, 1] + h0, color="C3", lw=0.8, alpha=0.8,
-                    label="autopilot EKF (shifted to our start)")
+    for name, color, label in (("ekf", "C3", "autopilot EKF"), ("gnss", "C8", "GNSS altitude")):
+        lt, lh = (np.asarray(x, dtype=float) for x in (lines or {}).get(name, ([], [])))
+        if lt.size and n:
+            # its own zero differs: refer it to our height at its first sample
+            h0 = np.interp(lt[0], t, h)
+            ax.plot(lt, lh - lh[0] + h0, color=color, lw=0.8, alpha=0.8,
+                    label=f"{label} (shifted to ours at its start)")
     ax.set_ylabel("height (m)")
     ax.legend(loc="upper right", fontsize=8)
     ax.set_title(title or "replay")

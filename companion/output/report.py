@@ -29,6 +29,8 @@ class ReplayResult:
     plot: str | None = None
     error: str | None = None
     cols: dict[str, Any] | None = None  # the track's columns (keep_track=True)
+    # the log's own heights (keep_track=True): name -> (times, heights), vehicle clock
+    lines: dict[str, tuple[list[float], list[float]]] = field(default_factory=dict)
 
 
 def _fmt_counts(d: dict[str, Any], keys: list[str] | None = None) -> str:
@@ -109,7 +111,7 @@ def format_report(res: ReplayResult) -> str:
         "imu_backwards",
         "other_baro_stream", "other_attitude_stream", "reference_repeats",
         "reference_ignored", "reference_before_clock", "reference_rejected", "reference_revoked",
-        "time_dropped", "undecodable"]))
+        "reference_bad_time", "time_dropped", "undecodable"]))
     lines.append("estimator     " + _fmt_counts(est, [
         "imu_nonfinite", "imu_backwards", "imu_no_attitude", "attitude_invalid",
         "baro_early", "reference_used", "reference_invalid", "reference_out_of_order",

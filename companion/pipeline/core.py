@@ -60,6 +60,9 @@ from fusion.samples import Health
 
 log = logging.getLogger(__name__)
 
+# a reference arriving further than this from the vehicle's newest IMU time (vehicle clock)
+# cannot be placed on it: its receive time is wrong, or the vehicle fell silent
+REFERENCE_TIME_TOL_S = 10.0
 
 
 @dataclass(slots=True, frozen=True)
@@ -469,12 +472,8 @@ class Pipeline:
                     source: str = "BARO") -> bool:
         """A barometer sample from a DataFlash log (one record per new reading: a repeated
         value there is a real, quantised reading)."""
-        key = (source, 0, 0)
-        self.baro.offer(key, None)
-        stream = self._stream(key, t_raw)
-        t = self.clock.follow(t_raw, None)
+        t, stream = self._log_sample_time(self.baro, source, t_raw)
         if t is None:
-            self.counters.time_dropped += 1
             return False
         if self.est.baro(t, pressure_pa, temperature_c):
             stream.used += 1
@@ -484,18 +483,51 @@ class Pipeline:
 
     def attitude_sample(self, t_raw: float, roll: float, pitch: float, yaw: float = 0.0,
                         source: str = "ATT") -> bool:
-        """An attitude sample (rad) on the vehicle clock (DataFlash logs)."""
-        key = (source, 0, 0)
-        self.attitude.offer(key, None)
-        stream = self._stream(key, t_raw)
-        t = self.clock.follow(t_raw, None)
+        """An attitude sample (Euler angles, rad) on the vehicle clock (DataFlash logs)."""
+        t, stream = self._log_sample_time(self.attitude, source, t_raw)
         if t is None:
-            self.counters.time_dropped += 1
             return False
         if self.est.attitude(t, roll, pitch, yaw):
             stream.used += 1
             return True
         return False
+
+    def attitude_quaternion_sample(self, t_raw: float, w: float, x: float, y: float,
+                                   z: float, source: str = "vehicle_attitude") -> bool:
+        """An attitude sample (the body FRD → NED quaternion) on the vehicle clock (ULog)."""
+        t, stream = self._log_sample_time(self.attitude, source, t_raw)
+        if t is None:
+            return False
+        if self.est.attitude_quaternion(t, w, x, y, z):
+            stream.used += 1
+            return True
+        return False
+
+    def peer_sample(self, t_raw: float, height_m: float, vz_mps: float,
+                    source: str = "EKF") -> bool:
+        """The autopilot's own height (up) and vertical speed from a log (its EKF), on the
+        vehicle clock: what LOCAL_POSITION_NED gives on a link."""
+        key = (source, 0, 0)
+        stream = self._stream(key, t_raw)
+        t = self.clock.follow(t_raw, None, key)
+        if t is None:
+            return False
+        stream.used += 1
+        self.peer = (t, height_m, vz_mps)
+        if self.peer_log is not None:
+            self.peer_log.append(self.peer)
+        return True
+
+    def _log_sample_time(self, selector: StreamSelector, source: str, t_raw: float
+                         ) -> tuple[float | None, StreamInfo]:
+        """The stream of a log's sample counted, and its continuous time (None: dropped)."""
+        key = (source, 0, 0)
+        selector.offer(key, None)
+        stream = self._stream(key, t_raw)
+        t = self.clock.follow(t_raw, None, key)
+        if t is None:
+            self.counters.time_dropped += 1
+        return t, stream
 
     def armed_sample(self, armed: bool) -> None:
         """The vehicle's arming state (its HEARTBEAT, or a DataFlash EV message)."""
@@ -512,6 +544,12 @@ class Pipeline:
         t = self.clock.to_vehicle(recv_t)
         if t is None:
             self.counters.reference_before_clock += 1
+            return False
+        now = self.est.t
+        if math.isfinite(now) and abs(t - now) > REFERENCE_TIME_TOL_S:
+            # a receive time far from the vehicle's (a tlog's time has no checksum: one
+            # flipped bit moves a record by hours): no place on the vehicle clock
+            self.counters.reference_bad_time += 1
             return False
         return self.reference_sample(t, pressure_pa, temperature_c, stream)
 

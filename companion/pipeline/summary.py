@@ -28,6 +28,7 @@ class Counters:
     reference_before_clock: int = 0  # arrived before the clock map existed
     reference_rejected: int = 0
     reference_revoked: int = 0  # a reference system that turned out to be a vehicle
+    reference_bad_time: int = 0  # arrived at a receive time far from the vehicle's
     time_dropped: int = 0  # barometer/attitude samples that did not fit the vehicle clock
     imu_switches: int = 0
     baro_switches: int = 0
@@ -75,7 +76,9 @@ def summarize(pipe: Pipeline) -> dict[str, Any]:
         "clock_skew": clock.skew,
         "clock": {"samples": clock.map_stats.samples,
                   "outliers": clock.map_stats.outliers,
-                  "resets": clock.map_stats.resets},
+                  "resets": clock.map_stats.resets,
+                  "pauses": clock.timeline.stats.pauses,
+                  "realigned": clock.timeline.stats.realigned},
         "streams": streams,
         "counters": counters,
         "timeline_dropped": clock.timeline.stats.dropped,

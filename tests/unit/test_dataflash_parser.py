@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
+from logwriters import HDR, STRUCT, DFWriter
 from pymavlink import DFReader
 
 from companion.io.dataflash_parser import (
@@ -33,41 +34,6 @@ SHARED_LOGS = [SHARED / "real_logs" / "arducopter-log171.bin",
                SHARED / "repro" / "R1_df_dup_fmt_columns_AttributeError.bin",
                SHARED / "repro" / "R2_df_imu_time_huge_math_domain_error.bin",
                SHARED / "repro" / "R8_df_imu_time_fwd_1e9ms_71km_height.bin"]
-HDR = b"\xa3\x95"
-
-# ArduPilot's format characters as C types (AP_Logger/LogStructure.h), for the writer
-STRUCT = {"a": "32h", "b": "b", "B": "B", "g": "e", "h": "h", "H": "H", "i": "i", "I": "I",
-          "f": "f", "d": "d", "n": "4s", "N": "16s", "Z": "64s", "c": "h", "C": "H",
-          "e": "i", "E": "I", "L": "i", "M": "B", "q": "q", "Q": "Q"}
-
-
-# --------------------------------------------------------------------------- a writer
-
-class DFWriter:
-    """A minimal DataFlash writer: FMT records and records packed as ArduPilot does."""
-
-    def __init__(self) -> None:
-        self.buf = bytearray()
-        self.packers: dict[int, struct.Struct] = {}
-        self.fmt(0x80, "FMT", "BBnNZ", ["Type", "Length", "Name", "Format", "Columns"])
-
-    def fmt(self, type_id: int, name: str, fmt: str, columns: list[str],
-            length: int | None = None) -> None:
-        packer = struct.Struct("<" + "".join(STRUCT.get(c, "") for c in fmt))
-        n = 3 + packer.size if length is None else length
-        self.buf += HDR + bytes([0x80]) + struct.pack(
-            "<BB4s16s64s", type_id, n, name.encode(), fmt.encode(), ",".join(columns).encode())
-        self.packers[type_id] = packer
-
-    def rec(self, type_id: int, *values: object) -> None:
-        flat: list[object] = []
-        for v in values:
-            flat.extend(v if isinstance(v, list) else [v])
-        self.buf += HDR + bytes([type_id]) + self.packers[type_id].pack(*flat)
-
-    def bytes(self) -> bytes:
-        return bytes(self.buf)
-
 
 IMU_COLS = ["TimeUS", "GyrX", "GyrY", "GyrZ", "AccX", "AccY", "AccZ", "ErrG", "ErrA", "Temp"]
 ALL_FMT = ("bBhHiIqQdgnaC", "cEeLMNZf")  # a FMT's format holds 16 characters at most

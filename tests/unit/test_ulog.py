@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
+from logwriters import G, ULogWriter
 
 from companion.io.ulog import ULogError, definitions_problem, monotonic_rows, read_ulog
 from fusion.atmosphere import isa_pressure, pressure_altitude
@@ -24,65 +25,9 @@ from fusion.atmosphere import isa_pressure, pressure_altitude
 pyulog = pytest.importorskip("pyulog")
 
 SHARED = Path(__file__).resolve().parents[2] / ".." / "shared" / "real_logs" / "ulog"
-G = 9.80665
 
 
-# --------------------------------------------------------------------------- a writer
-
-ULOG_TYPES = {"int8_t": "b", "uint8_t": "B", "int16_t": "h", "uint16_t": "H",
-              "int32_t": "i", "uint32_t": "I", "int64_t": "q", "uint64_t": "Q",
-              "float": "f", "double": "d", "bool": "?", "char": "c"}
-
-
-class ULogWriter:
-    """The ULog file format (docs.px4.io, "ULog File Format"), enough for these tests:
-    the 16-byte header (magic, version 1, start time µs), the flag bits message ('B'),
-    formats ('F'), info ('I'), add-logged ('A') and data ('D')."""
-
-    MAGIC = b"ULog\x01\x12\x35"
-
-    def __init__(self, start_us: int = 1_000_000) -> None:
-        self.buf = bytearray(self.MAGIC + bytes([1]) + struct.pack("<Q", start_us))
-        self.message(b"B", bytes(16) + struct.pack("<3Q", 0, 0, 0))
-        self.packers: dict[str, struct.Struct] = {}
-        self.topics: dict[int, str] = {}
-
-    def message(self, kind: bytes, payload: bytes) -> None:
-        self.buf += struct.pack("<HB", len(payload), kind[0]) + payload
-
-    def info(self, key: str, value: str) -> None:
-        k = f"char[{len(value)}] {key}".encode()
-        self.message(b"I", bytes([len(k)]) + k + value.encode())
-
-    def format(self, name: str, fields: list[tuple[str, str]]) -> None:
-        """``fields``: (type, name), the type as in PX4's msg files ("float[3]"). Like
-        PX4's logger, data messages leave out the trailing ``_padding`` fields."""
-        self.message(b"F", (name + ":" + "".join(f"{t} {n};" for t, n in fields)).encode())
-        while fields and fields[-1][1].startswith("_padding"):
-            fields = fields[:-1]
-        codes = ""
-        for t, _ in fields:
-            base, _, count = t.partition("[")
-            codes += (count[:-1] if count else "") + ULOG_TYPES[base]
-        self.packers[name] = struct.Struct("<" + codes)
-
-    def add_logged(self, name: str, multi_id: int = 0) -> int:
-        msg_id = len(self.topics)
-        self.topics[msg_id] = name
-        self.message(b"A", struct.pack("<BH", multi_id, msg_id) + name.encode())
-        return msg_id
-
-    def data(self, msg_id: int, *values: object) -> None:
-        flat: list[object] = []
-        for v in values:
-            flat.extend(v if isinstance(v, list | tuple) else [v])
-        packer = self.packers[self.topics[msg_id]]
-        count = len(struct.unpack(packer.format, bytes(packer.size)))
-        self.message(b"D", struct.pack("<H", msg_id) + packer.pack(*flat[:count]))
-
-    def bytes(self) -> bytes:
-        return bytes(self.buf)
-
+# --------------------------------------------------------------------------- a log
 
 def height_at(t: float) -> float:
     """The written flight: on the ground, a 5 m climb from 4 s to 8 s, then level."""
