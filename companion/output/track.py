@@ -2,11 +2,18 @@
 
 CSV contract (other tools read it): the header starts ``time_s,height_m,vz_mps,
 height_std_m`` followed by ``baro_height_m, reference_correction_m, accel_bias_mps2,
-baro_bias_m, innovation_m`` (the last barometer innovation) and ``health`` (the
-:class:`fusion.samples.Health` flags as an integer). ``time_s`` is the vehicle's own
-clock (continuous over reboots), one row per IMU sample the filter used, ascending;
-heights up-positive relative to the start; causal (what the live companion would have
-sent) unless the track was smoothed.
+baro_bias_m, innovation_m`` (the last barometer innovation), ``health`` (the
+:class:`fusion.samples.Health` flags as an integer) and ``held``. ``time_s`` is the
+vehicle's own clock (continuous over reboots), one row per IMU sample the filter used,
+ascending; heights up-positive relative to the start; causal (what the live companion
+would have sent) unless the track was smoothed.
+
+No value is hidden: every number in the CSV is finite, and where the estimator's value was
+not (NaN, ±inf) the previous row's is written *and said*: ``held`` is a bit mask of the
+columns held in that row (:data:`HELD_BITS`, bit ``k`` for column ``k``; 0: every value is
+the estimator's; a value non-finite from the first row on is written as 0). A row whose
+height or σ is held is no height the live companion would send: its ``health`` has
+CONVERGED cleared.
 """
 
 from __future__ import annotations
@@ -19,12 +26,17 @@ from typing import Any
 import numpy as np
 
 from companion.pipeline import Pipeline
+from fusion.samples import Health
 
 CSV_COLUMNS = (
     "time_s", "height_m", "vz_mps", "height_std_m", "baro_height_m",
     "reference_correction_m", "accel_bias_mps2", "baro_bias_m", "innovation_m", "health",
+    "held",
 )
-_ROW_FMT = "%.6f,%.4f,%.4f,%.4f,%.4f,%.4f,%.5f,%.4f,%.4f,%d"
+VALUE_COLUMNS = CSV_COLUMNS[:9]  # the estimator's numbers (may be held)
+HELD_BITS = {name: 1 << i for i, name in enumerate(VALUE_COLUMNS)}
+_NOT_SENT = HELD_BITS["height_m"] | HELD_BITS["height_std_m"]
+_ROW_FMT = "%.6f,%.4f,%.4f,%.4f,%.4f,%.4f,%.5f,%.4f,%.4f,%d,%d"
 
 
 @dataclass(slots=True)
@@ -91,24 +103,38 @@ def track_arrays(track: Track) -> dict[str, Any]:
     }
 
 
-def _finite_fill(a: np.ndarray, fill: float = 0.0) -> np.ndarray:
-    """Non-finite entries replaced by the previous finite value (``fill`` at the start)."""
-    bad = ~np.isfinite(a)
-    if not bad.any():
-        return a
-    idx = np.where(~bad, np.arange(len(a)), 0)
+def held_values(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(values, held): non-finite entries replaced by the previous finite value (0 before
+    the first), and where that was done."""
+    held = ~np.isfinite(a)
+    if not held.any():
+        return a, held
+    idx = np.where(~held, np.arange(len(a)), 0)
     np.maximum.accumulate(idx, out=idx)
     out = a[idx]
-    out[~np.isfinite(out)] = fill
-    return out
+    out[~np.isfinite(out)] = 0.0
+    return out, held
+
+
+def csv_columns(cols: dict[str, Any]) -> list[np.ndarray]:
+    """The CSV's columns in order, held values filled in and said (module docstring)."""
+    data: list[np.ndarray] = []
+    held = np.zeros(len(cols["time_s"]), dtype=np.int64)
+    for name in VALUE_COLUMNS:
+        values, where = held_values(np.asarray(cols[name], dtype=float))
+        held[where] |= HELD_BITS[name]
+        data.append(values)
+    health = np.asarray(cols["health"], dtype=np.int64)
+    not_sent = (held & _NOT_SENT) != 0
+    if not_sent.any():
+        health = np.where(not_sent, health & ~int(Health.CONVERGED), health)
+    return [*data, health, held]
 
 
 def write_csv(path: str | Path, cols: dict[str, Any]) -> None:
     """The CSV contract (see the module docstring), written in chunks of formatted rows."""
     n = len(cols["time_s"])
-    data = [cols[c] for c in CSV_COLUMNS]
-    data = [_finite_fill(np.asarray(d, dtype=float)) if c != "health" else d
-            for c, d in zip(CSV_COLUMNS, data, strict=True)]
+    data = csv_columns(cols)
     p = Path(path)
     if p.parent and not p.parent.exists():
         p.parent.mkdir(parents=True, exist_ok=True)
