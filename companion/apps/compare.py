@@ -18,7 +18,8 @@ that produced each row.
 
 For the real log (no truth): RMS differences of our height, the EKF (−EKF1.PD or
 −XKF1.PD) and GPS altitude from one another, referred the same way (origin: the first EKF
-sample), on the DataFlash boot clock.
+sample), on the DataFlash boot clock. The same for the PX4 ULogs (``real_logs/ulog/``),
+with EKF2's height (vehicle_local_position) and the barometer's own height beside ours.
 """
 
 from __future__ import annotations
@@ -192,14 +193,8 @@ def compare_dataflash(path: Path, smooth: bool = False,
     t0 = float(ekf.t[0]) if len(ekf.t) else float(cols["time_s"][0])
     ours = Series(cols["time_s"], cols["height_m"]).referred(t0, t0 + GROUND_S)
     ekf_r = ekf.referred(t0, t0 + GROUND_S)
-    gps_r = gps
-    if len(gps.t):
-        # GPS gets its fix later: refer it over its own first 5 s to the EKF there
-        g0 = max(t0, float(gps.t[0]))
-        gps_r = gps.referred(g0, g0 + GROUND_S)
-        m = (ekf_r.t >= g0) & (ekf_r.t < g0 + GROUND_S)
-        if m.any():
-            gps_r = Series(gps_r.t, gps_r.h + float(np.mean(ekf_r.h[m])))
+    # GPS gets its fix later: refer it over its own first 5 s to the EKF there
+    gps_r = _gps_referred(gps, ekf_r, t0) if len(gps.t) else gps
     end = refs.get("stress_from", math.inf)
     return {
         "log": path.name,
@@ -212,6 +207,77 @@ def compare_dataflash(path: Path, smooth: bool = False,
         "imu": res.summary.get("imu"),
         "wall_s": res.wall_s,
     }
+
+
+def compare_ulog(path: Path, smooth: bool = False,
+                 config_files: list[str] | None = None) -> dict[str, Any]:
+    """A PX4 ULog: our height beside EKF2's (vehicle_local_position) and GNSS altitude,
+    and the barometer's own height. Heights referred to their means over the first 5 s
+    after EKF2's first sample (GNSS, which starts later, to EKF2 over its own first 5 s;
+    ``*_vs_gps`` also without any offset: the RMS of the difference about its mean), on the
+    vehicle clock. ``max_vs_baro`` / ``max_vs_ekf``: the largest difference from the
+    barometer's height and from EKF2's over the whole log."""
+    res = replay_file(path, None, smooth=smooth, keep_track=True, config_files=config_files)
+    cols = res.cols
+    assert cols is not None
+    ekf = Series(*(np.asarray(x, dtype=float) for x in res.lines.get("ekf", ([], []))))
+    gps = Series(*(np.asarray(x, dtype=float) for x in res.lines.get("gnss", ([], []))))
+    t_ours = np.asarray(cols["time_s"])
+    t0 = float(ekf.t[0]) if len(ekf.t) else float(t_ours[0])
+    ours = Series(t_ours, cols["height_m"]).referred(t0, t0 + GROUND_S)
+    baro = Series(t_ours, cols["baro_height_m"]).referred(t0, t0 + GROUND_S)
+    ekf_r = ekf.referred(t0, t0 + GROUND_S) if len(ekf.t) else ekf
+    gps_r = _gps_referred(gps, ekf_r, t0) if len(gps.t) else gps
+    start = t0 + GROUND_S if float(t_ours[-1]) > t0 + 2 * GROUND_S else t0
+    have_gps, have_ekf = len(gps.t) > 1, len(ekf.t) > 1
+    return {
+        "log": path.name,
+        "ours_vs_gps": rms_against(ours, gps_r, start) if have_gps else math.nan,
+        "ekf_vs_gps": rms_against(ekf_r, gps_r, start) if have_gps and have_ekf else math.nan,
+        "ours_vs_gps_centred": std_against(ours, gps, start) if have_gps else math.nan,
+        "ekf_vs_gps_centred": (std_against(ekf_r, gps, start) if have_gps and have_ekf
+                               else math.nan),
+        "ours_vs_ekf": rms_against(ours, ekf_r, start) if have_ekf else math.nan,
+        "max_vs_ekf": max_against(ours, ekf_r, t0) if have_ekf else math.nan,
+        "max_vs_baro": max_against(ours, baro, t0),
+        "duration_s": res.summary.get("duration_s", 0.0),
+        "imu": res.summary.get("imu"),
+        "wall_s": res.wall_s,
+    }
+
+
+def _gps_referred(gps: Series, ekf: Series, t0: float) -> Series:
+    """GNSS altitude referred over its own first 5 s to the (referred) EKF there."""
+    g0 = max(t0, float(gps.t[0]))
+    out = gps.referred(g0, g0 + GROUND_S)
+    m = (ekf.t >= g0) & (ekf.t < g0 + GROUND_S)
+    if m.any():
+        out = Series(out.t, out.h + float(np.mean(ekf.h[m])))
+    return out
+
+
+def std_against(x: Series, truth: Series, t_from: float, t_to: float = math.inf) -> float:
+    """RMS of x − truth about its mean (no offset between the two counts) over
+    [t_from, t_to]."""
+    m = (x.t >= t_from) & (x.t <= t_to) & np.isfinite(x.h)
+    m &= (x.t >= truth.t[0]) & (x.t <= truth.t[-1])
+    if not m.any():
+        return math.nan
+    d = x.h[m] - np.interp(x.t[m], truth.t, truth.h)
+    return float(np.std(d))
+
+
+def max_against(x: Series, ref: Series, t_from: float, t_to: float = math.inf) -> float:
+    """The largest |x − ref| (ref interpolated at x's times) over [t_from, t_to]."""
+    m = (x.t >= t_from) & (x.t <= t_to) & np.isfinite(x.h)
+    ok = np.isfinite(ref.h)
+    if not ok.any():
+        return math.nan
+    rt, rh = ref.t[ok], ref.h[ok]
+    m &= (x.t >= rt[0]) & (x.t <= rt[-1])
+    if not m.any():
+        return math.nan
+    return float(np.max(np.abs(x.h[m] - np.interp(x.t[m], rt, rh))))
 
 
 def compare_fixture(path: Path, config_files: list[str] | None = None) -> dict[str, Any]:
@@ -295,6 +361,19 @@ def main(argv: list[str] | None = None) -> int:
             print(f"| {r['log']} | {r['ours']:.3f} | {r['peer']:.3f} | {r['imu']} | "
                   f"{r['baro']} | {r['reference']} | {r['rows']} | {r['crc_errors']} | "
                   f"{r['epochs']} | {r['wall_s']:.2f} |")
+    ulogs = sorted((args.shared / "real_logs" / "ulog").glob("*.ulg"))
+    if ulogs and not args.logs:
+        print()
+        print("| PX4 ULog | ours vs GPS (m) | EKF2 vs GPS (m) | ours vs GPS, centred (m) | "
+              "EKF2 vs GPS, centred (m) | ours vs EKF2 (m) | max from EKF2 (m) | "
+              "max from baro (m) | flight s | replay s |")
+        print("|---|---|---|---|---|---|---|---|---|---|")
+        for u in ulogs:
+            r = compare_ulog(u, config_files=args.config)
+            print(f"| {r['log']} | {r['ours_vs_gps']:.3f} | {r['ekf_vs_gps']:.3f} | "
+                  f"{r['ours_vs_gps_centred']:.3f} | {r['ekf_vs_gps_centred']:.3f} | "
+                  f"{r['ours_vs_ekf']:.3f} | {r['max_vs_ekf']:.3f} | {r['max_vs_baro']:.3f} | "
+                  f"{r['duration_s']:.0f} | {r['wall_s']:.2f} |")
     real = args.shared / "real_logs" / "arducopter-log171.bin"
     if real.exists() and not args.logs:
         r = compare_dataflash(real, config_files=args.config)

@@ -2,9 +2,10 @@
 
 LOG is a MAVLink tlog (read by the fast :mod:`companion.io.tlog` reader), an ArduPilot
 DataFlash ``.bin`` (:mod:`companion.io.dataflash`, on the project's own DataFlash reader),
-or a directory of them (replayed in parallel with ``--jobs`` processes, or on a Dask
-cluster with ``--dask ADDRESS``; one CSV — and plot — per log into the ``--out``
-directory, and a fleet summary table). The kind is told by the file's bytes.
+a PX4 ULog ``.ulg`` (:mod:`companion.io.ulog`, the ``ulog`` extra), or a directory of
+them (replayed in parallel with ``--jobs`` processes, or on a Dask cluster with ``--dask
+ADDRESS``; one CSV — and plot — per log into the ``--out`` directory, and a fleet summary
+table). The kind is told by the file's bytes.
 
 Hostile input: LOG must be a regular file (a FIFO or a device is refused, never waited
 on); the outputs are checked before any work (a missing directory, ``/proc``, a full
@@ -34,8 +35,9 @@ from companion.config import AppConfig, load_config
 from companion.errors import UsageError
 from companion.io.dataflash import DataflashInput
 from companion.io.dataflash_parser import DataFlashError
-from companion.io.logs import DATAFLASH, TLOG, detect_kind, find_logs
+from companion.io.logs import DATAFLASH, TLOG, ULOG, detect_kind, find_logs
 from companion.io.tlog import TlogReader
+from companion.io.ulog import ULogError, read_ulog
 from companion.output import plots, report
 from companion.output.files import check_directory, check_writable, write_error
 from companion.output.report import ReplayResult
@@ -45,8 +47,12 @@ from companion.pipeline import Pipeline
 log = logging.getLogger(__name__)
 
 # the stream names a log's samples carry in the pipeline, per log kind
-LOG_SOURCES = {DATAFLASH: {"imu": "IMU", "baro": "BARO", "attitude": "ATT", "ekf": "EKF"}}
-READ_ERRORS = (DataFlashError, OSError)
+LOG_SOURCES = {
+    DATAFLASH: {"imu": "IMU", "baro": "BARO", "attitude": "ATT", "ekf": "EKF"},
+    ULOG: {"imu": "sensor_combined", "baro": "vehicle_air_data",
+           "attitude": "vehicle_attitude", "ekf": "vehicle_local_position"},
+}
+READ_ERRORS = (DataFlashError, ULogError, OSError)
 
 
 # ------------------------------------------------------------------------ one log
@@ -135,6 +141,37 @@ def check_outputs(out: str | Path | None, plot: str | Path | None) -> None:
         check_writable(plot, "--plot", make_parent=True)
 
 
+def run_pipeline_ulog(path: str | Path, pipe: Pipeline,
+                      gnss: list[tuple[float, float]] | None = None) -> dict[str, Any]:
+    """Feed a PX4 ULog's IMU, barometer, attitude and arming samples through the pipeline
+    (and EKF2's height when ``pipe.peer_log`` is a list, GNSS altitude into ``gnss``);
+    return the reader's counts."""
+    data = read_ulog(path)
+    st = data.stats
+    sources = dict(LOG_SOURCES[ULOG])
+    for kind, key in (("imu", "imu"), ("baro", "baro"), ("attitude", "attitude"),
+                      ("local_position", "ekf")):
+        if kind in st.streams:
+            s = st.streams[kind]
+            sources[key] = s.topic if not s.instance else f"{s.topic}.{s.instance}"
+    kinds = {"imu", "baro", "attitude", "armed"}
+    if pipe.peer_log is not None:
+        kinds.add("local_position")
+    if gnss is not None:
+        kinds.add("gnss")
+    run_pipeline_samples(data.events(kinds), pipe, sources, gnss)
+    for note in st.notes[:5]:
+        log.warning("%s: %s", path, note)
+    for kind, why in st.missing.items():
+        log.info("%s: no %s (%s)", path, kind, why)
+    rows = {k: v.rows for k, v in st.streams.items()}
+    left_out = sum(v.nonfinite + v.non_monotonic + v.other for v in st.streams.values())
+    return {"frames": sum(rows.values()), "crc_errors": 0, "bad_bytes": 0, "resyncs": 0,
+            "truncated_tail": 0, "rows_left_out": left_out, "dropouts": st.dropouts,
+            "dropout_s": st.dropout_s, "corrupt": int(st.corrupt),
+            **{k.upper(): v.kept for k, v in st.streams.items()}}
+
+
 def replay_file(
     path: str | Path,
     out: str | Path | None,
@@ -167,6 +204,8 @@ def replay_file(
     try:
         if kind == TLOG:
             read_stats = run_pipeline_tlog(p, pipe, recorder, progress=progress)
+        elif kind == ULOG:
+            read_stats = run_pipeline_ulog(p, pipe, gnss)
         else:
             read_stats = run_pipeline_dataflash(p, pipe, gnss)
     except READ_ERRORS as exc:
@@ -325,10 +364,11 @@ def _run_dask(address: str, tasks: list[tuple[str, str, dict[str, Any]]]) -> lis
 def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]
                ) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
-        "replay", help="replay a tlog / DataFlash log (or a directory of them) to a CSV",
+        "replay", help="replay a tlog / DataFlash / ULog (or a directory of them) to a CSV",
         description=__doc__.split("\n\n")[0],
     )
-    p.add_argument("log", metavar="LOG", help="a .tlog, a DataFlash .bin, or a directory")
+    p.add_argument("log", metavar="LOG",
+                   help="a .tlog, a DataFlash .bin, a PX4 .ulg, or a directory of them")
     p.add_argument("--out", required=True,
                    help="CSV to write (a directory when LOG is a directory)")
     p.add_argument("--plot", metavar="PNG",
