@@ -28,11 +28,14 @@ the Unix epoch). Rows with a non-finite value are left out and counted; so are r
 time runs backwards (an isolated outlier, then any row not later than the last kept one).
 A log pyulog cannot read, or without what is required, gives :class:`ULogError` with one
 line that says why. pyulog's own console notes about corruption are captured into
-:attr:`ULogStats.notes`.
+:attr:`ULogStats.notes`. Runs of zero bytes too long to hold a message (an SD card's
+preallocated tail) are cut short before pyulog reads the file: it steps over invalid bytes
+one at a time.
 """
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import io
 import math
@@ -211,10 +214,10 @@ def read_ulog(path: str | os.PathLike[str], *, imu_instance: int | None = None,
         from pyulog import ULog  # the ulog extra
     except ImportError:
         raise ULogError(f"reading ULog needs pyulog: {EXTRA_HINT}") from None
-    ulog, captured = _load(ULog, path)
+    ulog, notes = _load(ULog, path)
     stats = ULogStats()
-    for line in captured:
-        stats.note(f"pyulog: {line}")
+    for line in notes:
+        stats.note(line)
     stats.corrupt = bool(getattr(ulog, "file_corruption", False))
     drops = list(getattr(ulog, "dropouts", []) or [])
     stats.dropouts = len(drops)
@@ -291,39 +294,154 @@ def _one_line(exc: BaseException) -> str:
 
 
 def _load(ulog_cls: Any, path: str | os.PathLike[str]) -> tuple[Any, list[str]]:
-    """pyulog on a regular file: the header checked here, the formats of the topics used
-    checked for size (nested types can multiply a format into millions of fields) before
-    pyulog flattens them, and any exception pyulog raises turned into ULogError."""
+    """pyulog on a regular file: the header checked here, long zero runs cut short
+    (:class:`TrimmedView`), the formats of the topics used checked for size (nested types
+    can multiply a format into millions of fields) before pyulog flattens them, and any
+    exception pyulog raises turned into ULogError."""
     sink = _Sink()
     fd = open_regular(path, ULogError)
-    fd2 = os.dup(fd)  # the same open file for the second pass (pyulog closes its handle)
-    try:
-        with os.fdopen(fd, "rb") as fh:
-            head = fh.read(16)
-            if len(head) < 16 or head[:7] != MAGIC:
-                raise ULogError(f"{path}: not a ULog file (no ULog header)")
-            with mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as mm:
-                why = definitions_problem(mm)
-                if why is not None:
-                    raise ULogError(f"{path}: corrupt definitions section ({why})")
+    with os.fdopen(fd, "rb") as fh:
+        head = fh.read(16)
+        if len(head) < 16 or head[:7] != MAGIC:
+            raise ULogError(f"{path}: not a ULog file (no ULog header)")
+        with mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+            view = TrimmedView(mm, zero_runs(mm, ZERO_RUN_KEEP + 1))
+            why = definitions_problem(view)
+            if why is not None:
+                raise ULogError(f"{path}: corrupt definitions section ({why})")
             try:
                 with contextlib.redirect_stdout(sink):
-                    fh.seek(0)
-                    header = ulog_cls(fh, message_name_filter_list=list(TOPICS),
+                    header = ulog_cls(view.reader(), message_name_filter_list=list(TOPICS),
                                       parse_header_only=True)
                     _check_formats(header.message_formats)
-                    fh2 = os.fdopen(fd2, "rb")
-                    fd2 = -1
-                    fh2.seek(0)
-                    ulog = ulog_cls(fh2, message_name_filter_list=list(TOPICS))
+                    ulog = ulog_cls(view.reader(), message_name_filter_list=list(TOPICS))
             except ULogError as exc:
                 raise ULogError(f"{path}: {exc}") from None
             except Exception as exc:  # pyulog raises many kinds on damaged input
                 raise ULogError(f"{path}: unreadable ULog ({_one_line(exc)})") from None
-    finally:
-        if fd2 >= 0:
-            os.close(fd2)
-    return ulog, sink.lines
+    notes = [f"pyulog: {line}" for line in sink.lines]
+    if view.trimmed:
+        notes.insert(0, f"{len(view.runs)} runs of zero bytes ({view.trimmed} B in all) cut "
+                        "short before reading: no message can lie in them")
+    return ulog, notes
+
+
+# a message is at most 3 + 65535 bytes: a longer run of zeros holds no whole message, and
+# one that ends in it ends within its first ZERO_RUN_KEEP bytes
+ZERO_RUN_KEEP = 3 + 0xFFFF
+_ZERO_SCAN = 8 << 20
+
+
+def zero_runs(mm: Any, min_len: int) -> list[tuple[int, int]]:
+    """(start, end) of every run of at least ``min_len`` zero bytes (an SD card's
+    preallocated tail, a block never written), found at memory speed."""
+    buf = np.frombuffer(mm, np.uint8)
+    n = buf.size
+    needle = bytes(min_len)
+    runs: list[tuple[int, int]] = []
+    pos = 0
+    while pos < n:
+        i = mm.find(needle, pos)
+        if i < 0:
+            break
+        j = i + min_len
+        while j < n:
+            nz = np.flatnonzero(buf[j:j + _ZERO_SCAN])
+            if nz.size:
+                j += int(nz[0])
+                break
+            j = min(n, j + _ZERO_SCAN)
+        runs.append((i, j))
+        pos = j
+    del buf
+    return runs
+
+
+class TrimmedView:
+    """A mapped ULog file with each of ``runs`` (long zero runs) cut to its first
+    :data:`ZERO_RUN_KEEP` bytes: what pyulog reads (``reader()``) and what
+    :func:`definitions_problem` walks (indexing, ``len``). pyulog steps over invalid bytes
+    one at a time (about 1.7 µs each): a zero-filled tail of 1 GB would take half an hour;
+    cut, it takes a tenth of a second. Nothing a message could hold is cut."""
+
+    def __init__(self, mm: Any, runs: list[tuple[int, int]]) -> None:
+        self.mm = mm
+        self.runs = runs
+        # (virtual start, file start, length) of the kept segments
+        segs: list[tuple[int, int, int]] = []
+        v = f = 0
+        for start, end in runs:
+            keep_to = start + ZERO_RUN_KEEP
+            segs.append((v, f, keep_to - f))
+            v += keep_to - f
+            f = end
+        segs.append((v, f, len(mm) - f))
+        self.segments = segs
+        self._starts = [x[0] for x in segs]
+        self.size = v + len(mm) - f
+        self.trimmed = len(mm) - self.size
+
+    def __len__(self) -> int:
+        return self.size
+
+    def __getitem__(self, i: int) -> int:
+        if not 0 <= i < self.size:
+            raise IndexError(i)
+        if not self.trimmed:
+            return int(self.mm[i])
+        v, f, _ = self.segments[bisect.bisect_right(self._starts, i) - 1]
+        return int(self.mm[f + i - v])
+
+    def read_at(self, pos: int, n: int) -> bytes:
+        """Up to ``n`` bytes from virtual position ``pos``."""
+        if not self.trimmed:
+            return bytes(self.mm[pos:pos + n])
+        out = bytearray()
+        k = bisect.bisect_right(self._starts, pos) - 1
+        while n > 0 and k < len(self.segments):
+            v, f, length = self.segments[k]
+            off = pos - v
+            take = min(n, length - off)
+            if take > 0:
+                out += self.mm[f + off:f + off + take]
+                pos += take
+                n -= take
+            k += 1
+        return bytes(out)
+
+    def reader(self) -> io.BufferedReader:
+        return io.BufferedReader(_ViewIO(self), buffer_size=1 << 16)
+
+
+class _ViewIO(io.RawIOBase):
+    """A :class:`TrimmedView` as a seekable binary file."""
+
+    def __init__(self, view: TrimmedView) -> None:
+        self.view = view
+        self.pos = 0
+
+    def readable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+    def readinto(self, b: Any) -> int:
+        data = self.view.read_at(self.pos, len(b))
+        b[:len(data)] = data
+        self.pos += len(data)
+        return len(data)
+
+    def seek(self, offset: int, whence: int = io.SEEK_SET) -> int:
+        base = {io.SEEK_SET: 0, io.SEEK_CUR: self.pos, io.SEEK_END: self.view.size}[whence]
+        pos = base + offset
+        if pos < 0:
+            raise OSError(22, "negative seek position")
+        self.pos = pos
+        return pos
+
+    def tell(self) -> int:
+        return self.pos
 
 
 _DEFINITION_TYPES = frozenset(b"IMFPQB")

@@ -479,3 +479,44 @@ def test_shared_px4_samples(name: str) -> None:
     assert np.max(np.abs((b - b[0]) - (ekf.h - ekf.h[0]))) < 3.0
     assert np.all(np.diff([e[1] for e in d.events()]) >= 0)
     assert d.stats.streams["imu"].kept == d.stats.streams["imu"].rows
+
+
+# --------------------------------------------------------------------------- zero runs
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(st.tuples(st.binary(min_size=0, max_size=300),
+                          st.sampled_from([0, 5, 70_000, 200_000])), min_size=1, max_size=5))
+def test_trimmed_view_is_the_file_with_long_zero_runs_cut(parts: list) -> None:
+    import mmap as _mmap
+
+    from companion.io.ulog import ZERO_RUN_KEEP, TrimmedView, zero_runs
+
+    data = b"".join(chunk + bytes(n) for chunk, n in parts) + b"\x01"
+    with _mmap.mmap(-1, len(data)) as mm:
+        mm[:] = data
+        runs = zero_runs(mm, ZERO_RUN_KEEP + 1)
+        view = TrimmedView(mm, runs)
+        expect = bytearray()
+        pos = 0
+        for start, end in runs:
+            expect += data[pos:start + ZERO_RUN_KEEP]
+            pos = end
+        expect += data[pos:]
+        assert len(view) == len(expect) and view.read_at(0, len(view) + 10) == bytes(expect)
+        for i in (0, len(view) // 2, len(view) - 1):
+            assert view[i] == expect[i]
+        r = view.reader()
+        r.seek(len(view) // 3)
+        assert r.read(1000) == bytes(expect[len(view) // 3:len(view) // 3 + 1000])
+        assert all(data[s:e] == bytes(e - s) and e - s > ZERO_RUN_KEEP for s, e in runs)
+
+
+def test_zero_filled_tail_is_cut_before_pyulog(tmp_path: Path) -> None:
+    """An SD card's preallocated zeros after the log (pyulog steps over them one byte at a
+    time): cut short, the log read as without them, the cut noted."""
+    base = px4_log("new", seconds=2.0)
+    clean = read_ulog(_write(tmp_path, base, "a.ulg"))
+    tail = read_ulog(_write(tmp_path, base + bytes(64 << 20), "b.ulg"))
+    assert clean.imu is not None and tail.imu is not None
+    assert np.array_equal(clean.imu["t"], tail.imu["t"])
+    assert any("runs of zero bytes" in n for n in tail.stats.notes)
