@@ -131,14 +131,20 @@ GROUND_AMSL_M = 120.0  # where the written flights take off
 def ardupilot_dataflash(seconds: float = 30.0, *, imu_hz: float = 100.0,
                         baro_hz: float = 20.0, ekf: str = "XKF1",
                         baro: str = "BARO", time_shift_us: tuple[float, int] = (math.inf, 0),
-                        bad_imu_times: dict[int, int] | None = None) -> bytes:
+                        bad_imu_times: dict[int, int] | None = None,
+                        params: dict[str, float] | None = None,
+                        second_ekf: str | None = None) -> bytes:
     """An ArduCopter-like DataFlash log of :func:`climb`: IMU (instance column ``I``), BARO
     (or, ``baro="CTUN"``, only CTUN.BarAlt without time, as ArduCopter 3.1), ATT, EV
     (armed at 5 s), the EKF's height (``ekf``: XKF1 / NKF1 / EKF1) and GPS.
 
     ``time_shift_us``: (from this time on, add this many µs to the IMU's TimeUS only);
-    ``bad_imu_times``: {IMU record index: TimeUS written instead}."""
+    ``bad_imu_times``: {IMU record index: TimeUS written instead}; ``params``: PARM
+    records; ``second_ekf``: another EKF's message too (NKF1 / EKF1), 3 m off."""
     w = DFWriter()
+    w.fmt(129, "PARM", "QNf", ["TimeUS", "Name", "Value"])
+    for name, value in (params or {}).items():
+        w.rec(129, 0, name.encode(), value)
     w.fmt(130, "IMU", "QBffffff", ["TimeUS", "I", "GyrX", "GyrY", "GyrZ",
                                    "AccX", "AccY", "AccZ"])
     if baro == "BARO":
@@ -154,6 +160,8 @@ def ardupilot_dataflash(seconds: float = 30.0, *, imu_hz: float = 100.0,
     else:
         w.fmt(134, ekf, "Qffff", ["TimeUS", "VN", "VD", "PN", "PD"])
     w.fmt(135, "GPS", "QBBfff", ["TimeUS", "I", "Status", "Alt", "VAcc", "Spd"])
+    if second_ekf:
+        w.fmt(136, second_ekf, "Qffff", ["TimeUS", "VN", "VD", "PN", "PD"])
     n = round(seconds * imu_hz)
     baro_every = max(1, round(imu_hz / baro_hz))
     bad = bad_imu_times or {}
@@ -177,6 +185,8 @@ def ardupilot_dataflash(seconds: float = 30.0, *, imu_hz: float = 100.0,
                 w.rec(134, us + 700, 1, 0.0, vd, 0.0, -h - 5.0)  # another core
             else:
                 w.rec(134, us + 700, 0.0, vd, 0.0, -h)
+            if second_ekf:
+                w.rec(136, us + 800, 0.0, vd, 0.0, -h - 3.0)
         if i % round(imu_hz / 5) == 0:
             w.rec(135, us + 900, 0, 3 if t > 2.0 else 1, GROUND_AMSL_M + h, 1.5, 0.0)
         if i == round(5.0 * imu_hz):
@@ -245,7 +255,7 @@ def px4_ulog(seconds: float = 30.0, *, imu_hz: float = 200.0, baro_hz: float = 2
 def tlog_records(data: bytes) -> Iterator[tuple[int, int, int, int]]:
     """(record offset, message id, sysid, payload offset) of every record of a clean tlog."""
     pos, n = 0, len(data)
-    while pos + 8 < n:
+    while pos + 18 < n:
         m = pos + 8
         if data[m] == 0xFD:
             plen, sysid = data[m + 1], data[m + 5]

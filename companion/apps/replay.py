@@ -30,6 +30,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
+from companion import mavlink
 from companion.apps.progress import ByteProgress, items
 from companion.config import AppConfig, load_config
 from companion.errors import UsageError
@@ -269,10 +270,13 @@ def _one_line(path: Path, exc: BaseException) -> str:
 def _why_no_rows(pipe: Pipeline) -> str:
     """What was missing when a replay produced no row (for its error message)."""
     sel = pipe.sel
+    heard = sorted({k[0] for k in pipe.streams})
+    has = f"the log has {', '.join(heard)}" if heard else "no message replay reads"
     if sel.imu is None:
-        return "no IMU messages from a vehicle"
+        return f"no IMU message ({', '.join(mavlink.IMU_TYPES)}) from a vehicle; {has}"
     if sel.baro is None:
-        return f"IMU {sel.imu[0]}, but no barometer from the vehicle"
+        return (f"IMU {sel.imu[0]}, but no barometer "
+                f"({', '.join(mavlink.BARO_TYPES)}) from the vehicle; {has}")
     c = pipe.counters
     return (f"IMU {sel.imu[0]} and barometer {sel.baro[0]}, but the filter never started: "
             f"{c.imu_rejected} IMU samples refused, {c.baro_rejected} barometer samples "

@@ -3,7 +3,10 @@
 Four panels sharing the time axis (vehicle clock, s):
 
 1. fused height with the raw barometric heights as dots (Tanigawa et al., fig. 6/7 style),
-   with the ±1σ band, and the autopilot's own height when the log has it;
+   with the ±1σ band, the autopilot's own height (its EKF: LOCAL_POSITION_NED, EKF1/NKF1/
+   XKF1, EKF2's vehicle_local_position) and GNSS altitude when the log has them. The axis
+   is the range of those heights: the band is clipped to it, and the spans where it was
+   clipped are shaded;
 2. height with and without the reference correction (``baro_height`` and
    ``baro_height + reference_correction`` against the fused height);
 3. vertical speed;
@@ -22,6 +25,47 @@ from companion.errors import UsageError
 from fusion.samples import Health
 
 PLOTS_HINT = "pip install 'heightfuse[plots]'"
+EPOCH_CLOCK_S = 1.0e8  # a vehicle clock beyond this counts from the Unix epoch (SITL)
+LINE_REFER_S = 5.0  # a comparison line is referred to our height over its first seconds
+MAX_SPANS = 200  # clipped spans drawn at most (closer ones merged)
+
+
+def data_range(series: list[np.ndarray], pad: float = 0.05, min_span: float = 1.0
+               ) -> tuple[float, float]:
+    """The range of the heights drawn (their finite values), padded: the axis the σ band
+    is clipped to, so that a σ of kilometres after a gap cannot flatten the flight."""
+    vals = [np.asarray(x, dtype=float) for x in series]
+    vals = [v[np.isfinite(v)] for v in vals]
+    vals = [v for v in vals if v.size]
+    if not vals:
+        return -1.0, 1.0
+    lo = min(float(v.min()) for v in vals)
+    hi = max(float(v.max()) for v in vals)
+    span = max(hi - lo, min_span)
+    mid = 0.5 * (lo + hi)
+    return mid - span * (0.5 + pad), mid + span * (0.5 + pad)
+
+
+def clipped_spans(t: np.ndarray, clipped: np.ndarray, max_spans: int = MAX_SPANS
+                  ) -> list[tuple[float, float]]:
+    """The time spans where ``clipped`` holds, neighbours merged so that at most
+    ``max_spans`` remain."""
+    if not clipped.any():
+        return []
+    edges = np.diff(np.concatenate(([0], clipped.astype(np.int8), [0])))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+    spans = [(float(t[a]), float(t[b])) for a, b in zip(starts, ends, strict=True)]
+    if len(spans) > max_spans:
+        total = float(t[-1] - t[0]) or 1.0
+        merged = [spans[0]]
+        gap = total / max_spans
+        for a, b in spans[1:]:
+            if a - merged[-1][1] <= gap:
+                merged[-1] = (merged[-1][0], b)
+            else:
+                merged.append((a, b))
+        spans = merged[:max_spans]
+    return spans
 
 
 def check_available() -> None:
@@ -43,8 +87,11 @@ def plot_replay(cols: dict[str, Any], out: str | Path, title: str = "",
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt
 
-    t = np.asarray(cols["time_s"])
-    n = len(t)
+    t_vehicle = np.asarray(cols["time_s"])
+    n = len(t_vehicle)
+    # a clock counting from the Unix epoch (SITL) is shown from the log's start
+    t_origin = float(t_vehicle[0]) if n and t_vehicle[0] > EPOCH_CLOCK_S else 0.0
+    t = t_vehicle - t_origin
     step = max(1, n // max_points)
     sl = slice(None, None, step)
     h = np.asarray(cols["height_m"])
@@ -62,18 +109,30 @@ def plot_replay(cols: dict[str, Any], out: str | Path, title: str = "",
                              gridspec_kw={"height_ratios": [3, 2, 1.5, 1.5]})
     ax = axes[0]
     has_ref = bool(np.any(corr[np.isfinite(corr)] != 0.0))
+    shown = [h, baro[change] + corr[change]]
     ax.plot(t[change], baro[change] + corr[change], ".", ms=2, color="0.6",
             label="barometer (reference-corrected)" if has_ref else "barometer (raw)")
-    ax.fill_between(t[sl], (h - std)[sl], (h + std)[sl], color="C0", alpha=0.2, lw=0,
-                    label="±1σ")
-    ax.plot(t[sl], h[sl], color="C0", lw=1.2, label="fused height")
     for name, color, label in (("ekf", "C3", "autopilot EKF"), ("gnss", "C8", "GNSS altitude")):
         lt, lh = (np.asarray(x, dtype=float) for x in (lines or {}).get(name, ([], [])))
+        ok = np.isfinite(lt) & np.isfinite(lh)
+        lt, lh = lt[ok] - t_origin, lh[ok]
         if lt.size and n:
-            # its own zero differs: refer it to our height at its first sample
-            h0 = np.interp(lt[0], t, h)
-            ax.plot(lt, lh - lh[0] + h0, color=color, lw=0.8, alpha=0.8,
+            # its own zero differs: refer it to our height over its first seconds
+            first = lt <= lt[0] + LINE_REFER_S
+            offset = float(np.median(np.interp(lt[first], t, h) - lh[first]))
+            ax.plot(lt, lh + offset, color=color, lw=0.8, alpha=0.8,
                     label=f"{label} (shifted to ours at its start)")
+            shown.append(lh + offset)
+    lo, hi = data_range(shown)
+    band_lo, band_hi = h - std, h + std
+    ax.fill_between(t[sl], np.clip(band_lo, lo, hi)[sl], np.clip(band_hi, lo, hi)[sl],
+                    color="C0", alpha=0.2, lw=0, label="±1σ")
+    spans = clipped_spans(t, (band_lo < lo) | (band_hi > hi))
+    for i, (a, b) in enumerate(spans):
+        ax.axvspan(a, b, color="C3", alpha=0.07, lw=0,
+                   label="±1σ beyond the axis (band clipped)" if i == 0 else None)
+    ax.plot(t[sl], h[sl], color="C0", lw=1.2, label="fused height")
+    ax.set_ylim(lo, hi)
     ax.set_ylabel("height (m)")
     ax.legend(loc="upper right", fontsize=8)
     ax.set_title(title or "replay")
@@ -111,7 +170,7 @@ def plot_replay(cols: dict[str, Any], out: str | Path, title: str = "",
     ax2.set_yticks(range(len(flags)))
     ax2.set_yticklabels([f.name or "" for f in flags], fontsize=6)
     ax2.set_ylim(-1, max(len(flags), 1))
-    ax.set_xlabel("vehicle time (s)")
+    ax.set_xlabel(f"vehicle time − {t_origin:.0f} s (s)" if t_origin else "vehicle time (s)")
     ax.grid(alpha=0.3)
     fig.tight_layout()
     p = Path(out)

@@ -87,10 +87,13 @@ def format_report(res: ReplayResult) -> str:
     for k in ("calibration", "gravity", "temperature", "baro_formula", "config"):
         if k in info:
             lines.append(f"{k:<13} {info[k]}")
-    lines.append("messages      type sysid/compid: count, used, rate")
+    lines.append("messages      type sysid/compid: count, used, rate where present, gaps")
     for x in s.get("streams", []):
-        lines.append(f"  {x['type']:<20} {x['sysid']:>3}/{x['compid']:<3} {x['count']:>8} "
-                     f"{x['used']:>8} {x['rate_hz']:8.1f} Hz")
+        gaps = (f"  {_plural(x['gaps'], 'gap')}, {x['gap_s']:.1f} s" if x.get("gaps")
+                else "")
+        lines.append(f"  {x['type']:<24} {x['sysid']:>3}/{x['compid']:<3} {x['count']:>8} "
+                     f"{x['used']:>8} {x['rate_hz']:8.1f} Hz{gaps}")
+    lines.extend(_gap_lines(s.get("streams", []), s.get("streams_t0", 0.0)))
     if rs:
         lines.append(f"reader        {rs.get('frames', 0)} frames ok, "
                      f"crc errors {rs.get('crc_errors', 0)}, bad bytes {rs.get('bad_bytes', 0)}"
@@ -125,6 +128,22 @@ def format_report(res: ReplayResult) -> str:
     if res.plot:
         lines.append(f"plot          {res.plot}")
     return "\n".join(lines)
+
+
+def _plural(n: int, word: str) -> str:
+    return f"{n} {word}" + ("" if n == 1 else "s")
+
+
+def _gap_lines(streams: list[dict[str, Any]], t0: float, shown: int = 3) -> list[str]:
+    """The gaps of the streams used, largest first (from the log's start)."""
+    out = []
+    for x in streams:
+        if not x.get("gaps") or not x.get("used"):
+            continue
+        big = ", ".join(f"{dt:.1f} s at +{t - t0:.1f} s" for t, dt in x["largest_gaps"][:shown])
+        more = f" (and {x['gaps'] - shown} more)" if x["gaps"] > shown else ""
+        out.append(f"  gaps of {x['type']} {x['sysid']}/{x['compid']}: {big}{more}")
+    return out
 
 
 def fleet_table(results: list[ReplayResult], wall_s: float | None = None) -> str:

@@ -46,6 +46,7 @@ from companion.mavlink import Message
 from companion.pipeline.authority import Epoch, Identity, VehicleClock
 from companion.pipeline.select import (
     CURRENT,
+    GAP_MIN_S,
     OTHER,
     SWITCHED,
     Key,
@@ -240,6 +241,8 @@ class Pipeline:
                 s.first_recv = recv_t
         s.count += 1
         if recv_t is not None:
+            if recv_t - s.last_recv > GAP_MIN_S:  # NaN before the first: False
+                s.silence(recv_t, recv_t - s.last_recv)
             s.last_recv = recv_t
         return s
 

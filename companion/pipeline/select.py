@@ -21,7 +21,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from companion.mavlink import ATTITUDE_TYPES, BARO_TYPES, IMU_TYPES, Message
 
@@ -43,18 +43,47 @@ SWITCHED = 2  # the selected stream fell silent: this one took over, use it
 OTHER = 3  # another stream: do not use it
 
 
+GAP_MIN_S = 1.0  # a silence shorter than this is never a gap of a stream ...
+GAP_PERIODS = 5.0  # ... nor one shorter than this many of its mean periods
+GAP_JUDGED_AFTER = 10  # periods heard before a silence can be judged a gap
+GAPS_KEPT = 8  # the largest gaps of a stream kept for the report
+
+
 @dataclass(slots=True)
 class StreamInfo:
-    """Arrivals of one (type, sysid, compid) stream."""
+    """Arrivals of one (type, sysid, compid) stream: counts, the span heard, and its gaps
+    (silences longer than :data:`GAP_MIN_S` and :data:`GAP_PERIODS` mean periods), so that
+    its rate is that of the spans where it is present."""
 
     count: int = 0
     used: int = 0
     first_recv: float = math.nan
     last_recv: float = math.nan
+    gaps: int = 0
+    gap_s: float = 0.0  # time spent in gaps
+    largest_gaps: list[tuple[float, float]] = field(default_factory=list)  # (start, length)
+
+    def silence(self, t: float, dt: float) -> None:
+        """The stream was silent for ``dt`` (> GAP_MIN_S) before ``t``: a gap when that is
+        long for its own rate (called by the arrival bookkeeping, rarely)."""
+        n = self.count - 2 - self.gaps  # periods before this one, gaps left out
+        span = self.last_recv - self.first_recv - self.gap_s
+        mean = span / n if n > 0 and span > 0 else 0.0
+        if n < GAP_JUDGED_AFTER or dt <= GAP_PERIODS * mean:
+            return  # too few periods heard to know its rate; or no longer than it says
+        self.gaps += 1
+        self.gap_s += dt
+        gaps = self.largest_gaps
+        gaps.append((t - dt, dt))
+        if len(gaps) > GAPS_KEPT:
+            gaps.sort(key=lambda g: -g[1])
+            del gaps[GAPS_KEPT:]
 
     def rate_hz(self) -> float:
-        span = self.last_recv - self.first_recv
-        return (self.count - 1) / span if self.count > 1 and span > 0 else 0.0
+        """Messages per second over the spans where the stream is present."""
+        span = self.last_recv - self.first_recv - self.gap_s
+        n = self.count - 1 - self.gaps
+        return n / span if n > 0 and span > 0 else 0.0
 
 
 class StreamSelector:

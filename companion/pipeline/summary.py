@@ -50,9 +50,12 @@ def summarize(pipe: Pipeline) -> dict[str, Any]:
     est = pipe.est
     sel = pipe.sel
     streams = []
+    starts = [s.first_recv for s in pipe.streams.values() if s.first_recv == s.first_recv]
     for key, s in sorted(pipe.streams.items(), key=lambda kv: (-kv[1].count, kv[0])):
         streams.append({"type": key[0], "sysid": key[1], "compid": key[2],
-                        "count": s.count, "used": s.used, "rate_hz": s.rate_hz()})
+                        "count": s.count, "used": s.used, "rate_hz": s.rate_hz(),
+                        "gaps": s.gaps, "gap_s": s.gap_s,
+                        "largest_gaps": sorted(s.largest_gaps, key=lambda g: -g[1])})
     recv_span = (pipe.last_recv - pipe.first_recv) if (
         pipe.first_recv is not None and pipe.last_recv is not None) else 0.0
     counters = pipe.counters.as_dict()
@@ -61,6 +64,7 @@ def summarize(pipe: Pipeline) -> dict[str, Any]:
     counters["time_dropped"] += clock.stats.held
     counters["imu_backwards"] = clock.stats.backwards
     return {
+        "streams_t0": min(starts) if starts else 0.0,  # the streams' clock at the log's start
         "duration_s": pipe.duration_s,
         "receive_span_s": recv_span,
         "vehicle": sel.vehicle,
