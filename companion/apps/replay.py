@@ -25,13 +25,13 @@ import multiprocessing as mp
 import os
 import sys
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
 from companion import mavlink
-from companion.apps.progress import ByteProgress, items
+from companion.apps.progress import ByteProgress, Progress, items
 from companion.config import AppConfig, load_config
 from companion.errors import UsageError
 from companion.io.dataflash import DataflashInput
@@ -68,35 +68,38 @@ def load_app_config(config_files: Sequence[str | Path] | None, use_reference: bo
 
 
 def run_pipeline_tlog(path: str | Path, pipe: Pipeline, recorder: TrackRecorder | None,
-                      progress: bool = False) -> dict[str, Any]:
+                      bar: Progress | None = None) -> dict[str, Any]:
     """Feed a tlog's messages through the pipeline; return the reader's counters."""
-    with ByteProgress(path, progress) as bar:
-        reader = TlogReader(path, types=pipe.wanted_types(), progress=bar.tick)
-        pipe.plan_hook = reader.set_plan  # skip the payloads of the streams not used
-        feed = pipe.feed
-        if recorder is not None:
-            for msg in reader:
-                t = msg[-1]  # the record's receive time (tuple-based records)
-                recorder.recv_t = t
-                feed(t, msg)
-        else:
-            for msg in reader:
-                feed(msg[-1], msg)
-        pipe.end_of_input()
+    reader = TlogReader(path, types=pipe.wanted_types(),
+                        progress=bar.tick if bar is not None else None)
+    pipe.plan_hook = reader.set_plan  # skip the payloads of the streams not used
+    feed = pipe.feed
+    if recorder is not None:
+        for msg in reader:
+            t = msg[-1]  # the record's receive time (tuple-based records)
+            recorder.recv_t = t
+            feed(t, msg)
+    else:
+        for msg in reader:
+            feed(msg[-1], msg)
+    pipe.end_of_input()
     return reader.stats.as_dict()
 
 
 def run_pipeline_samples(events: Iterable[tuple[Any, ...]], pipe: Pipeline,
-                         sources: dict[str, str], gnss: list[tuple[float, float]] | None
-                         ) -> None:
+                         sources: dict[str, str], gnss: list[tuple[float, float]] | None,
+                         tick: Callable[[float], None] | None = None) -> None:
     """Feed a log's samples (:meth:`companion.io.dataflash.DataflashInput.events`) through
     the pipeline's sample-level entry points (the log has only the vehicle clock).
-    ``gnss``: a list to collect GNSS altitudes in (continuous vehicle time) for comparison."""
+    ``gnss``: a list to collect GNSS altitudes in (continuous vehicle time) for comparison;
+    ``tick(samples done)``: a progress bar's callback."""
     imu, baro = pipe.imu_sample, pipe.baro_sample
     src_imu, src_baro, src_att = sources["imu"], sources["baro"], sources["attitude"]
     src_ekf = sources["ekf"]
     gnss_key = ("GNSS", 0, 0)
-    for ev in events:
+    for i, ev in enumerate(events):
+        if tick is not None and not i & 0xFFFF:
+            tick(i)
         kind = ev[0]
         if kind == "imu":
             imu(ev[1], ev[2], ev[3], ev[4], ev[5], ev[6], ev[7], src_imu)
@@ -118,7 +121,8 @@ def run_pipeline_samples(events: Iterable[tuple[Any, ...]], pipe: Pipeline,
 
 
 def run_pipeline_dataflash(path: str | Path, pipe: Pipeline,
-                           gnss: list[tuple[float, float]] | None = None) -> dict[str, Any]:
+                           gnss: list[tuple[float, float]] | None = None,
+                           bar: Progress | None = None) -> dict[str, Any]:
     """Feed a DataFlash log's IMU, barometer, attitude and arming samples through the
     pipeline (and the autopilot's EKF height when ``pipe.peer_log`` is a list, GPS
     altitude into ``gnss``); return the reader's counts."""
@@ -126,7 +130,8 @@ def run_pipeline_dataflash(path: str | Path, pipe: Pipeline,
         sources = dict(LOG_SOURCES[DATAFLASH])
         sources["baro"] = src.stream("baro") or sources["baro"]
         sources["ekf"] = src.stream("ekf_height") or sources["ekf"]
-        run_pipeline_samples(src.events(), pipe, sources, gnss)
+        run_pipeline_samples(src.events(bar.tick if bar is not None else None), pipe,
+                             sources, gnss)
         stats = src.read_stats()
     for note in stats["notes"][:5]:
         log.warning("%s: %s", path, note)
@@ -143,11 +148,12 @@ def check_outputs(out: str | Path | None, plot: str | Path | None) -> None:
 
 
 def run_pipeline_ulog(path: str | Path, pipe: Pipeline,
-                      gnss: list[tuple[float, float]] | None = None) -> dict[str, Any]:
+                      gnss: list[tuple[float, float]] | None = None,
+                      bar: Progress | None = None) -> dict[str, Any]:
     """Feed a PX4 ULog's IMU, barometer, attitude and arming samples through the pipeline
     (and EKF2's height when ``pipe.peer_log`` is a list, GNSS altitude into ``gnss``);
     return the reader's counts."""
-    data = read_ulog(path)
+    data = read_ulog(path)  # pyulog reads it at once: the bar counts samples from here
     st = data.stats
     sources = dict(LOG_SOURCES[ULOG])
     for kind, key in (("imu", "imu"), ("baro", "baro"), ("attitude", "attitude"),
@@ -160,7 +166,11 @@ def run_pipeline_ulog(path: str | Path, pipe: Pipeline,
         kinds.add("local_position")
     if gnss is not None:
         kinds.add("gnss")
-    run_pipeline_samples(data.events(kinds), pipe, sources, gnss)
+    if bar is not None:
+        bar.set_total(sum(data.streams[k]["t"].size for k in kinds if k in data.streams),
+                      "samples")
+    run_pipeline_samples(data.events(kinds), pipe, sources, gnss,
+                         bar.tick if bar is not None else None)
     for note in st.notes[:5]:
         log.warning("%s: %s", path, note)
     for kind, why in st.missing.items():
@@ -183,7 +193,7 @@ def replay_file(
     use_reference: bool = True,
     smooth: bool = False,
     plot: str | Path | None = None,
-    progress: bool = False,
+    progress: bool | None = False,
     keep_track: bool = False,
 ) -> ReplayResult:
     """Replay one log: the per-log job of the CLI, of ``--jobs`` and of ``--dask``.
@@ -202,15 +212,20 @@ def replay_file(
     if want_lines:
         pipe.peer_log = []  # the autopilot's own height, for the figure and compare
     gnss: list[tuple[float, float]] | None = [] if want_lines else None
+    bar = ByteProgress(p, progress)
     try:
         if kind == TLOG:
-            read_stats = run_pipeline_tlog(p, pipe, recorder, progress=progress)
+            read_stats = run_pipeline_tlog(p, pipe, recorder, bar)
         elif kind == ULOG:
-            read_stats = run_pipeline_ulog(p, pipe, gnss)
+            read_stats = run_pipeline_ulog(p, pipe, gnss, bar)
         else:
-            read_stats = run_pipeline_dataflash(p, pipe, gnss)
+            read_stats = run_pipeline_dataflash(p, pipe, gnss, bar)
     except READ_ERRORS as exc:
+        bar.close()
         raise UsageError(_one_line(p, exc)) from None
+    except BaseException:
+        bar.close()
+        raise
     track = recorder.track
     if len(track) == 0:
         raise UsageError(f"{p}: no usable IMU and barometer data from a vehicle "
@@ -256,7 +271,15 @@ def replay_file(
                        wall_s=time.perf_counter() - t0, info=info, final=final,
                        plot=plot_path, cols=cols if keep_track else None,
                        lines=lines if keep_track else {})
+    bar.finish(figures(res))
     return res
+
+
+def figures(res: ReplayResult) -> str:
+    """The figures of a finished replay in a few words (the progress bar's last line)."""
+    dur = float(res.summary.get("duration_s", 0.0))
+    x = f", {dur / res.wall_s:.0f}× real time" if res.wall_s > 0 and dur > 0 else ""
+    return f"{res.rows} rows, {dur:.0f} s of flight in {res.wall_s:.1f} s{x}"
 
 
 def _one_line(path: Path, exc: BaseException) -> str:
@@ -312,9 +335,10 @@ def _replay_job(args: tuple[str, str, dict[str, Any]]) -> ReplayResult:
 
 def replay_fleet(
     directory: Path, out_dir: Path, *, jobs: int | None = None, dask_address: str | None = None,
-    plot_dir: Path | None = None, **kw: Any,
+    plot_dir: Path | None = None, progress: bool | None = None, **kw: Any,
 ) -> list[ReplayResult]:
-    """Replay every log of ``directory``: one CSV (and plot) each into ``out_dir``."""
+    """Replay every log of ``directory``: one CSV (and plot) each into ``out_dir``, with a
+    bar over the logs (``progress``: see :mod:`companion.apps.progress`)."""
     logs = find_logs(directory)
     if not logs:
         raise UsageError(f"{directory}: no *.tlog, *.bin or *.ulg logs in it")
@@ -336,12 +360,30 @@ def replay_fleet(
         return _run_dask(dask_address, tasks)
     n_jobs = jobs if jobs and jobs > 0 else (os.cpu_count() or 1)
     n_jobs = min(n_jobs, len(tasks))
+    tally = _Tally()
     if n_jobs <= 1:
-        return [_replay_job(t) for t in tasks]
+        return list(items(map(_replay_job, tasks), len(tasks), "logs", progress, tally))
     ctx = mp.get_context("spawn" if sys.platform == "darwin" else "fork")
     with ProcessPoolExecutor(max_workers=n_jobs, mp_context=ctx) as ex:
-        results = list(items(ex.map(_replay_job, tasks), len(tasks), "logs"))
+        results = list(items(ex.map(_replay_job, tasks), len(tasks), "logs", progress,
+                             tally))
     return results
+
+
+class _Tally:
+    """The figures of a fleet so far (the bar's postfix): logs ok and failed, flight time."""
+
+    def __init__(self) -> None:
+        self.ok = self.failed = 0
+        self.flight_s = 0.0
+
+    def __call__(self, res: ReplayResult) -> str:
+        if res.error is None:
+            self.ok += 1
+            self.flight_s += float(res.summary.get("duration_s", 0.0))
+        else:
+            self.failed += 1
+        return f"{self.ok} ok, {self.failed} failed, {self.flight_s / 3600:.2f} h of flight"
 
 
 def _run_dask(address: str, tasks: list[tuple[str, str, dict[str, Any]]]) -> list[ReplayResult]:
@@ -390,13 +432,19 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]
                    help="parallel processes for a directory (default: all cores)")
     p.add_argument("--dask", metavar="ADDRESS",
                    help="run a directory's logs on this Dask scheduler (tcp://host:8786)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    bars = p.add_mutually_exclusive_group()
+    bars.add_argument("--progress", action="store_true", default=None,
+                      help="a progress bar even when stderr is not a terminal or the log "
+                           "is small (default: on a terminal, for large logs and "
+                           "directories), the figures in its last line")
+    bars.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
     return p
 
 
 def run(args: argparse.Namespace) -> int:
     src = Path(args.log)
+    bars: bool | None = True if args.progress else False if args.no_progress else None
     kw: dict[str, Any] = {
         "config_files": args.config,
         "vehicle_sysid": args.vehicle_sysid,
@@ -412,12 +460,11 @@ def run(args: argparse.Namespace) -> int:
             plots.check_available()
         t0 = time.perf_counter()
         results = replay_fleet(src, Path(args.out), jobs=args.jobs, dask_address=args.dask,
-                               plot_dir=plot_dir, **kw)
+                               plot_dir=plot_dir, progress=bars, **kw)
         print(report.fleet_table(results, wall_s=time.perf_counter() - t0))
         return 0 if all(r.error is None for r in results) else 2
     if args.dask:
         raise UsageError("--dask needs a directory of logs")
-    res = replay_file(src, args.out, plot=args.plot,
-                      progress=not args.no_progress and sys.stderr.isatty(), **kw)
+    res = replay_file(src, args.out, plot=args.plot, progress=bars, **kw)
     print(report.format_report(res))
     return 0

@@ -34,7 +34,7 @@ from __future__ import annotations
 import logging
 import math
 import os
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -191,8 +191,10 @@ class DataflashInput:
 
     # ------------------------------------------------------------------ reading
 
-    def events(self) -> Iterator[tuple[Any, ...]]:
-        """The samples in file order (see the module docstring)."""
+    def events(self, progress: Callable[[float], None] | None = None
+               ) -> Iterator[tuple[Any, ...]]:
+        """The samples in file order (see the module docstring); ``progress(bytes done)``
+        is called once per scan window."""
         wanted: dict[str, Iterable[str] | None] = {p.message: p.fields for p in
                                                    self.plans.values()}
         last_imu_t = math.nan
@@ -212,6 +214,8 @@ class DataflashInput:
             if imu_t is not None and imu_t.size:
                 last_imu_t = float(imu_t[-1])
             yield from merged(streams)
+            if progress is not None and streams:
+                progress(float(max(int(part[1][-1]) for part in streams)))
 
     def _stream(self, kind: str, cols: dict[str, np.ndarray],
                 clock: tuple[np.ndarray, np.ndarray] | None, last_imu_t: float

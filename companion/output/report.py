@@ -148,7 +148,7 @@ def _gap_lines(streams: list[dict[str, Any]], t0: float, shown: int = 3) -> list
 
 def fleet_table(results: list[ReplayResult], wall_s: float | None = None) -> str:
     """One line per log: what it was, what was used, how it ended."""
-    head = (f"{'log':<32} {'kind':<9} {'dur s':>7} {'rows':>7} {'IMU':<12} {'baro':<16} "
+    head = (f"{'log':<32} {'kind':<9} {'dur s':>7} {'rows':>7} {'IMU':<15} {'baro':<16} "
             f"{'ref':>5} {'crc':>5} {'h end':>7} {'σ end':>6} {'bias':>7} {'wall s':>6}  status")
     lines = [head, "-" * len(head)]
     ok = 0
@@ -162,7 +162,7 @@ def fleet_table(results: list[ReplayResult], wall_s: float | None = None) -> str
         name = os.path.relpath(r.path, root) if root else r.path
         name = name if len(name) <= 32 else "…" + name[-31:]
         if r.error:
-            lines.append(f"{name:<32} {'':<9} {'':>7} {'':>7} {'':<12} {'':<16} {'':>5} "
+            lines.append(f"{name:<32} {'':<9} {'':>7} {'':>7} {'':<15} {'':<16} {'':>5} "
                          f"{'':>5} {'':>7} {'':>6} {'':>7} {'':>6}  ERROR {r.error}")
             continue
         ok += 1
@@ -172,12 +172,14 @@ def fleet_table(results: list[ReplayResult], wall_s: float | None = None) -> str
         ref = f"{100 * s.get('reference_coverage', 0.0):.0f}%" if s.get("reference") else "-"
         lines.append(
             f"{name:<32} {r.kind:<9} {s.get('duration_s', 0.0):7.1f} {r.rows:7d} "
-            f"{(s.get('imu') or '-'):<12} {(s.get('baro') or '-'):<16} {ref:>5} "
+            f"{(s.get('imu') or '-'):<15} {(s.get('baro') or '-'):<16} {ref:>5} "
             f"{r.read_stats.get('crc_errors', 0):5d} {f.get('height_m', 0.0):+7.2f} "
             f"{f.get('height_std_m', 0.0):6.2f} {f.get('accel_bias_mps2', 0.0):+7.3f} "
             f"{r.wall_s:6.2f}  ok")
     tail = f"{ok}/{len(results)} logs ok, {total_dur:.0f} s of flight"
     if wall_s is not None:
         tail += f" in {wall_s:.1f} s wall"
+        if wall_s > 0 and total_dur > 0:
+            tail += f" ({total_dur / wall_s:.0f}× real time)"
     lines.append(tail)
     return "\n".join(lines)

@@ -146,3 +146,34 @@ def test_plot_with_a_sigma_of_kilometres(tmp_path: Path) -> None:
     cols["height_std_m"] = std
     png = plots.plot_replay(cols, tmp_path / "p.png", lines=res.lines)
     assert png.stat().st_size > 10_000
+
+
+# --------------------------------------------------------------------------- progress
+
+def test_progress_bar_ends_with_the_figures(tmp_path: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    log = write(tmp_path / "f.bin", ardupilot_dataflash(20.0))
+    out = str(tmp_path / "o.csv")
+    assert main(["-q", "replay", str(log), "--out", out, "--progress"]) == 0
+    err = capsys.readouterr().err
+    last = err.replace("\r", "\n").strip().splitlines()[-1]
+    assert "100%" in last and "rows" in last and "s of flight in" in last, last
+    assert main(["-q", "replay", str(log), "--out", out, "--no-progress"]) == 0
+    assert capsys.readouterr().err == ""
+    assert main(["-q", "replay", str(log), "--out", out]) == 0  # stderr no terminal
+    assert capsys.readouterr().err == ""
+
+
+def test_progress_over_a_directory(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    for i in range(3):
+        write(logs / f"f{i}.bin", ardupilot_dataflash(8.0 + i))
+    write(logs / "broken.bin", b"\xa3\x95" + bytes(100))
+    code = main(["-q", "replay", str(logs), "--out", str(tmp_path / "out"), "--progress",
+                 "--jobs", "1"])
+    cap = capsys.readouterr()
+    assert code == 2  # one log failed
+    last = cap.err.replace("\r", "\n").strip().splitlines()[-1]
+    assert "4/4" in last and "3 ok, 1 failed" in last, last
+    assert "3/4 logs ok" in cap.out and "× real time" in cap.out
