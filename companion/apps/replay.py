@@ -20,6 +20,7 @@ and the report.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import multiprocessing as mp
 import os
@@ -30,19 +31,22 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from companion import mavlink
 from companion.apps.progress import ByteProgress, Progress, items
 from companion.config import AppConfig, load_config
 from companion.errors import UsageError
 from companion.io.dataflash import DataflashInput
 from companion.io.dataflash_parser import DataFlashError
+from companion.io.files import MappedLog, zero_runs
 from companion.io.logs import DATAFLASH, TLOG, ULOG, detect_kind, find_logs
-from companion.io.tlog import TlogReader
+from companion.io.tlog import ReadStats, TlogReader
 from companion.io.ulog import ULogError, read_ulog
 from companion.output import plots, report
 from companion.output.files import check_directory, check_writable, write_error
 from companion.output.report import ReplayResult
-from companion.output.track import TrackRecorder, track_arrays, write_csv
+from companion.output.track import CsvWriter, TrackRecorder
 from companion.pipeline import Pipeline
 
 log = logging.getLogger(__name__)
@@ -54,6 +58,8 @@ LOG_SOURCES = {
            "attitude": "vehicle_attitude", "ekf": "vehicle_local_position"},
 }
 READ_ERRORS = (DataFlashError, ULogError, OSError)
+RELEASE_BEHIND = 1 << 20  # bytes of a mapped tlog kept resident behind the reader
+TLOG_ZERO_RUN = 1 << 16  # zero bytes in a row no tlog record holds (a record is < 300 B)
 
 
 # ------------------------------------------------------------------------ one log
@@ -69,9 +75,59 @@ def load_app_config(config_files: Sequence[str | Path] | None, use_reference: bo
 
 def run_pipeline_tlog(path: str | Path, pipe: Pipeline, recorder: TrackRecorder | None,
                       bar: Progress | None = None) -> dict[str, Any]:
-    """Feed a tlog's messages through the pipeline; return the reader's counters."""
-    reader = TlogReader(path, types=pipe.wanted_types(),
-                        progress=bar.tick if bar is not None else None)
+    """Feed a tlog's messages through the pipeline; return the reader's counters.
+
+    The log is mapped here and its pages released behind the reader (bounded memory). Runs
+    of zero bytes longer than any record (a block never written) are skipped in one search
+    and counted as bad bytes: the parts between them are read as logs of their own (no
+    frame can span such a run)."""
+    tick = bar.tick if bar is not None else None
+    total: dict[str, Any] = {}
+    prefix = 0  # zero bytes the reader saw (and counted) again at the segments' starts
+    with MappedLog(path, OSError) as mapped:
+        if mapped.mm is None:
+            return ReadStats().as_dict()
+        runs = zero_runs(mapped.mm, TLOG_ZERO_RUN, mapped.release_below)
+        mapped.release_below(mapped.size)
+        starts = [0] + [e for _, e in runs]
+        ends = [s for s, _ in runs] + [mapped.size]
+        for a, b in zip(starts, ends, strict=True):
+            if b <= a:
+                continue
+            if not runs:  # the common case: the whole file, as it is
+                buf, lead = mapped.mm, 0
+            else:  # maps start on a page: ``lead`` bytes of the run before ``a`` come too
+                buf, lead = mapped.segment(a, b)
+                prefix += lead
+            try:
+                stats = _feed_tlog(buf, a - lead, pipe, recorder, tick, mapped.release_below)
+            finally:
+                if buf is not mapped.mm:
+                    buf.close()
+            for k, v in stats.items():
+                total[k] = total.get(k, 0) + v
+        pipe.end_of_input()
+    if runs:
+        skipped = sum(e - s for s, e in runs)
+        total["bad_bytes"] = total.get("bad_bytes", 0) + skipped - prefix
+        total["bytes_total"] = mapped.size
+        total["zero_runs"] = len(runs)
+        log.info("%s: %d runs of zero bytes (%d B) skipped", path, len(runs), skipped)
+    return total
+
+
+def _feed_tlog(buf: Any, origin: int, pipe: Pipeline, recorder: TrackRecorder | None,
+               tick: Callable[[float], None] | None, release: Callable[[int], None]
+               ) -> dict[str, Any]:
+    """One mapped stretch of a tlog (``origin``: the file offset of its first byte)
+    through the pipeline."""
+
+    def progress(pos: float) -> None:
+        release(origin + int(pos) - RELEASE_BEHIND)
+        if tick is not None:
+            tick(origin + pos)
+
+    reader = TlogReader(buf, types=pipe.wanted_types(), progress=progress)
     pipe.plan_hook = reader.set_plan  # skip the payloads of the streams not used
     feed = pipe.feed
     if recorder is not None:
@@ -82,7 +138,6 @@ def run_pipeline_tlog(path: str | Path, pipe: Pipeline, recorder: TrackRecorder 
     else:
         for msg in reader:
             feed(msg[-1], msg)
-    pipe.end_of_input()
     return reader.stats.as_dict()
 
 
@@ -204,7 +259,11 @@ def replay_file(
     check_outputs(out, plot)
     kind = detect_kind(p)
     cfg = load_app_config(config_files, use_reference)
-    recorder = TrackRecorder()
+    # the whole track is kept only for what needs it; else it streams into the CSV
+    keep = smooth or keep_track or plot is not None
+    writer = CsvWriter(out) if out is not None else None
+    recorder = TrackRecorder(sink=writer.write if writer is not None and not smooth else None,
+                             keep=keep)
     pipe = Pipeline(cfg.estimator, vehicle_sysid=vehicle_sysid,
                     reference_sysid=reference_sysid, use_reference=use_reference,
                     record=smooth, on_imu=recorder)
@@ -213,50 +272,49 @@ def replay_file(
         pipe.peer_log = []  # the autopilot's own height, for the figure and compare
     gnss: list[tuple[float, float]] | None = [] if want_lines else None
     bar = ByteProgress(p, progress)
+    ok = False
     try:
-        if kind == TLOG:
-            read_stats = run_pipeline_tlog(p, pipe, recorder, bar)
-        elif kind == ULOG:
-            read_stats = run_pipeline_ulog(p, pipe, gnss, bar)
-        else:
-            read_stats = run_pipeline_dataflash(p, pipe, gnss, bar)
-    except READ_ERRORS as exc:
-        bar.close()
-        raise UsageError(_one_line(p, exc)) from None
-    except BaseException:
-        bar.close()
-        raise
-    track = recorder.track
-    if len(track) == 0:
-        raise UsageError(f"{p}: no usable IMU and barometer data from a vehicle "
-                         f"({_why_no_rows(pipe)})")
-    cols = track_arrays(track)
-    if smooth:
-        sm = pipe.est.smooth()
-        if len(sm["t"]) == len(cols["time_s"]):
-            cols["height_m"] = sm["height"]
-            cols["vz_mps"] = sm["vz"]
-            cols["height_std_m"] = sm["height_std"]
-        else:  # pragma: no cover - the estimator records exactly the rows we keep
-            log.warning("smoothed track has %d rows, causal %d: writing the causal track",
-                        len(sm["t"]), len(cols["time_s"]))
-    if out is not None:
         try:
-            write_csv(out, cols)
-        except OSError as exc:
-            raise write_error("--out", out, exc) from None
+            if kind == TLOG:
+                read_stats = run_pipeline_tlog(p, pipe, recorder, bar)
+            elif kind == ULOG:
+                read_stats = run_pipeline_ulog(p, pipe, gnss, bar)
+            else:
+                read_stats = run_pipeline_dataflash(p, pipe, gnss, bar)
+            recorder.flush()
+        except READ_ERRORS as exc:
+            raise UsageError(_one_line(p, exc)) from None
+        if len(recorder) == 0:
+            raise UsageError(f"{p}: no usable IMU and barometer data from a vehicle "
+                             f"({_why_no_rows(pipe)})")
+        cols = recorder.columns() if keep else {}
+        if smooth:
+            _smoothed(pipe, cols)
+            if writer is not None:
+                writer.write(cols)
+        if writer is not None:
+            writer.close()
+        ok = True
+    finally:
+        if not ok:
+            bar.close()
+            if writer is not None:
+                with contextlib.suppress(OSError):
+                    writer.close(ok=False)
     summary = pipe.summary()
     info = {k: str(v) for k, v in pipe.est.info().items()}
     info["config"] = cfg.source
     info["calibration"] = info.get("calibration", cfg.calibration_source)
     info["smoothed"] = str(bool(smooth))
+    last = {k: float(v[-1]) for k, v in cols.items()} if smooth else recorder.last
     final = {
-        "height_m": float(cols["height_m"][-1]),
-        "height_std_m": float(cols["height_std_m"][-1]),
-        "accel_bias_mps2": float(cols["accel_bias_mps2"][-1]),
-        "baro_bias_m": float(cols["baro_bias_m"][-1]),
-        "max_abs_height_m": float(abs(cols["height_m"]).max()),
-        "before_init": float(track.before_init),
+        "height_m": last["height_m"],
+        "height_std_m": last["height_std_m"],
+        "accel_bias_mps2": last["accel_bias_mps2"],
+        "baro_bias_m": last["baro_bias_m"],
+        "max_abs_height_m": (float(np.nanmax(np.abs(cols["height_m"]))) if smooth
+                             else recorder.max_abs_height),
+        "before_init": float(recorder.before_init),
         "temperature_c": float(pipe.est.temperature.value_c),
     }
     lines = _lines(pipe, gnss) if want_lines else {}
@@ -267,12 +325,24 @@ def replay_file(
         except OSError as exc:
             raise write_error("--plot", plot, exc) from None
     res = ReplayResult(path=str(p), kind=kind, out=str(out) if out is not None else None,
-                       rows=len(track), summary=summary, read_stats=read_stats,
+                       rows=len(recorder), summary=summary, read_stats=read_stats,
                        wall_s=time.perf_counter() - t0, info=info, final=final,
                        plot=plot_path, cols=cols if keep_track else None,
                        lines=lines if keep_track else {})
     bar.finish(figures(res))
     return res
+
+
+def _smoothed(pipe: Pipeline, cols: dict[str, Any]) -> None:
+    """The RTS-smoothed heights in place of the causal ones."""
+    sm = pipe.est.smooth()
+    if len(sm["t"]) == len(cols["time_s"]):
+        cols["height_m"] = sm["height"]
+        cols["vz_mps"] = sm["vz"]
+        cols["height_std_m"] = sm["height_std"]
+    else:  # pragma: no cover - the estimator records exactly the rows we keep
+        log.warning("smoothed track has %d rows, causal %d: writing the causal track",
+                    len(sm["t"]), len(cols["time_s"]))
 
 
 def figures(res: ReplayResult) -> str:

@@ -287,9 +287,12 @@ class ReadStats:
 Buffer = bytes | mmap.mmap
 
 
-def _open_buffer(source: str | Path | bytes | bytearray | memoryview
+def _open_buffer(source: str | Path | bytes | bytearray | memoryview | mmap.mmap
                  ) -> tuple[Buffer, Callable[[], None] | None]:
-    """(buffer, closer) for a path (memory-mapped) or an in-memory bytes object."""
+    """(buffer, closer) for a path (memory-mapped), a caller's map, or an in-memory bytes
+    object."""
+    if isinstance(source, mmap.mmap):
+        return source, None  # the caller's: it closes it (and may release its pages)
     if isinstance(source, bytes | bytearray | memoryview):
         return bytes(source), None
     p = Path(source)
@@ -330,7 +333,7 @@ class TlogReader:
 
     def __init__(
         self,
-        source: str | Path | bytes | bytearray,
+        source: str | Path | bytes | bytearray | mmap.mmap,
         types: Iterable[str] | None = None,
         progress: Callable[[int], None] | None = None,
     ) -> None:

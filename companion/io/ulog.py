@@ -49,7 +49,7 @@ from typing import Any, NamedTuple, cast
 import numpy as np
 
 from companion.io.events import merged
-from companion.io.files import open_regular
+from companion.io.files import open_regular, zero_runs
 from fusion.atmosphere import pressure_altitude
 from fusion.frames import down_to_up
 
@@ -305,7 +305,7 @@ def _load(ulog_cls: Any, path: str | os.PathLike[str]) -> tuple[Any, list[str]]:
         if len(head) < 16 or head[:7] != MAGIC:
             raise ULogError(f"{path}: not a ULog file (no ULog header)")
         with mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as mm:
-            view = TrimmedView(mm, zero_runs(mm, ZERO_RUN_KEEP + 1))
+            view = TrimmedView(mm, zero_runs(mm, ZERO_RUN_KEEP + 1, _releaser(mm)))
             why = definitions_problem(view)
             if why is not None:
                 raise ULogError(f"{path}: corrupt definitions section ({why})")
@@ -326,35 +326,23 @@ def _load(ulog_cls: Any, path: str | os.PathLike[str]) -> tuple[Any, list[str]]:
     return ulog, notes
 
 
+def _releaser(mm: mmap.mmap) -> Callable[[int], None]:
+    """Releases the pages of ``mm`` below a position (the zero-run search's callback)."""
+    done = [0]
+
+    def release(pos: int) -> None:
+        end = (min(pos, len(mm)) // mmap.PAGESIZE) * mmap.PAGESIZE
+        if end > done[0] and hasattr(mmap, "MADV_DONTNEED"):
+            with contextlib.suppress(OSError, ValueError):
+                mm.madvise(mmap.MADV_DONTNEED, done[0], end - done[0])
+            done[0] = end
+
+    return release
+
+
 # a message is at most 3 + 65535 bytes: a longer run of zeros holds no whole message, and
 # one that ends in it ends within its first ZERO_RUN_KEEP bytes
 ZERO_RUN_KEEP = 3 + 0xFFFF
-_ZERO_SCAN = 8 << 20
-
-
-def zero_runs(mm: Any, min_len: int) -> list[tuple[int, int]]:
-    """(start, end) of every run of at least ``min_len`` zero bytes (an SD card's
-    preallocated tail, a block never written), found at memory speed."""
-    buf = np.frombuffer(mm, np.uint8)
-    n = buf.size
-    needle = bytes(min_len)
-    runs: list[tuple[int, int]] = []
-    pos = 0
-    while pos < n:
-        i = mm.find(needle, pos)
-        if i < 0:
-            break
-        j = i + min_len
-        while j < n:
-            nz = np.flatnonzero(buf[j:j + _ZERO_SCAN])
-            if nz.size:
-                j += int(nz[0])
-                break
-            j = min(n, j + _ZERO_SCAN)
-        runs.append((i, j))
-        pos = j
-    del buf
-    return runs
 
 
 class TrimmedView:

@@ -81,3 +81,52 @@ def test_csv_columns_flags_every_value_column() -> None:
         cols[name] = np.array([math.nan, math.nan])
     held = csv_columns(cols)[-1]
     assert (held == sum(HELD_BITS.values())).all()
+
+
+# --------------------------------------------------------------------------- bulk formatting
+
+FLOATS = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.floats(-1e6, 1e6),
+    st.integers(-10**9, 10**9).map(lambda k: k / 10000.0 + 0.00005),  # decimal ties
+    st.integers(-10**6, 10**6).map(lambda k: k * 0.5e-4),
+    st.sampled_from([0.0, -0.0, 1e-300, -1e-300, 2.5e-5, -2.5e-5, 0.5, 1.5, 2**49, 2**53]))
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(FLOATS, min_size=1, max_size=60), st.integers(1, 7))
+def test_bulk_formatting_equals_printf(values: list[float], decimals: int) -> None:
+    from companion.output.fixed import format_rows, format_rows_reference
+
+    a = np.array(values)
+    cols = [a, -a, np.asarray(np.round(np.nan_to_num(a, nan=0.0, posinf=0.0, neginf=0.0)
+                                       ) % 100000, dtype=np.int64)]
+    dec = [decimals, max(decimals - 1, 1), 0]
+    assert format_rows(cols, dec) == format_rows_reference(cols, dec)
+
+
+def test_recorder_streams_chunks_into_the_csv(tmp_path: Path) -> None:
+    """A track handed on a chunk at a time is the CSV of the whole track at once, held
+    values carried across the chunks."""
+    from companion.output.track import CsvWriter, _arrays
+
+    n = 1000
+    rows = [(1.0 + 0.01 * i, math.nan if 300 <= i < 320 else math.sin(i), 0.1, 0.04, 1.0,
+             0.0, 0.01, 0.2, CONVERGED, 0.0, math.nan) for i in range(n)]
+    whole = _arrays(rows)
+    write_csv(tmp_path / "whole.csv", whole)
+    w = CsvWriter(tmp_path / "chunks.csv")
+    for i in range(0, n, 310):  # a chunk boundary inside the held run
+        w.write(_arrays(rows[i:i + 310]))
+    w.close()
+    assert (tmp_path / "chunks.csv").read_bytes() == (tmp_path / "whole.csv").read_bytes()
+    assert not list(tmp_path.glob(".*.part"))
+
+
+def test_a_failed_write_leaves_no_half_csv(tmp_path: Path) -> None:
+    from companion.output.track import CsvWriter
+
+    w = CsvWriter(tmp_path / "x.csv")
+    w.write(_cols(10))
+    w.close(ok=False)
+    assert list(tmp_path.iterdir()) == []

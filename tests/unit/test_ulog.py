@@ -489,7 +489,8 @@ def test_shared_px4_samples(name: str) -> None:
 def test_trimmed_view_is_the_file_with_long_zero_runs_cut(parts: list) -> None:
     import mmap as _mmap
 
-    from companion.io.ulog import ZERO_RUN_KEEP, TrimmedView, zero_runs
+    from companion.io.files import zero_runs
+    from companion.io.ulog import ZERO_RUN_KEEP, TrimmedView
 
     data = b"".join(chunk + bytes(n) for chunk, n in parts) + b"\x01"
     with _mmap.mmap(-1, len(data)) as mm:
