@@ -17,6 +17,11 @@ SCALED_PRESSURE / 2 / 3       time_boot_ms; press_abs hPa; temperature cdegC.
 HEARTBEAT                     base_mode bit 7 (MAV_MODE_FLAG_SAFETY_ARMED): armed;
                               autopilot MAV_AUTOPILOT_* (3 ArduPilot, 12 PX4).
 LOCAL_POSITION_NED            time_boot_ms; z, vz down-positive (→ up via fusion.frames).
+GPS_RAW_INT                   time_usec µs (the fix's boot time on ArduPilot and PX4); alt
+                              mm MSL; fix_type GPS_FIX_TYPE; v_acc mm (MAVLink 2
+                              extension, 0 = unknown). The receiver's own altitude, not the
+                              autopilot's estimate (GLOBAL_POSITION_INT holds that: its
+                              barometer is in it, so it is not fed to the estimator).
 ============================  ========================================================
 
 The units and message families are :mod:`companion.mavlink`'s.
@@ -56,10 +61,12 @@ import numpy as np
 
 from companion.mavlink import (
     CDEG_TO_DEG,
+    GPS_FIX_TYPE_3D_FIX,
     HIGHRES_IMU_UPDATED_ACCEL,
     HPA_TO_PA,
     MAV_MODE_FLAG_SAFETY_ARMED,
     MG_TO_MPS2,
+    MM_TO_M,
     MRAD_TO_RAD,
     Message,
     is_autopilot,
@@ -116,6 +123,15 @@ def baro_scaled_pressure(msg: Message) -> tuple[float, float, float]:
     """SCALED_PRESSURE/2/3 → (t, pressure Pa, temperature °C)."""
     return (msg.time_boot_ms * 1.0e-3, msg.press_abs * HPA_TO_PA,
             msg.temperature * CDEG_TO_DEG)
+
+
+def gnss_raw_int(msg: Message) -> tuple[float, float, float | None] | None:
+    """GPS_RAW_INT → (t, altitude m MSL, vertical accuracy m or None); None without a 3-D
+    fix."""
+    if msg.fix_type < GPS_FIX_TYPE_3D_FIX:
+        return None
+    v_acc = getattr(msg, "v_acc", 0)
+    return (msg.time_usec * 1.0e-6, msg.alt * MM_TO_M, v_acc * MM_TO_M if v_acc else None)
 
 
 def heartbeat(msg: Message) -> tuple[bool, int, int]:

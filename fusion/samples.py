@@ -1,59 +1,14 @@
-"""Plain sample and estimate types exchanged between the drivers and the estimator.
+"""What the estimator hands back: :class:`Estimate` and its :class:`Health` flags.
 
-All times are seconds on the *vehicle's* clock (the autopilot's boot clock). Samples from
-another system (the reference barometer) are mapped onto that clock by the driver before
-they get here; the estimator handles their latency.
+All times are seconds on the *vehicle's* clock (the autopilot's boot clock, made continuous
+by the driver). The estimator's inputs are plain floats passed to its per-source methods
+(see :mod:`fusion.estimator`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import IntFlag
-
-
-@dataclass(slots=True, frozen=True)
-class ImuSample:
-    """One accelerometer/gyro sample in the body FRD frame.
-
-    accel: specific force, m/s² (at rest, level: (0, 0, -g)); gyro: rad/s.
-    """
-
-    t: float
-    ax: float
-    ay: float
-    az: float
-    gx: float = 0.0
-    gy: float = 0.0
-    gz: float = 0.0
-
-
-@dataclass(slots=True, frozen=True)
-class AttitudeSample:
-    """Attitude of body FRD relative to NED, as ZYX Euler angles in radians."""
-
-    t: float
-    roll: float
-    pitch: float
-    yaw: float = 0.0
-
-
-@dataclass(slots=True, frozen=True)
-class BaroSample:
-    """Static pressure of the vehicle's barometer (Pa) and its temperature (°C, or None)."""
-
-    t: float
-    pressure_pa: float
-    temperature_c: float | None = None
-
-
-@dataclass(slots=True, frozen=True)
-class ReferenceSample:
-    """Static pressure from a stationary ground barometer, time already on the vehicle clock
-    (arrival time mapped through the driver's clock model, latency not yet removed)."""
-
-    t: float
-    pressure_pa: float
-    temperature_c: float | None = None
 
 
 class Health(IntFlag):
@@ -70,7 +25,10 @@ class Health(IntFlag):
     REFERENCE_LOST = 1 << 7  # had a reference, now stale: holding its last value
     AT_REST = 1 << 8  # zero-velocity update active
     GROUND_EFFECT = 1 << 9  # armed near the ground: barometer de-weighted
-    BARO_RESET = 1 << 10  # the gate re-acquired the barometer after a lasting step
+    BARO_RESET = 1 << 10  # the height was reset (after a gap, or to the barometer when
+    #                       the IMU was shown wrong): see Estimator.height_resets
+    BARO_FAULT = 1 << 11  # a lasting barometer step the IMU did not see: barometer held
+    GNSS_ACTIVE = 1 << 12  # GNSS altitude fused recently
 
     @property
     def healthy(self) -> bool:
@@ -89,9 +47,11 @@ class Estimate:
     height_std_m: float
     vz_std_mps: float
     accel_bias_mps2: float
-    baro_bias_m: float
+    baro_bias_m: float  # the barometer's offset from the height: its drift + the weather
     health: Health
     baro_height_m: float = float("nan")  # last raw barometric height (diagnostic)
-    reference_correction_m: float = 0.0  # weather correction applied to the baro height
+    reference_correction_m: float = 0.0  # the weather removed from the baro height
     innovation_m: float = 0.0  # last barometer innovation (diagnostic)
+    height_resets: int = 0  # re-initialisations of the height so far
+    last_reset_m: float = 0.0  # the height step of the last one
     extra: dict[str, float] = field(default_factory=dict)

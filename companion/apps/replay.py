@@ -53,9 +53,10 @@ log = logging.getLogger(__name__)
 
 # the stream names a log's samples carry in the pipeline, per log kind
 LOG_SOURCES = {
-    DATAFLASH: {"imu": "IMU", "baro": "BARO", "attitude": "ATT", "ekf": "EKF"},
+    DATAFLASH: {"imu": "IMU", "baro": "BARO", "attitude": "ATT", "ekf": "EKF", "gnss": "GPS"},
     ULOG: {"imu": "sensor_combined", "baro": "vehicle_air_data",
-           "attitude": "vehicle_attitude", "ekf": "vehicle_local_position"},
+           "attitude": "vehicle_attitude", "ekf": "vehicle_local_position",
+           "gnss": "vehicle_gps_position"},
 }
 READ_ERRORS = (DataFlashError, ULogError, OSError)
 RELEASE_BEHIND = 1 << 20  # bytes of a mapped tlog kept resident behind the reader
@@ -142,16 +143,14 @@ def _feed_tlog(buf: Any, origin: int, pipe: Pipeline, recorder: TrackRecorder | 
 
 
 def run_pipeline_samples(events: Iterable[tuple[Any, ...]], pipe: Pipeline,
-                         sources: dict[str, str], gnss: list[tuple[float, float]] | None,
+                         sources: dict[str, str],
                          tick: Callable[[float], None] | None = None) -> None:
     """Feed a log's samples (:meth:`companion.io.dataflash.DataflashInput.events`) through
-    the pipeline's sample-level entry points (the log has only the vehicle clock).
-    ``gnss``: a list to collect GNSS altitudes in (continuous vehicle time) for comparison;
+    the pipeline's sample-level entry points (the log has only the vehicle clock);
     ``tick(samples done)``: a progress bar's callback."""
     imu, baro = pipe.imu_sample, pipe.baro_sample
     src_imu, src_baro, src_att = sources["imu"], sources["baro"], sources["attitude"]
-    src_ekf = sources["ekf"]
-    gnss_key = ("GNSS", 0, 0)
+    src_ekf, src_gnss = sources["ekf"], sources["gnss"]
     for i, ev in enumerate(events):
         if tick is not None and not i & 0xFFFF:
             tick(i)
@@ -168,25 +167,22 @@ def run_pipeline_samples(events: Iterable[tuple[Any, ...]], pipe: Pipeline,
             pipe.armed_sample(bool(ev[2]))
         elif kind == "ekf_height":
             pipe.peer_sample(ev[1], ev[2], ev[3], src_ekf)
-        elif kind == "gnss" and gnss is not None:
-            t = pipe.clock.follow(ev[1], None, gnss_key)
-            if t is not None:
-                gnss.append((t, ev[2]))
+        elif kind == "gnss":
+            pipe.gnss_sample(ev[1], ev[2], ev[3], src_gnss)
     pipe.end_of_input()
 
 
-def run_pipeline_dataflash(path: str | Path, pipe: Pipeline,
-                           gnss: list[tuple[float, float]] | None = None,
-                           bar: Progress | None = None) -> dict[str, Any]:
-    """Feed a DataFlash log's IMU, barometer, attitude and arming samples through the
-    pipeline (and the autopilot's EKF height when ``pipe.peer_log`` is a list, GPS
-    altitude into ``gnss``); return the reader's counts."""
-    with DataflashInput(path, ekf=pipe.peer_log is not None, gnss=gnss is not None) as src:
+def run_pipeline_dataflash(path: str | Path, pipe: Pipeline, bar: Progress | None = None
+                           ) -> dict[str, Any]:
+    """Feed a DataFlash log's IMU, barometer, attitude, arming and GPS samples through the
+    pipeline (and the autopilot's EKF height when ``pipe.peer_log`` is a list); return
+    the reader's counts."""
+    with DataflashInput(path, ekf=pipe.peer_log is not None, gnss=True) as src:
         sources = dict(LOG_SOURCES[DATAFLASH])
         sources["baro"] = src.stream("baro") or sources["baro"]
         sources["ekf"] = src.stream("ekf_height") or sources["ekf"]
         run_pipeline_samples(src.events(bar.tick if bar is not None else None), pipe,
-                             sources, gnss)
+                             sources)
         stats = src.read_stats()
     for note in stats["notes"][:5]:
         log.warning("%s: %s", path, note)
@@ -202,29 +198,26 @@ def check_outputs(out: str | Path | None, plot: str | Path | None) -> None:
         check_writable(plot, "--plot", make_parent=True)
 
 
-def run_pipeline_ulog(path: str | Path, pipe: Pipeline,
-                      gnss: list[tuple[float, float]] | None = None,
-                      bar: Progress | None = None) -> dict[str, Any]:
-    """Feed a PX4 ULog's IMU, barometer, attitude and arming samples through the pipeline
-    (and EKF2's height when ``pipe.peer_log`` is a list, GNSS altitude into ``gnss``);
-    return the reader's counts."""
+def run_pipeline_ulog(path: str | Path, pipe: Pipeline, bar: Progress | None = None
+                      ) -> dict[str, Any]:
+    """Feed a PX4 ULog's IMU, barometer, attitude, arming and GNSS samples through the
+    pipeline (and EKF2's height when ``pipe.peer_log`` is a list); return the reader's
+    counts."""
     data = read_ulog(path)  # pyulog reads it at once: the bar counts samples from here
     st = data.stats
     sources = dict(LOG_SOURCES[ULOG])
     for kind, key in (("imu", "imu"), ("baro", "baro"), ("attitude", "attitude"),
-                      ("local_position", "ekf")):
+                      ("local_position", "ekf"), ("gnss", "gnss")):
         if kind in st.streams:
             s = st.streams[kind]
             sources[key] = s.topic if not s.instance else f"{s.topic}.{s.instance}"
-    kinds = {"imu", "baro", "attitude", "armed"}
+    kinds = {"imu", "baro", "attitude", "armed", "gnss"}
     if pipe.peer_log is not None:
         kinds.add("local_position")
-    if gnss is not None:
-        kinds.add("gnss")
     if bar is not None:
         bar.set_total(sum(data.streams[k]["t"].size for k in kinds if k in data.streams),
                       "samples")
-    run_pipeline_samples(data.events(kinds), pipe, sources, gnss,
+    run_pipeline_samples(data.events(kinds), pipe, sources,
                          bar.tick if bar is not None else None)
     for note in st.notes[:5]:
         log.warning("%s: %s", path, note)
@@ -268,9 +261,9 @@ def replay_file(
                     reference_sysid=reference_sysid, use_reference=use_reference,
                     record=smooth, on_imu=recorder)
     want_lines = plot is not None or keep_track
-    if want_lines:
-        pipe.peer_log = []  # the autopilot's own height, for the figure and compare
-    gnss: list[tuple[float, float]] | None = [] if want_lines else None
+    if want_lines:  # the autopilot's own height and GNSS altitude, for the figure, compare
+        pipe.peer_log = []
+        pipe.gnss_log = []
     bar = ByteProgress(p, progress)
     ok = False
     try:
@@ -278,9 +271,9 @@ def replay_file(
             if kind == TLOG:
                 read_stats = run_pipeline_tlog(p, pipe, recorder, bar)
             elif kind == ULOG:
-                read_stats = run_pipeline_ulog(p, pipe, gnss, bar)
+                read_stats = run_pipeline_ulog(p, pipe, bar)
             else:
-                read_stats = run_pipeline_dataflash(p, pipe, gnss, bar)
+                read_stats = run_pipeline_dataflash(p, pipe, bar)
             recorder.flush()
         except READ_ERRORS as exc:
             raise UsageError(_one_line(p, exc)) from None
@@ -317,7 +310,7 @@ def replay_file(
         "before_init": float(recorder.before_init),
         "temperature_c": float(pipe.est.temperature.value_c),
     }
-    lines = _lines(pipe, gnss) if want_lines else {}
+    lines = _lines(pipe) if want_lines else {}
     plot_path = None
     if plot is not None:
         try:
@@ -376,14 +369,13 @@ def _why_no_rows(pipe: Pipeline) -> str:
             f"refused, {c.time_dropped} off the vehicle clock")
 
 
-def _lines(pipe: Pipeline, gnss: list[tuple[float, float]] | None
-           ) -> dict[str, tuple[list[float], list[float]]]:
+def _lines(pipe: Pipeline) -> dict[str, tuple[list[float], list[float]]]:
     """The log's own heights beside ours: the autopilot's EKF, GNSS altitude."""
     lines = {}
     if pipe.peer_log:
         lines["ekf"] = ([x[0] for x in pipe.peer_log], [x[1] for x in pipe.peer_log])
-    if gnss:
-        lines["gnss"] = ([x[0] for x in gnss], [x[1] for x in gnss])
+    if pipe.gnss_log:
+        lines["gnss"] = ([x[0] for x in pipe.gnss_log], [x[1] for x in pipe.gnss_log])
     return lines
 
 

@@ -30,6 +30,8 @@ class Counters:
     reference_revoked: int = 0  # a reference system that turned out to be a vehicle
     reference_bad_time: int = 0  # arrived at a receive time far from the vehicle's
     time_dropped: int = 0  # barometer/attitude samples that did not fit the vehicle clock
+    gnss_no_fix: int = 0  # GPS_RAW_INT without a 3-D fix
+    gnss_rejected: int = 0  # GNSS altitudes the estimator did not use
     imu_switches: int = 0
     baro_switches: int = 0
     attitude_switches: int = 0

@@ -1,100 +1,230 @@
-"""Rest detection: when zero-velocity updates may be fused.
+"""Rest detection: when zero-velocity updates may be fused — and never during real motion.
 
-The test runs on the bias-corrected vertical acceleration ``e = a_up − b̂_a`` and the gyro:
+An accelerometer cannot tell rest from a steady climb, and a vehicle carried while
+disarmed moves although its motors are off. So rest is assumed only when *all* of these
+hold, for ``min_duration_s``:
 
-* instantaneous: ``|e| < accel_tol + 3σ(b̂_a)`` and ``|ω| < gyro_tol`` (catches the onset
-  of motion at once);
-* over a window (exponential, time constant ``min_duration_s / 2``): the mean of e within
-  ``0.3·accel_tol + 3σ(b̂_a)`` and its standard deviation below ``accel_tol / 2`` (a gentle
-  steady acceleration — an elevator — passes the norm test but not this one once the bias
-  is known);
-* the barometer's climb rate (a level-and-trend filter over ~2 s) consistent with zero: an
-  accelerometer cannot tell rest from a steady climb, the barometer can;
-* all for ``min_duration_s``.
+* **still**: the bias-corrected vertical acceleration ``e = a_up − b̂`` within
+  ``accel_tol + 3σ(b̂)`` and ``|ω| < gyro_tol`` (catches the onset of motion at once), and
+  over a short window (exponential, time constant ``min_duration_s / 2``) the mean of e
+  within ``0.3·accel_tol + 3σ(b̂)`` and its standard deviation below ``accel_tol / 2`` (a
+  gentle steady acceleration passes the first test but not this one);
+* **the barometer agrees**: its own climb rate (the slope of its heights over
+  ``climb_rate_window_s``, σ from the barometer's learned noise) within
+  3σ + ``climb_rate_tol``;
+* **the speed is known**: the filter's velocity σ at most ``max_velocity_std_mps`` — at a
+  start (or restart) in flight the speed is unknown, and no rest is assumed until the
+  barometer and the IMU have said what it is;
+* **not armed**: while armed the motors run.
 
-The tolerances widen with the bias uncertainty, so a large unknown bias (0.3 m/s² is common
-on hobby autopilots) does not keep the first rest from being detected, and they tighten
-as the zero-velocity updates themselves teach the filter the bias. While disarmed (known
-from the autopilot) the vehicle stands on the ground: tolerances three times wider. While
-armed the motors run: never at rest. With no arming information (a hand-held sensor, the
-paper's experiments) only the still test applies.
+Every zero-velocity update then passes an innovation test: a speed beyond the gate (and
+above ``min_speed_mps``: a few cm/s are the filter's own velocity error) means the vehicle
+moves, and rest is released at once. During a rest the barometer's slope since it began
+(:class:`Creep`) is watched: a climb too slow for the windowed rate (a few cm/s on a noisy
+barometer, which the filter would otherwise put down to weather) releases the rest once
+it is resolved (beyond 4σ + ``creep_tol_mps`` after ``creep_min_s``), with the speed and
+height given the uncertainty of what the rest hid. And should the barometer still come to
+disagree, a disagreement that grew into its gate is taken as the IMU path being wrong
+(:mod:`fusion.sources.baro.control`): the barometer is never locked out by a σ the
+zero-velocity updates gave the filter.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
+from enum import IntEnum
 
 from fusion.config import ZeroVelocityConfig
+from fusion.filters.height import Innovation
+from fusion.sources.status import AidSourceStatus
 
 
-class RestDetector:
-    __slots__ = (
-        "_alpha",
-        "_gyro_tol2",
-        "_mean",
-        "_t_prev",
-        "_tol",
-        "_var",
-        "armed",
-        "baro_still",
-        "cfg",
-        "last_zupt_t",
-        "still_since",
-    )
+class ClimbRate:
+    """The barometer's own climb rate: the least-squares slope of its heights over the last
+    ``climb_rate_window_s``, with the honest σ of that slope for white noise of the
+    barometer's learned σ_b (``σ_slope = σ_b / √Σ(tᵢ − t̄)²``). A window, not a recursive
+    filter: after the vehicle stops, the rate is back to zero one window later."""
+
+    __slots__ = ("_s", "_t", "_t0", "_z", "_z0", "cfg", "rate", "rate_std")
 
     def __init__(self, cfg: ZeroVelocityConfig) -> None:
         self.cfg = cfg
+        self._t: deque[float] = deque()
+        self._z: deque[float] = deque()
+        self.reset()
+
+    def reset(self) -> None:
+        self._t.clear()
+        self._z.clear()
+        self._t0 = self._z0 = 0.0  # the origin of the running sums
+        self._s = [0.0, 0.0, 0.0, 0.0]  # Σx, Σy, Σx², Σxy of the window (x = t − t₀)
+        self.rate = math.nan
+        self.rate_std = math.inf
+
+    def _sums(self, x: float, y: float, sign: float) -> None:
+        s = self._s
+        s[0] += sign * x
+        s[1] += sign * y
+        s[2] += sign * x * x
+        s[3] += sign * x * y
+
+    def update(self, t: float, z: float, noise_std: float) -> None:
+        ts, zs = self._t, self._z
+        if ts and t <= ts[-1]:
+            self.reset()
+        if not ts or t - self._t0 > 600.0:
+            # a new origin keeps the running sums exact (recomputed from the window)
+            self._t0, self._z0 = t, z
+            self._s = [0.0, 0.0, 0.0, 0.0]
+            for ti, zi in zip(ts, zs, strict=True):
+                self._sums(ti - t, zi - z, 1.0)
+        ts.append(t)
+        zs.append(z)
+        self._sums(t - self._t0, z - self._z0, 1.0)
+        w = self.cfg.climb_rate_window_s
+        while t - ts[0] > w:
+            self._sums(ts.popleft() - self._t0, zs.popleft() - self._z0, -1.0)
+        n = len(ts)
+        if n < 3 or t - ts[0] < 0.5 * w:
+            self.rate, self.rate_std = math.nan, math.inf
+            return
+        sx, sy, sxx, sxy = self._s
+        stt = sxx - sx * sx / n
+        if stt <= 0.0:
+            self.rate, self.rate_std = math.nan, math.inf
+            return
+        self.rate = (sxy - sx * sy / n) / stt
+        self.rate_std = noise_std / math.sqrt(stt)
+
+    def still(self) -> bool:
+        """The climb rate is consistent with zero (False while it is not known)."""
+        return abs(self.rate) < 3.0 * self.rate_std + self.cfg.climb_rate_tol_mps
+
+
+class Creep:
+    """The barometer's slope since a rest began (least squares, running sums): a steady
+    climb too slow for the windowed climb rate (a few cm/s on a noisy barometer) shows
+    here once the rest has lasted long enough to resolve it."""
+
+    __slots__ = ("_n", "_st", "_stt", "_stz", "_sz", "_t0", "_z0", "cfg", "slope", "slope_std")
+
+    def __init__(self, cfg: ZeroVelocityConfig) -> None:
+        self.cfg = cfg
+        self.reset()
+
+    def reset(self) -> None:
+        self._t0 = math.nan
+        self._z0 = 0.0
+        self._n = 0
+        self._st = self._sz = self._stt = self._stz = 0.0
+        self.slope = 0.0
+        self.slope_std = math.inf
+
+    @property
+    def duration(self) -> float:
+        return self._st / self._n * 2.0 if self._n else 0.0
+
+    def add(self, t: float, z: float, noise_std: float) -> bool:
+        """One barometer height during the rest; True when the rest is a slow climb."""
+        if self._n == 0:
+            self._t0, self._z0 = t, z
+        x, y = t - self._t0, z - self._z0
+        self._n += 1
+        self._st += x
+        self._sz += y
+        self._stt += x * x
+        self._stz += x * y
+        n = self._n
+        sxx = self._stt - self._st * self._st / n
+        if n < 10 or x < self.cfg.creep_min_s or sxx <= 0.0:
+            return False
+        self.slope = (self._stz - self._st * self._sz / n) / sxx
+        self.slope_std = noise_std / math.sqrt(sxx)
+        return abs(self.slope) > 4.0 * self.slope_std + self.cfg.creep_tol_mps
+
+
+class ZuptDecision(IntEnum):
+    FUSE = 0
+    REJECT = 1
+
+
+class RestDetector:
+    __slots__ = ("_alpha", "_mean", "_t_prev", "_var", "armed", "cfg", "climb", "creep",
+                 "last_zupt_t", "status", "still_since")
+
+    def __init__(self, cfg: ZeroVelocityConfig) -> None:
+        self.cfg = cfg
+        self.status = AidSourceStatus()
+        self.climb = ClimbRate(cfg)
+        self.creep = Creep(cfg)
         self.armed: bool | None = None
         self.still_since = math.inf
         self.last_zupt_t = -math.inf
-        self._tol = cfg.accel_tol_mps2
-        self._gyro_tol2 = cfg.gyro_tol_rps**2
         self._mean = 0.0
         self._var = 0.0
         self._t_prev = -math.inf
         self._alpha = 0.02
-        self.baro_still = True  # the barometer's climb rate is consistent with rest
 
     def set_armed(self, armed: bool) -> None:
         self.armed = armed
-        widen = 3.0 if (armed is False and self.cfg.disarmed_is_rest) else 1.0
-        self._tol = self.cfg.accel_tol_mps2 * widen
-        self._gyro_tol2 = (self.cfg.gyro_tol_rps * widen) ** 2
         if armed:
-            self.still_since = math.inf
+            self.release()
 
-    def sample(self, t: float, e: float, gyro_norm2: float, bias_std: float) -> bool:
+    def release(self) -> None:
+        """Motion (or doubt): no rest until the tests pass again for the full duration."""
+        self.still_since = math.inf
+        self.creep.reset()
+
+    def sample(self, t: float, e: float, gyro_norm2: float, bias_std: float,
+               velocity_std: float) -> bool:
         """Feed one IMU sample (e: bias-corrected vertical acceleration); True when a
         zero-velocity update is due now."""
+        cfg = self.cfg
         dt = t - self._t_prev
         self._t_prev = t
         if 0.0 < dt < 0.1:
-            self._alpha = min(1.0, 2.0 * dt / self.cfg.min_duration_s)
+            self._alpha = min(1.0, 2.0 * dt / cfg.min_duration_s)
         a = self._alpha
         d = e - self._mean
         self._mean += a * d
         self._var += a * (d * d - self._var)
-        if self.armed or not self.cfg.enabled:
+        if self.armed or not cfg.enabled:
             return False
-        tol = self._tol
+        tol = cfg.accel_tol_mps2
         widen = 3.0 * bias_std
-        if (
-            self.baro_still
-            and -tol - widen < e < tol + widen
-            and gyro_norm2 < self._gyro_tol2
+        if not (
+            -tol - widen < e < tol + widen
+            and gyro_norm2 < cfg.gyro_tol_rps * cfg.gyro_tol_rps
             and abs(self._mean) < 0.3 * tol + widen
             and self._var < 0.25 * tol * tol
+            and self.climb.still()
+            and velocity_std <= cfg.max_velocity_std_mps
         ):
-            if self.still_since == math.inf:
-                self.still_since = t
-            if t - self.still_since >= self.cfg.min_duration_s and (
-                t - self.last_zupt_t >= self.cfg.interval_s
-            ):
-                self.last_zupt_t = t
-                return True
+            self.release()
             return False
-        self.still_since = math.inf
+        if self.still_since == math.inf:
+            self.still_since = t
+        if t - self.still_since >= cfg.min_duration_s and t - self.last_zupt_t >= cfg.interval_s:
+            self.last_zupt_t = t
+            return True
         return False
+
+    def decide(self, t: float, inn: Innovation) -> ZuptDecision:
+        """The innovation test of one zero-velocity update."""
+        cfg = self.cfg
+        st = self.status
+        passes = st.record(t, 0.0, inn.r, inn.nu, inn.s, cfg.gate_sigma)
+        if not passes and abs(inn.nu) > cfg.min_speed_mps:
+            # still, but the filter sees it moving (a steady climb): not at rest
+            st.mark_rejected()
+            self.release()
+            return ZuptDecision.REJECT
+        st.innovation_rejected = False
+        return ZuptDecision.FUSE
+
+    def fused(self, t: float) -> None:
+        self.status.mark_fused(t)
 
     def at_rest(self, t: float) -> bool:
         return t - self.still_since >= self.cfg.min_duration_s
