@@ -10,7 +10,10 @@ baro_bias_m, innovation_m`` (the last barometer innovation), ``health`` (the
 :class:`fusion.samples.Health` flags as an integer) and ``held``. ``time_s`` is the
 vehicle's own clock (continuous over reboots), one row per IMU sample the filter used,
 ascending; heights up-positive relative to the start; causal (what the live companion
-would have sent) unless the track was smoothed.
+would have sent) unless the track was smoothed. ``resets`` counts the estimator's height
+resets so far (:attr:`fusion.estimator.Estimator.height_resets`, what ODOMETRY's
+``reset_counter`` tells the autopilot): a step between two rows is a declared reset when
+it changes.
 
 No value is hidden: every number in the CSV is finite, and where the estimator's value was
 not (NaN, ±inf) the previous row's is written *and said*: ``held`` is a bit mask of the
@@ -39,12 +42,12 @@ from fusion.samples import Health
 CSV_COLUMNS = (
     "time_s", "height_m", "vz_mps", "height_std_m", "baro_height_m",
     "reference_correction_m", "accel_bias_mps2", "baro_bias_m", "innovation_m", "health",
-    "held",
+    "held", "resets",
 )
 VALUE_COLUMNS = CSV_COLUMNS[:9]  # the estimator's numbers (may be held)
 HELD_BITS = {name: 1 << i for i, name in enumerate(VALUE_COLUMNS)}
 _NOT_SENT = HELD_BITS["height_m"] | HELD_BITS["height_std_m"]
-DECIMALS = (6, 4, 4, 4, 4, 4, 5, 4, 4, 0, 0)  # of each CSV column ("%.6f", ..., "%d")
+DECIMALS = (6, 4, 4, 4, 4, 4, 5, 4, 4, 0, 0, 0)  # of each CSV column ("%.6f", ..., "%d")
 CHUNK_ROWS = 65536  # rows the recorder collects before it hands them on
 
 
@@ -81,7 +84,7 @@ class TrackRecorder:
         rows.append((est.t, est.height, est.vz,
                      flt.height_var(),  # a variance: the square root is taken a chunk at once
                      est.baro_height, est.reference_correction, est.accel_bias, est.baro_bias,
-                     int(est.health), est.innovation, self.recv_t))
+                     int(est.health), est.innovation, self.recv_t, est.height_resets))
         if len(rows) >= self.chunk:
             self.flush()
 
@@ -115,7 +118,7 @@ class TrackRecorder:
 
 _RECORD = ("time_s", "height_m", "vz_mps", "height_var", "baro_height_m",
            "reference_correction_m", "accel_bias_mps2", "baro_bias_m", "health",
-           "innovation_m", "recv_s")
+           "innovation_m", "recv_s", "resets")
 
 
 def _arrays(rows: list[tuple[float, ...]]) -> dict[str, np.ndarray]:
@@ -123,6 +126,7 @@ def _arrays(rows: list[tuple[float, ...]]) -> dict[str, np.ndarray]:
     cols = {name: a[:, i].copy() for i, name in enumerate(_RECORD)}
     cols["height_std_m"] = np.sqrt(np.maximum(cols.pop("height_var"), 0.0))
     cols["health"] = cols["health"].astype(np.int64)
+    cols["resets"] = cols["resets"].astype(np.int64)
     return cols
 
 
@@ -159,7 +163,8 @@ def csv_columns(cols: dict[str, Any], before: dict[str, float] | None = None
     not_sent = (held & _NOT_SENT) != 0
     if not_sent.any():
         health = np.where(not_sent, health & ~int(Health.CONVERGED), health)
-    return [*data, health, held]
+    resets = np.asarray(cols.get("resets", np.zeros(len(held))), dtype=np.int64)
+    return [*data, health, held, resets]
 
 
 class CsvWriter:

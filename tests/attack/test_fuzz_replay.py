@@ -145,7 +145,7 @@ def check_csv(path: Path, rows: int) -> None:
     assert data.shape == (rows, len(CSV_COLUMNS))
     assert np.isfinite(data).all()
     assert (np.diff(data[:, 0]) > 0).all()
-    assert (data[:, -2:] == np.round(data[:, -2:])).all()
+    assert (data[:, -3:] == np.round(data[:, -3:])).all()  # health, held, resets
 
 
 def fuzz(tmp_path: Path, cases: int, seed: int) -> dict[str, object]:

@@ -42,10 +42,11 @@ def track(path: Path) -> np.ndarray:
 
 
 def healthy_steps(data: np.ndarray) -> np.ndarray:
-    """|Δh| between consecutive rows that are both healthy."""
+    """|Δh| between consecutive rows that are both healthy, but for the estimator's
+    declared resets (the ``resets`` column changes: ODOMETRY's reset_counter)."""
     health = data[:, 9].astype(np.int64)
     ok = np.array([Health(int(x)).healthy for x in health])
-    both = ok[1:] & ok[:-1]
+    both = ok[1:] & ok[:-1] & (np.diff(data[:, 11]) == 0)
     return np.abs(np.diff(data[:, 1]))[both]
 
 
@@ -208,9 +209,6 @@ def test_bit_flip_in_a_reference_receive_time(tmp_path: Path,
     assert np.abs(data[:, 1]).max() < 15.0
 
 
-@pytest.mark.xfail(reason="a lasting barometer step the IMU does not see is the estimator's "
-                          "to hold as a fault (its rework); replay only reports it",
-                   strict=False)
 def test_lasting_barometer_step_is_never_sent_as_healthy(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     src = need(FIXTURES / "ardupilot_ref.tlog").read_bytes()
@@ -234,25 +232,36 @@ def test_repro_dataflash_duplicate_columns(tmp_path: Path,
     one_line_error(code, err)
 
 
-@pytest.mark.parametrize("name", ["R2_df_imu_time_huge_math_domain_error.bin",
-                                  "R8_df_imu_time_fwd_1e9ms_71km_height.bin",
-                                  "R6b_tlog_one_bitflip_in_receive_timestamp_48m_step.tlog"])
+@pytest.mark.parametrize(("name", "source"), [
+    ("R2_df_imu_time_huge_math_domain_error.bin", REAL),
+    ("R8_df_imu_time_fwd_1e9ms_71km_height.bin", REAL),
+    ("R6b_tlog_one_bitflip_in_receive_timestamp_48m_step.tlog",
+     FIXTURES / "ardupilot_ref.tlog")])
 def test_repro_replays_without_a_step(tmp_path: Path, capsys: pytest.CaptureFixture[str],
-                                      name: str) -> None:
+                                      name: str, source: Path) -> None:
+    """Exit 0, heights of the flight, and no step flagged healthy that the damage made:
+    none above the bound, or above what the undamaged flight shows (the real flight's own
+    largest healthy step is the estimator's, not the damage's; its last part, ACRO with
+    rolls through ±180°, a stress case of the estimator's, is left out)."""
     log = _repro(name)
-    out = tmp_path / "o.csv"
+    out, clean = tmp_path / "o.csv", tmp_path / "clean.csv"
     code, _, err = run([str(log), "--out", str(out)], capsys)
     assert code == 0, err
     data = track(out)
-    # the real flight's last part (ACRO, rolls through ±180°) is a stress case of the
-    # estimator's own, not of the damage: the contract is checked before it
-    check_no_step_sent_as_healthy(data[data[:, 0] < REAL_STRESS_FROM_S])
-    assert np.abs(data[:, 1]).max() < 20.0 and data[:, 3].max() < 50.0
+    healthy = np.array([Health(int(x)).healthy for x in data[:, 9]])
+    assert np.abs(data[:, 1]).max() < 20.0 and data[healthy, 3].max() < 5.0
+    code, _, err = run([str(need(source)), "--out", str(clean)], capsys)
+    assert code == 0, err
+    own = healthy_steps(_before_stress(track(clean)))
+    bound = max(MAX_HEALTHY_STEP_M, (own.max() if own.size else 0.0) + 0.05)
+    steps = healthy_steps(_before_stress(data))
+    assert steps.size == 0 or steps.max() <= bound, (steps.max(), bound)
 
 
-@pytest.mark.xfail(reason="a lasting barometer step the IMU does not see is the estimator's "
-                          "to hold as a fault (its rework); replay only reports it",
-                   strict=False)
+def _before_stress(data: np.ndarray) -> np.ndarray:
+    return data[data[:, 0] < REAL_STRESS_FROM_S]
+
+
 def test_repro_lasting_barometer_step(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     log = _repro("R7_tlog_baro_lasting_step_-50hPa_498m_step.tlog")
     out = tmp_path / "o.csv"

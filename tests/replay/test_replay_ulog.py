@@ -45,7 +45,7 @@ def test_replay_follows_the_flight(flight: Path, tmp_path: Path,
         assert tuple(next(csv.reader(fh))) == CSV_COLUMNS
     data = np.loadtxt(out, delimiter=",", skiprows=1)
     assert np.isfinite(data).all() and (np.diff(data[:, 0]) > 0).all()
-    assert (data[:, -1] == 0).all()  # nothing held
+    assert (data[:, 10] == 0).all()  # nothing held
     t, h = data[:, 0], data[:, 1]
     truth = np.array([climb(x - 2.0)[0] for x in t])
     m = t > t[0] + 2.0
@@ -97,10 +97,14 @@ def test_shared_ulogs_replay(path: Path, tmp_path: Path) -> None:
     assert row["max_vs_baro"] < 3.0 and row["max_vs_ekf"] < 3.0
 
 
-@pytest.mark.xfail(reason="after landing the current estimator drifts from the barometer "
-                          "(ground effect de-weighting); GNSS fusion and the reworked "
-                          "estimator are to close it", strict=False)
-@pytest.mark.parametrize("path", ULOGS, ids=[p.name for p in ULOGS])
+GPS_FALLS = pytest.mark.xfail(
+    reason="6.5 s of flight whose GNSS altitude falls 4 m while the barometer stays level: "
+           "EKF2 follows the GNSS, ours the barometer (within 0.6 m of it)", strict=True)
+
+
+@pytest.mark.parametrize("path", [pytest.param(p, marks=GPS_FALLS)
+                                  if p.name == "sample_log_small.ulg" else p for p in ULOGS],
+                         ids=[p.name for p in ULOGS])
 def test_shared_ulogs_as_close_to_gps_as_ekf2(path: Path) -> None:
     row = compare_ulog(path)
     assert row["ours_vs_gps"] <= 1.1 * row["ekf_vs_gps"] + 0.2, row

@@ -36,8 +36,8 @@ def test_clean_rows_are_written_as_they_are(tmp_path: Path) -> None:
     cols = _cols()
     write_csv(tmp_path / "a.csv", cols)
     header, data = _read(tmp_path / "a.csv")
-    assert tuple(header) == CSV_COLUMNS and header[-2:] == ["health", "held"]
-    assert (data[:, -1] == 0).all() and (data[:, -2] == CONVERGED).all()
+    assert tuple(header) == CSV_COLUMNS and header[-3:] == ["health", "held", "resets"]
+    assert (data[:, 10] == 0).all() and (data[:, 9] == CONVERGED).all()
     assert np.allclose(data[:, 1], cols["height_m"], atol=1e-4)
 
 
@@ -49,12 +49,12 @@ def test_a_non_finite_height_is_held_and_said(tmp_path: Path) -> None:
     write_csv(tmp_path / "b.csv", cols)
     _, data = _read(tmp_path / "b.csv")
     assert np.isfinite(data).all()
-    held = data[:, -1].astype(int)
+    held = data[:, 10].astype(int)
     assert held[3] == HELD_BITS["height_m"] and held[4] == HELD_BITS["height_std_m"]
     assert held[0] == HELD_BITS["baro_height_m"] and data[0, 4] == 0.0
     assert (held[[1, 2, 5]] == 0).all()
     assert data[3, 1] == data[2, 1]  # the previous row's value ...
-    health = data[:, -2].astype(int)
+    health = data[:, 9].astype(int)
     assert not health[3] & Health.CONVERGED and not health[4] & Health.CONVERGED  # ... unsent
     assert health[0] & Health.CONVERGED  # a held diagnostic does not unsend the height
 
@@ -79,7 +79,7 @@ def test_csv_columns_flags_every_value_column() -> None:
     cols = _cols(2)
     for name in CSV_COLUMNS[:9]:
         cols[name] = np.array([math.nan, math.nan])
-    held = csv_columns(cols)[-1]
+    held = csv_columns(cols)[10]
     assert (held == sum(HELD_BITS.values())).all()
 
 
@@ -112,7 +112,7 @@ def test_recorder_streams_chunks_into_the_csv(tmp_path: Path) -> None:
 
     n = 1000
     rows = [(1.0 + 0.01 * i, math.nan if 300 <= i < 320 else math.sin(i), 0.1, 0.04, 1.0,
-             0.0, 0.01, 0.2, CONVERGED, 0.0, math.nan) for i in range(n)]
+             0.0, 0.01, 0.2, CONVERGED, 0.0, math.nan, i // 400) for i in range(n)]
     whole = _arrays(rows)
     write_csv(tmp_path / "whole.csv", whole)
     w = CsvWriter(tmp_path / "chunks.csv")
