@@ -38,8 +38,10 @@ import numpy as np
 
 from companion import decode
 from companion.apps.replay import load_app_config, replay_file
+from companion.errors import UsageError
 from companion.io.dataflash import DataflashInput
 from companion.io.dataflash_parser import DataFlashLog
+from companion.io.logs import DATAFLASH, TLOG, ULOG, detect_kind
 from companion.io.tlog import TlogReader
 from fusion.atmosphere import hypsometric_height
 
@@ -130,6 +132,10 @@ def compare_sitl(path: Path, smooth: bool = False, use_reference: bool = True,
     if air is None and math.isfinite(res.final.get("temperature_c", math.nan)):
         air = res.final["temperature_c"]  # the raw barometer at the estimator's temperature
     ref = _sitl_series(path, air)
+    if not len(ref["truth"].t):
+        raise UsageError(f"{path}: no truth in this tlog (SIM_STATE from ArduPilot SITL or "
+                         "HIL_STATE_QUATERNION from PX4 SIH); a flight log without truth is "
+                         "compared by 'heightfuse replay --plot'")
     t0 = ref["origin"]
     truth = ref["truth"].referred(t0, t0 + GROUND_S)
     ours = Series(cols["recv_s"], cols["height_m"]).referred(t0, t0 + GROUND_S)
@@ -325,6 +331,75 @@ def default_shared() -> Path:
     return ROOT / ".." / "shared"
 
 
+def _print_sitl(logs: list[Path], smooth: bool, config: list[str] | None) -> None:
+    print("| log | ours causal (m) |" + (" ours smoothed (m) |" if smooth else "")
+          + " autopilot EKF (m) | raw baro (m) | IMU used | flight s | replay s |")
+    print("|---|---|" + ("---|" if smooth else "") + "---|---|---|---|---|")
+    for p in logs:
+        row = compare_sitl(p, config_files=config)
+        sm = (f" {compare_sitl(p, smooth=True, config_files=config)['ours']:.3f} |"
+              if smooth else "")
+        print(f"| {p.parent.name + '/' if p.parent.name == 'px4' else ''}{row['log']} | "
+              f"{row['ours']:.3f} |{sm} {row['peer']:.3f} | {row['baro']:.3f} | {row['imu']} | "
+              f"{row['duration_s']:.0f} | {row['wall_s']:.2f} |")
+
+
+def _print_fixtures(fixtures: list[Path], config: list[str] | None) -> None:
+    print("| fixture | ours (m) | simulated autopilot (m) | IMU | baro | reference | "
+          "rows | CRC errors | reboots | replay s |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for f in fixtures:
+        r = compare_fixture(f, config_files=config)
+        print(f"| {r['log']} | {r['ours']:.3f} | {r['peer']:.3f} | {r['imu']} | "
+              f"{r['baro']} | {r['reference']} | {r['rows']} | {r['crc_errors']} | "
+              f"{r['epochs']} | {r['wall_s']:.2f} |")
+
+
+def _print_ulogs(ulogs: list[Path], config: list[str] | None) -> None:
+    print("| PX4 ULog | ours vs GPS (m) | EKF2 vs GPS (m) | ours vs GPS, centred (m) | "
+          "EKF2 vs GPS, centred (m) | ours vs EKF2 (m) | max from EKF2 (m) | "
+          "max from baro (m) | flight s | replay s |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for u in ulogs:
+        r = compare_ulog(u, config_files=config)
+        print(f"| {r['log']} | {r['ours_vs_gps']:.3f} | {r['ekf_vs_gps']:.3f} | "
+              f"{r['ours_vs_gps_centred']:.3f} | {r['ekf_vs_gps_centred']:.3f} | "
+              f"{r['ours_vs_ekf']:.3f} | {r['max_vs_ekf']:.3f} | {r['max_vs_baro']:.3f} | "
+              f"{r['duration_s']:.0f} | {r['wall_s']:.2f} |")
+
+
+def _print_dataflash(logs: list[Path], config: list[str] | None) -> None:
+    print("| real log | ours vs EKF (m) | ours vs GPS (m) | EKF vs GPS (m) | "
+          "ours vs EKF incl. ACRO (m) | compared s | replay s |")
+    print("|---|---|---|---|---|---|---|")
+    for p in logs:
+        r = compare_dataflash(p, config_files=config)
+        print(f"| {r['log']} | {r['ours_vs_ekf']:.3f} | {r['ours_vs_gps']:.3f} | "
+              f"{r['ekf_vs_gps']:.3f} | {r['ours_vs_ekf_all']:.3f} | {r['until_s']:.0f} | "
+              f"{r['wall_s']:.2f} |")
+
+
+def _tables(args: argparse.Namespace) -> list[tuple[str, list[Path]]]:
+    """What to compare: the named logs by their kind, or every shared recording."""
+    if args.logs:
+        kinds = {p: detect_kind(p) for p in args.logs}
+        for p in args.logs:  # a tlog with its truth beside it: a recorded fixture
+            if kinds[p] == TLOG and p.with_name(p.stem + "_truth.csv").exists():
+                kinds[p] = "fixture"
+        return [(k, [p for p in args.logs if kinds[p] == k])
+                for k in (TLOG, "fixture", ULOG, DATAFLASH)]
+    sitl = (sorted((args.shared / "sitl_logs").glob("*.tlog"))
+            + sorted((args.shared / "sitl_logs" / "px4").glob("*.tlog")))
+    if not sitl:
+        print(f"no SITL logs under {args.shared}", file=sys.stderr)
+    fixtures = [f for f in sorted((ROOT / "sitl_fixtures").glob("*.tlog"))
+                if f.with_name(f.stem + "_truth.csv").exists()]
+    real = args.shared / "real_logs" / "arducopter-log171.bin"
+    return [(TLOG, sitl), ("fixture", fixtures),
+            (ULOG, sorted((args.shared / "real_logs" / "ulog").glob("*.ulg"))),
+            (DATAFLASH, [real] if real.exists() else [])]
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="heightfuse bench compare", description=__doc__)
     ap.add_argument("--shared", type=Path, default=default_shared(),
@@ -332,58 +407,29 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--smooth", action="store_true", help="compare the smoothed track too")
     ap.add_argument("--config", action="append", metavar="FILE",
                     help="TOML config for the replays (e.g. a [site] air temperature)")
-    ap.add_argument("logs", nargs="*", type=Path, help="only these SITL tlogs")
+    ap.add_argument("logs", nargs="*", type=Path,
+                    help="only these logs: SITL tlogs with truth, PX4 ULogs, DataFlash logs")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
-    sitl = args.logs or (sorted((args.shared / "sitl_logs").glob("*.tlog"))
-                         + sorted((args.shared / "sitl_logs" / "px4").glob("*.tlog")))
-    if not sitl:
-        print(f"no SITL logs under {args.shared}", file=sys.stderr)
-    print("| log | ours causal (m) |" + (" ours smoothed (m) |" if args.smooth else "")
-          + " autopilot EKF (m) | raw baro (m) | IMU used | flight s | replay s |")
-    print("|---|---|" + ("---|" if args.smooth else "") + "---|---|---|---|---|")
-    for p in sitl:
-        row = compare_sitl(p, config_files=args.config)
-        sm = (f" {compare_sitl(p, smooth=True, config_files=args.config)['ours']:.3f} |"
-              if args.smooth else "")
-        print(f"| {p.parent.name + '/' if p.parent.name == 'px4' else ''}{row['log']} | "
-              f"{row['ours']:.3f} |{sm} {row['peer']:.3f} | {row['baro']:.3f} | {row['imu']} | "
-              f"{row['duration_s']:.0f} | {row['wall_s']:.2f} |")
-    fixtures = sorted((ROOT / "sitl_fixtures").glob("*.tlog"))
-    fixtures = [f for f in fixtures if f.with_name(f.stem + "_truth.csv").exists()]
-    if fixtures and not args.logs:
-        print()
-        print("| fixture | ours (m) | simulated autopilot (m) | IMU | baro | reference | "
-              "rows | CRC errors | reboots | replay s |")
-        print("|---|---|---|---|---|---|---|---|---|---|")
-        for f in fixtures:
-            r = compare_fixture(f, config_files=args.config)
-            print(f"| {r['log']} | {r['ours']:.3f} | {r['peer']:.3f} | {r['imu']} | "
-                  f"{r['baro']} | {r['reference']} | {r['rows']} | {r['crc_errors']} | "
-                  f"{r['epochs']} | {r['wall_s']:.2f} |")
-    ulogs = sorted((args.shared / "real_logs" / "ulog").glob("*.ulg"))
-    if ulogs and not args.logs:
-        print()
-        print("| PX4 ULog | ours vs GPS (m) | EKF2 vs GPS (m) | ours vs GPS, centred (m) | "
-              "EKF2 vs GPS, centred (m) | ours vs EKF2 (m) | max from EKF2 (m) | "
-              "max from baro (m) | flight s | replay s |")
-        print("|---|---|---|---|---|---|---|---|---|---|")
-        for u in ulogs:
-            r = compare_ulog(u, config_files=args.config)
-            print(f"| {r['log']} | {r['ours_vs_gps']:.3f} | {r['ekf_vs_gps']:.3f} | "
-                  f"{r['ours_vs_gps_centred']:.3f} | {r['ekf_vs_gps_centred']:.3f} | "
-                  f"{r['ours_vs_ekf']:.3f} | {r['max_vs_ekf']:.3f} | {r['max_vs_baro']:.3f} | "
-                  f"{r['duration_s']:.0f} | {r['wall_s']:.2f} |")
-    real = args.shared / "real_logs" / "arducopter-log171.bin"
-    if real.exists() and not args.logs:
-        r = compare_dataflash(real, config_files=args.config)
-        print()
-        print("| real log | ours vs EKF (m) | ours vs GPS (m) | EKF vs GPS (m) | "
-              "ours vs EKF incl. ACRO (m) | compared s | replay s |")
-        print("|---|---|---|---|---|---|---|")
-        print(f"| {r['log']} | {r['ours_vs_ekf']:.3f} | {r['ours_vs_gps']:.3f} | "
-              f"{r['ekf_vs_gps']:.3f} | {r['ours_vs_ekf_all']:.3f} | {r['until_s']:.0f} | "
-              f"{r['wall_s']:.2f} |")
+    try:
+        first = True
+        for kind, logs in _tables(args):
+            if not logs:
+                continue
+            if not first:
+                print()
+            first = False
+            if kind == TLOG:
+                _print_sitl(logs, args.smooth, args.config)
+            elif kind == ULOG:
+                _print_ulogs(logs, args.config)
+            elif kind == DATAFLASH:
+                _print_dataflash(logs, args.config)
+            else:
+                _print_fixtures(logs, args.config)
+    except UsageError as e:
+        print(f"heightfuse bench compare: {e}", file=sys.stderr)
+        return 2
     return 0
 
 
