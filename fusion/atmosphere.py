@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import math
 
+from fusion.numeric import Num
+
 R_DRY_AIR = 287.05287  # J/(kg·K), ICAO
 G0 = 9.80665  # m/s², standard gravity (also the geopotential reference)
 T0_K = 288.15  # K, ISA sea-level temperature
@@ -35,10 +37,11 @@ WGS84_E2 = 0.00669437999013  # first eccentricity squared
 WGS84_M = 0.00344978650684  # ω²a²b/GM
 
 
-def paper_height(pressure_pa: float, p0_pa: float) -> float:
-    """The paper's eq. 5 (without h_init): height of ``pressure_pa`` above the level of
-    ``p0_pa``, standard atmosphere at 15 °C."""
-    return PAPER_SCALE_M * (1.0 - (pressure_pa / p0_pa) ** PAPER_EXPONENT)
+def paper_height(pressure_pa: Num, p0_pa: float) -> Num:
+    """The paper's eq. 5 (without h_init): height of ``pressure_pa`` (a float or an array)
+    above the level of ``p0_pa``, standard atmosphere at 15 °C."""
+    h: Num = PAPER_SCALE_M * (1.0 - (pressure_pa / p0_pa) ** PAPER_EXPONENT)
+    return h
 
 
 def hypsometric_height(pressure_pa: float, p0_pa: float, temperature_c: float = 15.0) -> float:
@@ -52,18 +55,21 @@ def hypsometric_scale(temperature_c: float) -> float:
     return R_DRY_AIR * (temperature_c + KELVIN) / G0
 
 
-def isa_pressure(altitude_m: float, p0_pa: float = P0_PA, t0_c: float = 15.0) -> float:
-    """ISA troposphere pressure at geopotential ``altitude_m`` above the p0 level (the
-    simulator's truth)."""
+def isa_pressure(altitude_m: Num, p0_pa: float = P0_PA, t0_c: float = 15.0) -> Num:
+    """ISA troposphere pressure at geopotential ``altitude_m`` (a float or an array) above
+    the p0 level (the simulator's truth)."""
     t0 = t0_c + KELVIN
     exponent = G0 / (R_DRY_AIR * LAPSE_K_PER_M)
-    return p0_pa * (1.0 - LAPSE_K_PER_M * altitude_m / t0) ** exponent
+    p: Num = p0_pa * (1.0 - LAPSE_K_PER_M * altitude_m / t0) ** exponent
+    return p
 
 
-def pressure_altitude(pressure_pa: float) -> float:
-    """ISA (geopotential) altitude of ``pressure_pa`` above the 101325 Pa level."""
+def pressure_altitude(pressure_pa: Num) -> Num:
+    """ISA (geopotential) altitude of ``pressure_pa`` (a float or an array) above the
+    101325 Pa level."""
     exponent = R_DRY_AIR * LAPSE_K_PER_M / G0
-    return T0_K / LAPSE_K_PER_M * (1.0 - (pressure_pa / P0_PA) ** exponent)
+    h: Num = T0_K / LAPSE_K_PER_M * (1.0 - (pressure_pa / P0_PA) ** exponent)
+    return h
 
 
 def isa_temperature_c(pressure_pa: float) -> float:

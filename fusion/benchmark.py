@@ -54,9 +54,10 @@ import numpy as np
 
 from fusion import evaluation as ev
 from fusion.config import EstimatorConfig
+from fusion.imu_model import AccelCalibration
 from fusion.sim.dataset import Dataset
 from fusion.sim.oracle import oracle_baro_height, run_oracle
-from fusion.sim.population import FAMILIES, draw, member, parse_member, population
+from fusion.sim.population import FAMILIES, MemberParams, draw, member, parse_member, population
 
 try:  # tqdm is a dependency of the package, not of fusion/: without it, no bar
     from tqdm import tqdm
@@ -136,7 +137,8 @@ def _centred_mean(t: np.ndarray, x: np.ndarray, half_s: float) -> np.ndarray:
     lo = np.searchsorted(t, t - half_s, side="left")
     hi = np.searchsorted(t, t + half_s, side="right")
     cs = np.concatenate([[0.0], np.cumsum(x)])
-    return (cs[hi] - cs[lo]) / (hi - lo)
+    out: np.ndarray = (cs[hi] - cs[lo]) / (hi - lo)
+    return out
 
 
 def barometric_height(ds: Dataset, with_reference: bool) -> np.ndarray:
@@ -186,7 +188,7 @@ def barometer_frame(ds: Dataset) -> Dataset:
     return out
 
 
-def member_config(ds: Dataset, calibration) -> EstimatorConfig:
+def member_config(ds: Dataset, calibration: AccelCalibration | None) -> EstimatorConfig:
     """The default configuration, with the member's static calibration if it had one."""
     cfg = EstimatorConfig()
     cfg.calibration = calibration
@@ -194,7 +196,7 @@ def member_config(ds: Dataset, calibration) -> EstimatorConfig:
 
 
 # ------------------------------------------------------------------------ runner
-def evaluate_member(ds: Dataset, params) -> MemberResult:
+def evaluate_member(ds: Dataset, params: MemberParams) -> MemberResult:
     """Run the four filters on a built member and measure them."""
     res = MemberResult(params.name, params.family, params.seed, params.case, params.summary(),
                        rows=len(ds.imu), has_reference=ds.reference is not None)
@@ -250,8 +252,9 @@ def run_population(names: Iterable[tuple[str, int]], processes: int = 2,
     bar: Callable[[Iterable], Iterable]
     if progress and tqdm is not None:
         def bar(it: Iterable) -> Iterable:
-            return tqdm(it, total=len(names), desc="population", unit="member",
-                        file=sys.stderr, smoothing=0.05)
+            wrapped: Iterable = tqdm(it, total=len(names), desc="population", unit="member",
+                                     file=sys.stderr, smoothing=0.05)
+            return wrapped
     else:
         def bar(it: Iterable) -> Iterable:
             return it

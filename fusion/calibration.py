@@ -413,7 +413,8 @@ def _slerp(q0: np.ndarray, q1: np.ndarray, s: float) -> np.ndarray:
         q1, d = -q1, -d
     if d > 0.9995:
         q = q0 + s * (q1 - q0)
-        return q / np.linalg.norm(q)
+        out: np.ndarray = q / np.linalg.norm(q)
+        return out
     th = math.acos(d)
     return (math.sin((1 - s) * th) * q0 + math.sin(s * th) * q1) / math.sin(th)
 

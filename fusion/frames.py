@@ -14,20 +14,17 @@ our "up" are :func:`down_to_up` / :func:`up_to_down`; every module that meets a 
 from __future__ import annotations
 
 import math
-from typing import TypeVar
 
-import numpy as np
-
-_Num = TypeVar("_Num", float, np.ndarray)
+from fusion.numeric import Num
 
 
-def down_to_up(z_down: _Num) -> _Num:
+def down_to_up(z_down: Num) -> Num:
     """The NED boundary: a MAVLink down-positive quantity (a float or an array of them) as
     our up-positive one."""
     return -z_down
 
 
-def up_to_down(h_up: _Num) -> _Num:
+def up_to_down(h_up: Num) -> Num:
     """The NED boundary, outwards: our up-positive quantity as MAVLink's down-positive."""
     return -h_up
 

@@ -105,12 +105,14 @@ def _rolling_std(x: np.ndarray, w: int) -> np.ndarray:
     s1 = c1[w:] - c1[:-w]
     s2 = c2[w:] - c2[:-w]
     var = np.maximum(s2 / w - (s1 / w) ** 2, 0.0)
-    return np.sqrt(var)
+    out: np.ndarray = np.sqrt(var)
+    return out
 
 
 def _rolling_mean(x: np.ndarray, w: int) -> np.ndarray:
     c1 = np.vstack([np.zeros((1, 3)), np.cumsum(x, axis=0)])
-    return (c1[w:] - c1[:-w]) / w
+    out: np.ndarray = (c1[w:] - c1[:-w]) / w
+    return out
 
 
 def window_samples(t: np.ndarray, window_s: float) -> int:

@@ -87,7 +87,8 @@ class Dataset:
 
     def truth_height_at(self, t: np.ndarray) -> np.ndarray:
         """True height interpolated (linearly, from the IMU-rate truth) at times ``t``."""
-        return np.interp(t, self.truth[:, 0], self.truth[:, 1])
+        out: np.ndarray = np.interp(t, self.truth[:, 0], self.truth[:, 1])
+        return out
 
     def to_npz(self, path: str | Path) -> None:
         """Save to a compressed ``.npz`` (meta as JSON)."""

@@ -96,7 +96,8 @@ def oracle_baro_height(ds: Dataset) -> np.ndarray:
     """The vehicle barometer through the true scale, weather removed (module docstring)."""
     scale = float(ds.meta["scale_height_m"])
     p_start = float(ds.meta["p_start_pa"])
-    return scale * np.log(p_start / ds.baro[:, 1]) - ds.extras["baro_weather_m"]
+    out: np.ndarray = scale * np.log(p_start / ds.baro[:, 1]) - ds.extras["baro_weather_m"]
+    return out
 
 
 def baro_variance(ds: Dataset) -> float:
@@ -120,7 +121,8 @@ def _increment_power(t: np.ndarray, x: np.ndarray, scale: float,
     lo = np.searchsorted(t, t - window, side="left")
     hi = np.searchsorted(t, t + window, side="right")
     cs = np.concatenate([[0.0], np.cumsum(val)])
-    return (cs[hi] - cs[lo]) / (hi - lo)
+    out: np.ndarray = (cs[hi] - cs[lo]) / (hi - lo)
+    return out
 
 
 def accel_error_power(ds: Dataset) -> np.ndarray:
@@ -259,7 +261,8 @@ def baro_offset_power(ds: Dataset) -> np.ndarray:
     if tb.size < 2:
         return np.zeros(t.size)
     d = x["baro_thermal_m"] + x["baro_prop_wash_m"] + x["baro_ground_effect_m"]
-    return np.interp(t, tb, _increment_power(tb, d, OFFSET_SCALE_S, OFFSET_SCALE_S))
+    out: np.ndarray = np.interp(t, tb, _increment_power(tb, d, OFFSET_SCALE_S, OFFSET_SCALE_S))
+    return out
 
 
 def run_oracle(ds: Dataset,

@@ -187,7 +187,8 @@ GRADES = {"paper": PAPER, "multicopter": MULTICOPTER}
 def signed_uniform(rng: np.random.Generator, lo: float, hi: float, size: int = 3) -> np.ndarray:
     """Magnitudes uniform in [lo, hi] with random signs."""
     mag = rng.uniform(lo, hi, size)
-    return mag * rng.choice([-1.0, 1.0], size)
+    out: np.ndarray = mag * rng.choice([-1.0, 1.0], size)
+    return out
 
 
 def sample_times(rng: np.random.Generator, duration: float, rate_hz: float, jitter_s: float,
@@ -226,13 +227,15 @@ def specific_force_body(acc_ned: np.ndarray, gravity: np.ndarray | float,
     """True specific force in body FRD: ``f = Rᵀ·(a_ned − (0, 0, g))``, shape (n, 3)."""
     f_ned = np.array(acc_ned, dtype=float, copy=True)
     f_ned[:, 2] -= gravity
-    return np.einsum("nji,nj->ni", r_body_to_ned, f_ned)
+    out: np.ndarray = np.einsum("nji,nj->ni", r_body_to_ned, f_ned)
+    return out
 
 
 def vertical_accel_up(r_body_to_ned: np.ndarray, f_body: np.ndarray,
                       gravity: np.ndarray | float) -> np.ndarray:
     """The paper's eq. 1, up-positive, vectorised: ``−(r_d·f + g)``."""
-    return -(np.einsum("ni,ni->n", r_body_to_ned[:, 2, :], f_body) + gravity)
+    out: np.ndarray = -(np.einsum("ni,ni->n", r_body_to_ned[:, 2, :], f_body) + gravity)
+    return out
 
 
 # --------------------------------------------------------------------------- IMU errors
@@ -251,7 +254,8 @@ def accel_bias_walk(rng: np.random.Generator, t: np.ndarray, b0: np.ndarray,
 
 def white_noise(rng: np.random.Generator, n: int, std: float | np.ndarray) -> np.ndarray:
     """Per-axis white noise (n, 3) of 1σ ``std``."""
-    return rng.standard_normal((n, 3)) * np.asarray(std, dtype=float)
+    out: np.ndarray = rng.standard_normal((n, 3)) * np.asarray(std, dtype=float)
+    return out
 
 
 def vibration(rng: np.random.Generator, t: np.ndarray, thrust_ratio: np.ndarray,
@@ -306,7 +310,8 @@ def ahrs_tilt_error(rng: np.random.Generator, t_att: np.ndarray, max_deg: float,
 def armed_at(t: np.ndarray, transitions: np.ndarray) -> np.ndarray:
     """Armed state (bool) at times t from (A, 2) rows (t, armed) (first row at t = 0)."""
     idx = np.searchsorted(transitions[:, 0], t, side="right") - 1
-    return transitions[np.clip(idx, 0, None), 1] > 0.5
+    out: np.ndarray = transitions[np.clip(idx, 0, None), 1] > 0.5
+    return out
 
 
 def first_order_response(t: np.ndarray, transitions: np.ndarray, tau_s: float) -> np.ndarray:

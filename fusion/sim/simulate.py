@@ -30,7 +30,7 @@ from fusion.atmosphere import G0, hypsometric_scale, isa_pressure, normal_gravit
 from fusion.sim import sensors as sn
 from fusion.sim.dataset import Dataset
 from fusion.sim.sensors import SensorGrade
-from fusion.sim.trajectory import Trajectory
+from fusion.sim.trajectory import Kinematics, Trajectory
 
 
 @dataclass(frozen=True)
@@ -136,7 +136,7 @@ def _gravity(site: Site, height: np.ndarray,
     return g_site + grad * height, g_site, grad
 
 
-def _thrust(traj: Trajectory, kin, site: Site, armed: np.ndarray,
+def _thrust(traj: Trajectory, kin: Kinematics, site: Site, armed: np.ndarray,
             grade: SensorGrade) -> np.ndarray:
     """Thrust ratio (drives vibration, prop wash, ground effect). Always from the site's real
     g, so that the ``wrong_g`` switch changes the accelerometer only."""

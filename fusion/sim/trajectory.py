@@ -63,7 +63,8 @@ def _shape(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def _shape_integral(tau: np.ndarray) -> np.ndarray:
     """∫₀^τ s(u) du = 7τ⁵ − 14τ⁶ + 10τ⁷ − 2.5τ⁸ (½ at τ = 1)."""
     t5 = tau**5
-    return t5 * (7.0 - 14.0 * tau + 10.0 * tau * tau - 2.5 * tau**3)
+    out: np.ndarray = t5 * (7.0 - 14.0 * tau + 10.0 * tau * tau - 2.5 * tau**3)
+    return out
 
 
 def window(t: np.ndarray, t0: float, t1: float,
