@@ -28,6 +28,7 @@ class Counters:
     reference_before_clock: int = 0  # arrived before the clock map existed
     reference_rejected: int = 0
     reference_revoked: int = 0  # a reference system that turned out to be a vehicle
+    reference_bad_time: int = 0  # arrived at a receive time far from the vehicle's
     time_dropped: int = 0  # barometer/attitude samples that did not fit the vehicle clock
     gnss_no_fix: int = 0  # GPS_RAW_INT without a 3-D fix
     gnss_rejected: int = 0  # GNSS altitudes the estimator did not use
@@ -51,9 +52,12 @@ def summarize(pipe: Pipeline) -> dict[str, Any]:
     est = pipe.est
     sel = pipe.sel
     streams = []
+    starts = [s.first_recv for s in pipe.streams.values() if s.first_recv == s.first_recv]
     for key, s in sorted(pipe.streams.items(), key=lambda kv: (-kv[1].count, kv[0])):
         streams.append({"type": key[0], "sysid": key[1], "compid": key[2],
-                        "count": s.count, "used": s.used, "rate_hz": s.rate_hz()})
+                        "count": s.count, "used": s.used, "rate_hz": s.rate_hz(),
+                        "gaps": s.gaps, "gap_s": s.gap_s,
+                        "largest_gaps": sorted(s.largest_gaps, key=lambda g: -g[1])})
     recv_span = (pipe.last_recv - pipe.first_recv) if (
         pipe.first_recv is not None and pipe.last_recv is not None) else 0.0
     counters = pipe.counters.as_dict()
@@ -62,6 +66,7 @@ def summarize(pipe: Pipeline) -> dict[str, Any]:
     counters["time_dropped"] += clock.stats.held
     counters["imu_backwards"] = clock.stats.backwards
     return {
+        "streams_t0": min(starts) if starts else 0.0,  # the streams' clock at the log's start
         "duration_s": pipe.duration_s,
         "receive_span_s": recv_span,
         "vehicle": sel.vehicle,
@@ -77,7 +82,9 @@ def summarize(pipe: Pipeline) -> dict[str, Any]:
         "clock_skew": clock.skew,
         "clock": {"samples": clock.map_stats.samples,
                   "outliers": clock.map_stats.outliers,
-                  "resets": clock.map_stats.resets},
+                  "resets": clock.map_stats.resets,
+                  "pauses": clock.timeline.stats.pauses,
+                  "realigned": clock.timeline.stats.realigned},
         "streams": streams,
         "counters": counters,
         "timeline_dropped": clock.timeline.stats.dropped,
