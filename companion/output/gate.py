@@ -218,7 +218,7 @@ class OutputGate:
         if bridging:
             sigma = self.predicted(now).height_std_m
             if not sigma <= self.config.bridge_max_std_m:
-                return f"no IMU data for {pause:.1f} s (predicted sigma {sigma:.2f} m)"
+                return f"no IMU for {pause:.1f} s (sigma {sigma:.2f} m)"
         return None
 
     # ------------------------------------------------------------------ the message

@@ -92,3 +92,21 @@ def test_timesync_round_trip_of_seconds():
                     faults=[Fault("timesync_delay", 4.0, 8.0, 2.0)])
     timing_kept(s)
     assert s.sim.stats.timesync_slow > 0
+
+
+def test_a_real_loss_is_said_and_the_return_is_an_announced_reset():
+    """No IMU for 3 s: bridged until the prediction's σ is too large, then silent with a
+    STATUSTEXT; the estimator re-initialises, and the first message after carries a new
+    reset_counter (EKF2 resets its height to it), said in STATUSTEXT too."""
+    s = run_session("pymavlink", "px4", duration=18.0, overrides=RATE,
+                    faults=[Fault("imu_gap", 9.0, 3.0)])
+    c = s.sim.checker
+    tm = c.finish()
+    assert c.violations == {}
+    assert (tm.too_fast, tm.backwards, tm.steps) == (0, 0, 0), tm
+    assert tm.counter_changes == 1 and s.comp.gate.stats.resets == 1
+    assert c.accepted[-1].reset_counter == 1
+    texts = s.comp.statustexts
+    assert any(t.startswith("height off: no IMU") for t in texts)
+    assert any(t.startswith("height reset") for t in texts)
+    assert s.comp.gate.stats.bridged > 0
