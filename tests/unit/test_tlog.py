@@ -13,7 +13,7 @@ from conftest import fixture_tlogs, shared_sitl_tlogs
 from pymavlink import mavutil
 from pymavlink.generator import mavcrc
 
-from companion.io import tlog
+from companion.io import frames, tlog
 from companion.mavlink import message
 from companion.pipeline import Pipeline
 from companion.simulated.synthetic import mavlink_encoder, write_synthetic_tlog
@@ -77,7 +77,7 @@ def test_crc_fallback_without_fastcrc() -> None:
     rng = random.Random(2)
     for n in (1, 5, 40, 255):
         data = bytes(rng.randrange(256) for _ in range(n))
-        via_hqx = tlog._rev16(binascii.crc_hqx(data.translate(tlog._REV8), 0xFFFF))
+        via_hqx = frames._rev16(binascii.crc_hqx(data.translate(frames._REV8), 0xFFFF))
         assert via_hqx == tlog.crc_mcrf4xx_slow(data)
 
 
