@@ -30,7 +30,11 @@ class LinkConfig:
     source_system: int | None = None  # our sysid; None: follow the autopilot's
     source_component: int = 197  # MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY
     vehicle_sysid: int | None = None  # None: the first autopilot heard
-    reference_sysid: int | None = None  # None: any other system's SCALED_PRESSURE
+    reference_sysid: int | None = None  # the main link's reference; None: none (live)
+    decoder: str = "fast"  # UDP: fast (the project's parser) | pymavlink
+    signing_key_file: str | None = None  # MAVLink 2 signing: sign, and refuse unsigned
+    signing_timestamp_file: str | None = None  # None: beside the key (KEY.timestamp)
+    signing_link_id: int = 1  # our link id in signatures (the reference link: +1)
     imu_rate_hz: float = 250.0  # asked for; use what arrives
     attitude_rate_hz: float = 100.0
     pressure_rate_hz: float = 50.0

@@ -39,8 +39,10 @@ from typing import Any, TextIO
 
 from companion.config import AppConfig, load_config
 from companion.errors import UsageError
-from companion.io.connect import BACKENDS, make_backend
-from companion.io.transport import Backend, Received
+from companion.io.connect import BACKENDS, is_can_url, make_backend
+from companion.io.signing import signing_state
+from companion.io.transport import Arrival, Backend
+from companion.io.udp_transport import DECODERS
 from companion.link import Link
 from companion.link.streams import RateMeter
 from companion.mavlink import (
@@ -80,11 +82,18 @@ class Companion:
         self.status_stream = status_stream
         lc = cfg.link
         self.backend = make_backend(backend_name, lc.connect, lc.source_system or 1,
-                                    lc.source_component)
+                                    lc.source_component, decoder=lc.decoder,
+                                    signing=signing_state(lc.signing_key_file,
+                                                          lc.signing_link_id,
+                                                          lc.signing_timestamp_file))
         self.ref_backend: Backend | None = None
         if lc.reference:
-            self.ref_backend = make_backend(backend_name, lc.reference, lc.source_system or 1,
-                                            lc.source_component)
+            self.ref_backend = make_backend(
+                backend_name, lc.reference, lc.source_system or 1, lc.source_component,
+                decoder=lc.decoder,
+                signing=None if is_can_url(lc.reference) else signing_state(
+                    lc.signing_key_file, (lc.signing_link_id + 1) % 256,
+                    lc.signing_timestamp_file))
         self.pipeline = Pipeline(cfg.estimator, identity=Identity(
             lc.vehicle_sysid, lc.reference_sysid, cfg.estimator.reference.enabled,
             vehicle_from_heartbeat=True))
@@ -185,7 +194,7 @@ class Companion:
             self._last_status = now
             self._status_line(now)
 
-    def _on_rx(self, rx: Received) -> None:
+    def _on_rx(self, rx: Arrival) -> None:
         role = self.link.handle(rx)
         if role is None:
             return
@@ -196,7 +205,7 @@ class Companion:
             self._new_imu = True
             self._maybe_send(self.clock())
 
-    def _on_reference_link(self, rx: Received) -> None:
+    def _on_reference_link(self, rx: Arrival) -> None:
         if rx.msg.get_type() in BARO_TYPES:
             self._last_ref_rx = rx.t
         self.pipeline.feed_reference_link(rx.t, rx.msg)
@@ -348,12 +357,18 @@ def config_from_args(args: argparse.Namespace) -> AppConfig:
         "link.reference": args.reference,
         "output.message": args.output,
         "output.rate_hz": args.rate,
+        "link.signing_key_file": getattr(args, "signing_key", None),
+        "link.reference_sysid": getattr(args, "reference_sysid", None),
+        "link.vehicle_sysid": getattr(args, "vehicle_sysid", None),
+        "link.decoder": getattr(args, "decoder", None),
     }
     cfg = load_config(args.config or [], overrides)
     if cfg.output.message not in (*OUTPUTS, "auto"):
         raise UsageError(f"output.message must be auto, {', '.join(OUTPUTS)}")
     if not cfg.output.rate_hz > 0:
         raise UsageError("the output rate must be positive")
+    if cfg.link.decoder not in DECODERS:
+        raise UsageError(f"link.decoder must be one of {', '.join(DECODERS)}")
     return cfg
 
 
@@ -396,7 +411,18 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]
     p.add_argument("--reference", default=None, metavar="URL",
                    help="a separate link to the reference barometer: a MAVLink URL, or "
                         "can:INTERFACE:CHANNEL[:NODEID] for DroneCAN StaticPressure "
-                        "(default: any other system's SCALED_PRESSURE on the main link)")
+                        "(default: none, unless --reference-sysid names one on the main "
+                        "link)")
+    p.add_argument("--reference-sysid", type=int, default=None, metavar="ID",
+                   help="the system on the main link whose SCALED_PRESSURE is the ground "
+                        "reference (never picked automatically)")
+    p.add_argument("--vehicle-sysid", type=int, default=None, metavar="ID",
+                   help="the autopilot's system id (default: the first autopilot heard)")
+    p.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="MAVLink 2 signing key (32 bytes, 64 hex digits or a passphrase): "
+                        "sign what is sent, refuse unsigned or wrongly signed frames")
+    p.add_argument("--decoder", choices=DECODERS, default=None,
+                   help="UDP frame decoder (default fast, the project's own)")
     p.add_argument("--output", choices=OUTPUTS, default=None,
                    help="message to send (default per autopilot: odometry)")
     p.add_argument("--rate", type=float, default=None, metavar="HZ",

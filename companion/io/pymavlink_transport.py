@@ -1,8 +1,9 @@
 """The pymavlink transport: one ``pymavlink.mavutil.mavlink_connection``, parsed in batches.
 
-Connection strings are pymavlink's: ``udpin:0.0.0.0:14540`` (listen; replies go to the last
-sender), ``udpout:127.0.0.1:14550`` (we talk first), ``tcp:host:port``, ``tcpin:...``, or a
-serial device ``/dev/ttyAMA0,921600`` (device, baud).
+Connection strings are pymavlink's: ``tcp:host:port``, ``tcpin:...``, or a serial device
+``/dev/ttyAMA0,921600`` (device, baud). UDP links go to :mod:`companion.io.udp_transport`
+(pinned peers, the project's own decoder); this backend still opens them when asked
+directly (pymavlink's ``udpin`` then answers every sender: not for a live vehicle).
 
 MAVLink 2 is forced (``MAVLINK20=1`` before the dialect is chosen): ODOMETRY and the
 extension fields of the messages we send exist only in MAVLink 2. Frames that fail to parse
@@ -23,6 +24,7 @@ from typing import Any
 
 from pymavlink import mavutil
 
+from companion.io.signing import SigningState
 from companion.io.transport import Backend, Received
 from companion.mavlink import DIALECT_NAME, MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY
 
@@ -55,8 +57,10 @@ class PymavlinkBackend(Backend):
     name = "pymavlink"
 
     def __init__(self, url: str, source_system: int = 1,
-                 source_component: int = MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY) -> None:
+                 source_component: int = MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY, *,
+                 signing: SigningState | None = None) -> None:
         self.url = url
+        self.signing = signing
         self._device, self._baud = parse_url(url)
         self._src = (int(source_system), int(source_component))
         self._conn: Any = None
@@ -92,6 +96,8 @@ class PymavlinkBackend(Backend):
             raise OSError(f"cannot open {self.url}: {exc.name or exc} is not installed "
                           "(serial ports need pyserial: pip install pyserial)") from exc
         self._conn.mav.robust_parsing = True
+        if self.signing is not None:
+            self.signing.attach(self._conn.mav)
         log.debug("opened %s", self.url)
 
     def close(self) -> None:
@@ -99,6 +105,16 @@ class PymavlinkBackend(Backend):
         if conn is not None:
             with contextlib.suppress(OSError):
                 conn.close()
+        if self.signing is not None:
+            self.signing.save()
+
+    def link_counters(self) -> dict[str, int]:
+        c = {"bad_frames": self.bad_frames}
+        conn = self._conn
+        if conn is not None and self.signing is not None:
+            s = conn.mav.signing
+            c["refused_signing"] = int(s.badsig_count + s.reject_count)
+        return c
 
     def fileno(self) -> int | None:
         """The descriptor to wait on, when the connection has one."""
@@ -141,6 +157,8 @@ class PymavlinkBackend(Backend):
         self._wait(timeout_s)  # returns at once when something is waiting
         while len(out) < MAX_BATCH and self._read_into(out):
             pass
+        if self.signing is not None:
+            self.signing.poll()
         return out
 
     def _read_into(self, out: list[Received]) -> bool:

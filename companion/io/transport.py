@@ -9,10 +9,23 @@ reference on a MAVLink link of its own.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 from companion.mavlink import Message
+
+
+class Arrival(Protocol):
+    """One message as it arrived: ``t`` its arrival (``time.monotonic()`` s), ``msg`` the
+    message. :class:`Received` is one; a record of the live decoder
+    (:mod:`companion.io.frames`) is its own arrival, with no object made around it."""
+
+    @property
+    def t(self) -> float: ...
+
+    @property
+    def msg(self) -> Message: ...
 
 
 @dataclass(slots=True)
@@ -43,8 +56,9 @@ class Backend(ABC):
         """Close it; safe to call twice."""
 
     @abstractmethod
-    def recv(self, timeout_s: float) -> list[Received]:
-        """All messages available now, waiting at most ``timeout_s`` for the first."""
+    def recv(self, timeout_s: float) -> Sequence[Arrival]:
+        """All messages available now (within the backend's work budget per call), waiting
+        at most ``timeout_s`` for the first."""
 
     @abstractmethod
     def send(self, name: str, **fields: Any) -> None:
@@ -54,6 +68,16 @@ class Backend(ABC):
     @abstractmethod
     def set_source(self, sysid: int, compid: int) -> None:
         """Our own system and component id for what we send from now on."""
+
+    def pin(self, role: str, sysid: int, compid: int) -> None:
+        """Answer the peer that ``(sysid, compid)`` sends from, as ``role`` ("vehicle",
+        "reference"): a transport that hears many peers (``udpin``) sends to pinned peers
+        only. Called on every message that confirms the role; no-op by default."""
+        return None
+
+    def link_counters(self) -> dict[str, int]:
+        """What the transport counted (frames refused, peers, budget), for the status."""
+        return {}
 
     def local_port(self) -> int | None:
         """The local port we listen on, for transports that have one (``udpin:...:0`` binds

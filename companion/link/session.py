@@ -34,7 +34,7 @@ import time
 from collections.abc import Callable
 
 from companion.config import LinkConfig
-from companion.io.transport import Backend, Received
+from companion.io.transport import Arrival, Backend
 from companion.link.statustext import StatusTexts
 from companion.link.streams import IMU_FALLBACK, RateMeter, StreamRequest, StreamRequests
 from companion.link.timesync import Timesync
@@ -128,7 +128,7 @@ class Link:
         return ev
 
     # -- receiving ---------------------------------------------------------------------------
-    def handle(self, rx: Received) -> str | None:
+    def handle(self, rx: Arrival) -> str | None:
         """Classify one message: "vehicle" (autopilot data for the pipeline), "reference"
         (the reference barometer), or None (link traffic consumed here, or ignored)."""
         msg = rx.msg
@@ -144,6 +144,7 @@ class Link:
             return self._vehicle_message(rx, kind, msg)
         if kind in BARO_TYPES and self.identity.is_reference((kind, sysid, compid)):
             self.rates.tick("REFERENCE", rx.t)
+            self.backend.pin("reference", sysid, compid)
             return "reference"
         self.ignored += 1
         return None
@@ -159,6 +160,7 @@ class Link:
             self.ignored += 1
             return None
         self.last_heartbeat = self.last_message = t
+        self.backend.pin("vehicle", sysid, compid)
         if not known:
             self.connected = True
             if self.cfg.source_system is None:
@@ -171,7 +173,7 @@ class Link:
             self._regained(t)
         return "vehicle"
 
-    def _vehicle_message(self, rx: Received, kind: str, msg: Message) -> str | None:
+    def _vehicle_message(self, rx: Arrival, kind: str, msg: Message) -> str | None:
         self.last_message = rx.t
         if not self.connected:
             self._regained(rx.t)
