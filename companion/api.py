@@ -57,6 +57,7 @@ from companion.mavlink import Message
 from companion.output.encode import Encoded, EncodeError
 from companion.output.gate import OutputGate
 from companion.pipeline import Pipeline
+from companion.pipeline.authority import Identity
 from fusion.config import EstimatorConfig
 from fusion.estimator import Estimator
 from fusion.samples import Estimate, Health
@@ -70,6 +71,10 @@ class HeightFuse:
 
     ``config``: an :class:`companion.config.AppConfig` (its ``estimator``, ``link`` ids and
     ``output`` settings are used), an :class:`fusion.config.EstimatorConfig`, or None.
+    The ground reference on the link is the system named by ``reference_sysid`` (or the
+    config's ``[link] reference_sysid``), never whoever sends SCALED_PRESSURE, as in
+    ``heightfuse run``; ``auto_reference=True`` takes the first other system's barometer,
+    as a replay of a log does.
     ``autopilot`` ("px4" / "ardupilot") and ``output`` ("odometry" / "vision" /
     "distance") override what the HEARTBEAT and the config say. ``record=True`` keeps the
     history for :meth:`smooth`.
@@ -84,6 +89,7 @@ class HeightFuse:
         vehicle_sysid: int | None = None,
         reference_sysid: int | None = None,
         use_reference: bool | None = None,
+        auto_reference: bool = False,
         record: bool = False,
     ) -> None:
         if isinstance(config, AppConfig):
@@ -95,15 +101,12 @@ class HeightFuse:
             elif config is not None:
                 raise TypeError("config must be an AppConfig, an EstimatorConfig or None")
         self.config = app
-        self.pipeline = Pipeline(
-            app.estimator,
-            vehicle_sysid=vehicle_sysid if vehicle_sysid is not None else app.link.vehicle_sysid,
-            reference_sysid=(reference_sysid if reference_sysid is not None
-                             else app.link.reference_sysid),
-            use_reference=(app.estimator.reference.enabled if use_reference is None
-                           else use_reference),
-            record=record,
-        )
+        ident = Identity(
+            vehicle_sysid if vehicle_sysid is not None else app.link.vehicle_sysid,
+            reference_sysid if reference_sysid is not None else app.link.reference_sysid,
+            app.estimator.reference.enabled if use_reference is None else use_reference,
+            auto_reference=auto_reference)
+        self.pipeline = Pipeline(app.estimator, identity=ident, record=record)
         self.gate = OutputGate(self.pipeline, app.output, autopilot=autopilot, output=output)
         self.messages = 0  # fed
         self.undecodable = 0  # dicts / JSON that could not be turned into a message

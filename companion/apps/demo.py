@@ -21,7 +21,7 @@ import numpy as np
 from companion.apps.run import Companion
 from companion.config import load_config
 from companion.errors import UsageError
-from companion.simulated.autopilot import SimAutopilot
+from companion.simulated.autopilot import REFERENCE_SYSID, SimAutopilot
 from companion.simulated.loopback import free_udp_port
 from companion.simulated.scenario import Fault, load_scenario
 
@@ -97,6 +97,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
                                           "output.rate_hz": args.rate})
     port = free_udp_port()
     cfg.link.connect = f"udpin:127.0.0.1:{port}"
+    if not args.no_reference and cfg.link.reference_sysid is None:
+        cfg.link.reference_sysid = REFERENCE_SYSID  # the simulator's ground barometer
     comp = Companion(cfg, backend_name=args.backend, status_stream=None)
     comp.open()
     sim = SimAutopilot(ds, flavour=args.autopilot, target=("127.0.0.1", port), speed=args.speed,

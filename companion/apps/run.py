@@ -55,7 +55,7 @@ from companion.mavlink import (
 from companion.output.encode import OUTPUTS, EncodeError
 from companion.output.gate import OutputGate
 from companion.pipeline import Pipeline
-from companion.pipeline.authority import Identity
+from companion.pipeline.authority import Identity, RoleLimits
 from fusion.samples import Health
 
 log = logging.getLogger(__name__)
@@ -96,7 +96,7 @@ class Companion:
                     lc.signing_timestamp_file))
         self.pipeline = Pipeline(cfg.estimator, identity=Identity(
             lc.vehicle_sysid, lc.reference_sysid, cfg.estimator.reference.enabled,
-            vehicle_from_heartbeat=True))
+            vehicle_from_heartbeat=True, limits=RoleLimits(vehicle_timeout_s=lc.link_timeout_s)))
         self.link = Link(self.backend, lc, clock=clock, identity=self.pipeline.identity,
                          vehicle_clock=self.pipeline.clock)
         self.gate = OutputGate(self.pipeline, cfg.output)
@@ -183,6 +183,8 @@ class Companion:
             self.link.poll(now)
             for kind, text in self.link.pop_events():
                 self._on_link_event(kind, text)
+            for _, text in self.pipeline.identity.pop_events():
+                self.say(text, MAV_SEVERITY_WARNING)
         self._maybe_send(now)
         if self.sending and now - self._last_check >= HEALTH_CHECK_PERIOD_S:
             # nothing arrives (link lost, IMU gone): notice it without waiting for data
@@ -228,6 +230,9 @@ class Companion:
         """None when it is safe to send, else the reason: the link, then the output gate."""
         if not self.link.connected or self.link.vehicle is None:
             return "no autopilot link"
+        refused = self.pipeline.identity.vehicle_refused
+        if refused is not None:
+            return f"vehicle refused: {refused}"
         return self.gate.why_silent(now)
 
     def _set_silent(self, reason: str) -> None:

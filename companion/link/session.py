@@ -81,6 +81,7 @@ class Link:
             cfg.vehicle_sysid, cfg.reference_sysid, vehicle_from_heartbeat=True)
         if vehicle_clock is not None:
             vehicle_clock.listeners.append(self.vehicle_rebooted)
+        self.identity.listeners.append(self._vehicle_changed)
         self.rates = RateMeter()
         self.timesync = Timesync(backend, clock_ns, answer=cfg.answer_timesync)
         self.streams = StreamRequests(backend, cfg, self._event)
@@ -152,21 +153,20 @@ class Link:
     def _heartbeat(self, t: float, msg: Message, sysid: int, compid: int) -> str | None:
         """The vehicle's HEARTBEAT goes on to the pipeline (armed state): "vehicle"."""
         ident = self.identity
-        known = ident.vehicle is not None
+        before = ident.vehicle
         from_vehicle = ident.heartbeat(sysid, compid, getattr(msg, "autopilot",
                                                               MAV_AUTOPILOT_INVALID),
-                                       getattr(msg, "type", 0))
+                                       getattr(msg, "type", 0), t)
         if not from_vehicle or not ident.is_vehicle_component(sysid, compid):
             self.ignored += 1
             return None
         self.last_heartbeat = self.last_message = t
         self.backend.pin("vehicle", sysid, compid)
-        if not known:
+        if ident.vehicle != before:  # the first autopilot, or one taking over a silent one
             self.connected = True
             if self.cfg.source_system is None:
                 self._set_source((sysid, self.cfg.source_component))
-            self._event("vehicle", f"autopilot {self.autopilot} system {sysid} "
-                                   f"component {compid}")
+            self._event("vehicle", f"{self.autopilot} sys {sysid} comp {compid}")
             self._ask_streams(t)
             self.send_heartbeat(t)
         elif not self.connected:
@@ -175,6 +175,7 @@ class Link:
 
     def _vehicle_message(self, rx: Arrival, kind: str, msg: Message) -> str | None:
         self.last_message = rx.t
+        self.identity.vehicle_heard(rx.t)
         if not self.connected:
             self._regained(rx.t)
         if kind == "TIMESYNC":
@@ -191,10 +192,22 @@ class Link:
         self._event("regained", "autopilot link regained")
         self._ask_streams(t)
 
+    def _vehicle_changed(self, new: tuple[int, int], old: tuple[int, int] | None) -> None:
+        """Another autopilot became the vehicle (the old one fell silent): it is asked for
+        everything, from scratch."""
+        if old is None:
+            return  # the first vehicle: handled by its HEARTBEAT
+        self.timesync.reset()
+        self.rates.reset()
+        self.streams.restart()
+        if self.cfg.source_system is None:
+            self._set_source((new[0], self.cfg.source_component))
+        self.connected = False  # its HEARTBEAT (being handled) brings the link up again
+
     def vehicle_rebooted(self, epoch: Epoch) -> None:
         """The vehicle clock started a new epoch: the autopilot restarted (its defaults are
         back, its TIMESYNC starts over), so everything is asked for again."""
-        if self.identity.vehicle is None:
+        if self.identity.vehicle is None or not epoch.reboot:
             return
         self.reboots += 1
         self.timesync.reset()

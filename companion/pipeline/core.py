@@ -43,7 +43,7 @@ from typing import Any
 
 from companion import decode, mavlink
 from companion.mavlink import Message
-from companion.pipeline.authority import Epoch, Identity, VehicleClock
+from companion.pipeline.authority import Epoch, Identity, RoleLimits, VehicleClock
 from companion.pipeline.select import (
     CURRENT,
     OTHER,
@@ -80,7 +80,9 @@ class Pipeline:
     """Messages in, estimator fed; see the module docstring.
 
     ``identity``: the :class:`Identity` to ask (a live companion shares the link's); when
-    None, one is made from ``vehicle_sysid``, ``reference_sysid`` and ``use_reference``.
+    None, one is made from ``vehicle_sysid``, ``reference_sysid``, ``use_reference`` and
+    ``auto_reference`` (a log's first other barometer is the reference unless one is
+    named: replay's policy; the live companion names its reference or has none).
     ``on_imu(pipeline)`` is called after every IMU sample the estimator used.
     """
 
@@ -91,6 +93,7 @@ class Pipeline:
         vehicle_sysid: int | None = None,
         reference_sysid: int | None = None,
         use_reference: bool = True,
+        auto_reference: bool = True,
         record: bool = False,
         estimator: Estimator | None = None,
         identity: Identity | None = None,
@@ -101,9 +104,14 @@ class Pipeline:
         on_imu: Callable[[Pipeline], None] | None = None,
     ) -> None:
         self.config = config if config is not None else EstimatorConfig()
+        self._record = record
         self.est = estimator if estimator is not None else Estimator(self.config, record=record)
+        # a log's reference is checked for its role, used without probation
         self.identity = identity if identity is not None else Identity(
-            vehicle_sysid, reference_sysid, use_reference)
+            vehicle_sysid, reference_sysid, use_reference, auto_reference=auto_reference,
+            limits=RoleLimits(reference_probation_s=0.0))
+        self.identity.listeners.append(self._on_vehicle_change)
+        self._select_window_s = select_window_s
         self.clock = VehicleClock()
         self.clock.listeners.append(self._on_epoch)
         self.imu = StreamSelector("IMU", mavlink.IMU_TYPES, failover_s)
@@ -186,12 +194,15 @@ class Pipeline:
 
     def feed_reference_link(self, recv_t: float, msg: Message) -> bool:
         """A message from a link that carries only the reference barometer (``--reference
-        URL``, a CAN bus): its SCALED_PRESSURE is the reference, whatever its ids."""
+        URL``, a CAN bus): the first system's SCALED_PRESSURE there is the reference."""
         try:
             if msg.get_type() not in mavlink.BARO_TYPES:
                 self.ignored_types += 1
                 return False
-            key = self.identity.reference_link(msg.get_srcComponent())
+            key = self.identity.reference_link(msg.get_srcSystem(), msg.get_srcComponent())
+            if key is None:
+                self.counters.reference_ignored += 1
+                return False
             return self._on_reference(recv_t, msg, key, self._stream(key, recv_t))
         except (AttributeError, TypeError, ValueError, OverflowError):
             self.counters.undecodable += 1
@@ -276,6 +287,24 @@ class Pipeline:
         self.imu_history.append((t, key[0]))
         if not self._window.open:
             self._update_plan()
+
+    def _on_vehicle_change(self, new: tuple[int, int], old: tuple[int, int] | None) -> None:
+        """Another system became the vehicle (the old one fell silent): everything learnt
+        of the old one is forgotten — streams, clock, estimator."""
+        if old is None:
+            return
+        self.est = Estimator(self.config, record=self._record)
+        self.imu = StreamSelector("IMU", mavlink.IMU_TYPES, self.imu.silent_s)
+        self.baro = StreamSelector("barometer", mavlink.BARO_TYPES, self.baro.silent_s)
+        self.attitude = StreamSelector("attitude", mavlink.ATTITUDE_TYPES, self.attitude.silent_s)
+        self._window = SelectionWindow(self._select_window_s)
+        self._last_baro = None
+        self._last_ref = None
+        self.last_t = None
+        self.peer = None
+        self.armed = None
+        self.counters.vehicle_changes += 1
+        self.clock.restart("vehicle changed")
 
     def _on_epoch(self, epoch: Epoch) -> None:
         """The vehicle rebooted (or its clock jumped): its barometer starts afresh."""
@@ -369,7 +398,8 @@ class Pipeline:
 
     def _on_reference(self, recv_t: float | None, msg: Message, key: Key,
                       stream: StreamInfo) -> bool:
-        if not self.identity.is_reference(key):
+        ident = self.identity
+        if key != ident.reference and not ident.is_reference(key):
             self.counters.reference_ignored += 1
             return False
         _, p, temp = decode.baro_scaled_pressure(msg)
@@ -379,6 +409,10 @@ class Pipeline:
         self._last_ref = (key, p, temp)
         if recv_t is None:
             self.counters.reference_ignored += 1
+            return False
+        if not ident.reference_sample(recv_t, p):
+            self.counters.reference_held += 1  # on probation, or refused just now
+            self.counters.reference_revoked = ident.revoked
             return False
         return self.reference_at_receive(recv_t, p, temp, stream)
 
@@ -419,7 +453,7 @@ class Pipeline:
         sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
         stream = self._stream(("HEARTBEAT", sysid, compid), recv_t)
         armed, autopilot, mav_type = decode.heartbeat(msg)
-        is_vehicle = self.identity.heartbeat(sysid, compid, autopilot, mav_type)
+        is_vehicle = self.identity.heartbeat(sysid, compid, autopilot, mav_type, recv_t)
         self.counters.reference_revoked = self.identity.revoked
         if not is_vehicle:
             return False

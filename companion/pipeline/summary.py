@@ -27,7 +27,9 @@ class Counters:
     reference_ignored: int = 0  # other reference systems, or the reference disabled
     reference_before_clock: int = 0  # arrived before the clock map existed
     reference_rejected: int = 0
-    reference_revoked: int = 0  # a reference system that turned out to be a vehicle
+    reference_revoked: int = 0  # references dropped: a vehicle after all, or contradicting
+    reference_held: int = 0  # reference samples not used: on probation, or refused
+    vehicle_changes: int = 0  # the vehicle fell silent and another autopilot took over
     time_dropped: int = 0  # barometer/attitude samples that did not fit the vehicle clock
     imu_switches: int = 0
     baro_switches: int = 0
@@ -68,8 +70,11 @@ def summarize(pipe: Pipeline) -> dict[str, Any]:
         "imu_history": sel.imu_history,
         "baro": sel.baro[0] if sel.baro else None,
         "attitude": sel.attitude[0] if sel.attitude else None,
-        "reference": (f"{sel.reference[0]} sys {sel.reference[1]}"
+        "reference": (f"{sel.reference[0]} {pipe.identity.reference_label()}"
                       if sel.reference else None),
+        "reference_candidates": dict(pipe.identity.candidates),
+        "reference_refused": dict(pipe.identity.refused),
+        "other_autopilots": dict(pipe.identity.other_vehicles),
         "reference_enabled": pipe.identity.use_reference,
         "reference_coverage": pipe.reference_coverage,
         "clock_skew": clock.skew,

@@ -14,7 +14,7 @@ from typing import Any
 
 from companion.apps.run import Companion
 from companion.config import load_config
-from companion.simulated.autopilot import SimAutopilot
+from companion.simulated.autopilot import REFERENCE_SYSID, SimAutopilot
 from companion.simulated.loopback import free_udp_port
 from companion.simulated.scenario import load_scenario
 
@@ -53,7 +53,9 @@ def run_session(
     if not reference:
         ds.reference = None
     port = free_udp_port()
-    cfg = load_config([], {"output.status_period_s": 3600.0, **(overrides or {})})
+    named = {} if separate_reference or not reference else {
+        "link.reference_sysid": REFERENCE_SYSID}  # live, a reference is only used when named
+    cfg = load_config([], {"output.status_period_s": 3600.0, **named, **(overrides or {})})
     cfg.link.connect = f"udpin:127.0.0.1:{port}"
     ref_target = None
     if separate_reference:

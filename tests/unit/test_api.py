@@ -170,12 +170,18 @@ def test_reference_from_elsewhere_and_bad_input() -> None:
         HeightFuse(config="defaults")  # type: ignore[arg-type]
 
 
-def test_reference_on_the_link_is_used() -> None:
+def test_reference_on_the_link_is_used_only_when_named() -> None:
+    hf = HeightFuse(AppConfig())
+    run(hf, stream(6.0, reference=True))
+    assert hf.pipeline.sel.reference is None  # system 2 was not named
+    assert hf.pipeline.identity.candidates.get(2, 0) > 0
     cfg = AppConfig()
+    cfg.link.reference_sysid = 2
     hf = HeightFuse(cfg)
     run(hf, stream(6.0, reference=True))
     assert hf.pipeline.sel.reference == ("SCALED_PRESSURE", 2, 1)
-    assert hf.estimator.stats.reference_used > 20
+    assert hf.estimator.stats.reference_used > 10  # after its probation
+    assert hf.pipeline.counters.reference_held > 0
     assert hf.summary()["api"]["messages"] > 0
 
 

@@ -336,7 +336,9 @@ def test_can_reference_feeds_the_pipeline(channel: str) -> None:
     assert readings >= 40  # 55 frames taken, every sixth a StaticTemperature
     assert pipe.sel.reference == ("SCALED_PRESSURE", 250, 42)
     used = pipe.est.stats.reference_used
-    assert used >= readings - 2  # all but what came before the clock map existed
+    # all but what came before the clock map existed, or in the reference's probation
+    assert used + pipe.counters.reference_held >= readings - 2
+    assert used >= readings - 2 - 5 * 3 - 1
     assert pipe.counters.reference_rejected == 0
 
 
@@ -356,10 +358,11 @@ def test_live_companion_with_a_can_reference(channel: str, monkeypatch: pytest.M
 
     original = run_mod.make_backend
 
-    def make_backend(name: str, url: str, sysid: int = 1, compid: int = 197) -> object:
+    def make_backend(name: str, url: str, sysid: int = 1, compid: int = 197,
+                     **kw: object) -> object:
         if is_can_url(url):  # the one-line hook run.make_backend needs for can: URLs
             return CanReferenceBackend(url, sysid, compid)
-        return original(name, url, sysid, compid)
+        return original(name, url, sysid, compid, **kw)
 
     monkeypatch.setattr(run_mod, "make_backend", make_backend)
     port = free_udp_port()

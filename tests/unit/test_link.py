@@ -251,8 +251,9 @@ def test_link_loss_and_return(setup):
     assert len(requested(be)) == n + 1  # asked again: it may have rebooted meanwhile
 
 
-def test_unexpected_systems_ignored_reference_accepted(setup):
-    _, clk, link = setup
+def test_unexpected_systems_ignored_reference_accepted():
+    be, clk = FakeBackend(), Clock()
+    link = Link(be, LinkConfig(reference_sysid=2), clock=clk, clock_ns=clk.ns)
     assert feed(link, clk, imu(1.0)) is None  # nothing before the autopilot is known
     feed(link, clk, heartbeat())
     assert feed(link, clk, imu(1.0)) == "vehicle"
@@ -265,10 +266,12 @@ def test_unexpected_systems_ignored_reference_accepted(setup):
     assert link.ignored >= 3
 
 
-def test_no_reference_locked_before_the_autopilot_is_known(setup):
+def test_no_reference_locked_before_the_autopilot_is_known():
     """Joining mid-stream: the autopilot's SCALED_PRESSURE before its first HEARTBEAT must
-    not be taken for the ground reference."""
-    _, clk, link = setup
+    not be taken for the ground reference (replay's policy of picking one unnamed)."""
+    be, clk = FakeBackend(), Clock()
+    link = Link(be, LinkConfig(), clock=clk, clock_ns=clk.ns,
+                identity=Identity(vehicle_from_heartbeat=True, auto_reference=True))
     assert feed(link, clk, pressure(1)) is None
     feed(link, clk, heartbeat())
     assert feed(link, clk, pressure(2)) == "reference"

@@ -8,6 +8,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav2
 
 from companion.mavlink import message
 from companion.pipeline import Pipeline
+from companion.pipeline.authority import Identity, RoleLimits
 
 G = 9.80665
 
@@ -109,7 +110,9 @@ def _ref(i: int, own_ms: int, p: float = 1000.0, sysid: int = 2) -> tuple[int, o
 
 def test_reference_time_is_its_arrival_on_the_vehicle_clock() -> None:
     """A reference whose own time_boot_ms is nonsense is still placed by its arrival."""
-    pipe = Pipeline()
+    # no probation: every reference sample is checked for its time
+    pipe = Pipeline(identity=Identity(auto_reference=True,
+                                      limits=RoleLimits(reference_probation_s=0.0)))
     got: list[float] = []
     real = pipe.est.reference
 
@@ -118,7 +121,7 @@ def test_reference_time_is_its_arrival_on_the_vehicle_clock() -> None:
         return real(t, p, temp)
 
     pipe.est.reference = spy  # type: ignore[method-assign]
-    refs = [_ref(i, own_ms=999_999_000 - i, p=1000.0 + 0.01 * i) for i in range(60, 300, 10)]
+    refs = [_ref(i, own_ms=999_999_000 - i, p=1000.0 + 0.0001 * i) for i in range(60, 300, 10)]
     flight(pipe, extra=refs)
     assert pipe.sel.reference == ("SCALED_PRESSURE", 2, 1)
     # arrival recv0 + i·0.01 + 0.002 maps to vehicle time t0 + i·0.01 (same min latency)
@@ -127,12 +130,12 @@ def test_reference_time_is_its_arrival_on_the_vehicle_clock() -> None:
 
 
 def test_reference_off_and_reference_sysid() -> None:
-    refs = [_ref(i, 0, p=1000.0 + 0.01 * i) for i in range(60, 300, 10)]
+    refs = [_ref(i, 0, p=1000.0 + 0.0001 * i) for i in range(60, 300, 10)]
     pipe = Pipeline(use_reference=False)
     flight(pipe, extra=refs)
     assert pipe.sel.reference is None and pipe.counters.reference_ignored == len(refs)
     pipe = Pipeline(reference_sysid=3)
-    flight(pipe, extra=refs + [_ref(i, 0, p=990.0 + 0.01 * i, sysid=3)
+    flight(pipe, extra=refs + [_ref(i, 0, p=990.0 + 0.0001 * i, sysid=3)
                                for i in range(65, 300, 10)])
     assert pipe.sel.reference == ("SCALED_PRESSURE", 3, 1)
     assert pipe.counters.reference_ignored == len(refs)
@@ -158,11 +161,11 @@ def test_a_log_shorter_than_the_selection_window() -> None:
 def test_another_autopilot_is_no_reference() -> None:
     """A second vehicle (IMU data, autopilot HEARTBEAT) sending SCALED_PRESSURE is not a
     ground reference — even when its barometer was heard first."""
-    stranger = [_ref(i, 0, p=1001.0 + 0.01 * i, sysid=7) for i in range(60, 300, 10)]
+    stranger = [_ref(i, 0, p=1001.0 + 0.0001 * i, sysid=7) for i in range(60, 300, 10)]
     stranger += [(i, Msg("HIGHRES_IMU", 7, time_usec=i, zacc=-G)()) for i in range(100, 110)]
     pipe = Pipeline()
     flight(pipe, extra=stranger)
     assert pipe.sel.reference is None and pipe.counters.reference_revoked == 1
     pipe = Pipeline()
-    flight(pipe, extra=stranger + [_ref(i, 0, p=1000.0 + 0.01 * i) for i in range(62, 300, 10)])
+    flight(pipe, extra=stranger + [_ref(i, 0, p=1000.0 + 0.0001 * i) for i in range(62, 300, 10)])
     assert pipe.sel.reference == ("SCALED_PRESSURE", 2, 1)
