@@ -83,6 +83,9 @@ IMU_TYPES = ("HIGHRES_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "RAW_IMU
 BARO_TYPES = ("SCALED_PRESSURE", "SCALED_PRESSURE2", "SCALED_PRESSURE3")
 ATTITUDE_TYPES = ("ATTITUDE", "ATTITUDE_QUATERNION")
 OTHER_TYPES = ("HEARTBEAT", "LOCAL_POSITION_NED")
+# the IMU messages stamped with time_boot_ms (the others carry time_usec); every other
+# message read is stamped with time_boot_ms
+IMU_TIME_BOOT_MS = ("SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3")
 READ_TYPES = IMU_TYPES + BARO_TYPES + ATTITUDE_TYPES + OTHER_TYPES
 
 # the autopilots served, by the names used in configuration and on the command line

@@ -46,7 +46,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from companion.mavlink import autopilot_label, is_autopilot, served_autopilot
-from companion.pipeline.clock import ClockMap, ClockStats, Timeline
+from companion.pipeline.clock import ClockMap, ClockStats, Timeline, Unwrap
 from companion.pipeline.select import Key
 from fusion.atmosphere import pressure_altitude
 
@@ -464,50 +464,133 @@ class Epoch:
 class VehicleClockStats:
     held: int = 0  # IMU samples the timeline held or dropped (jumps, non-finite times)
     backwards: int = 0  # IMU samples not later than the previous one (dropped)
+    refused_epochs: int = 0  # runs of jumped samples that were not a consistent reboot
+    future: int = 0  # samples stamped later than their arrival allows (dropped)
+
+
+class _Family:
+    """One of the vehicle's two clocks (``time_usec`` or ``time_boot_ms``): its timeline,
+    the wrap of a uint32 of milliseconds, and where it sits on the continuous axis (the
+    follower's ``offset``: continuous = its own continuous time + offset)."""
+
+    __slots__ = ("epochs_seen", "name", "offset", "timeline", "unwrap")
+
+    def __init__(self, name: str, timeline: Timeline, wraps: bool) -> None:
+        self.name = name
+        self.timeline = timeline
+        self.unwrap = Unwrap() if wraps else None
+        self.offset: float | None = None
+        self.epochs_seen = 0
+
+    def raw(self, t_raw: float, recv: float | None) -> float:
+        return self.unwrap(t_raw, recv) if self.unwrap is not None else t_raw
 
 
 class VehicleClock:
     """The vehicle's one continuous clock, the receive ↔ vehicle map and the reboot
-    detection (see the module docstring)."""
+    detection (see the module docstring).
 
-    __slots__ = ("_epochs", "_tl_epochs", "last_imu_t", "listeners", "map", "stats",
-                 "timeline")
+    The vehicle has two clocks that a MAVLink message may carry: ``time_usec`` (µs, the
+    IMU's HIGHRES_IMU / RAW_IMU) and ``time_boot_ms`` (a uint32 of ms that wraps after 49.7
+    days: SCALED_IMU, the barometer, attitude, position). They are tracked apart, each with
+    its own :class:`~companion.pipeline.clock.Timeline`: the IMU's clock drives the
+    continuous time, the other follows it at an offset (zero when both read the same boot
+    clock, as on PX4 and ArduPilot). A jump of the driving clock is a new epoch (a reboot
+    when it goes back) only when it is consistent: at least ``confirm`` samples spanning
+    ``confirm_span_s`` that agree among themselves, no epoch in the last
+    ``min_epoch_gap_s``, and either the other clock jumped as well (or is silent) and the
+    vehicle's HEARTBEAT paused (an autopilot does not send it while it reboots), or the old
+    clock has been gone for :data:`OLD_EPOCH_GONE_S`. Alternating times therefore make no
+    reboot storm: the samples that do not fit are dropped and counted, and a vehicle whose
+    clock leaves no usable samples is :attr:`contradiction` (the pipeline refuses it).
+    """
 
-    def __init__(self, timeline: Timeline | None = None, clock_map: ClockMap | None = None
-                 ) -> None:
-        self.timeline = timeline or Timeline()
+    __slots__ = ("_buckets", "_epochs", "_families", "_future_since", "_hb_gap_end",
+                 "_last_hb", "confirm_span_s", "contradiction", "driver", "heartbeat_gap_s",
+                 "last_imu_t", "listeners", "map", "min_epoch_gap_s", "stats")
+
+    FUTURE_TOL_S = 0.05  # a sample later than the receive clock allows (map + this): dropped
+    FUTURE_PERSIST_S = 1.0  # ... unless nothing else arrives this long (the latency fell)
+
+    OLD_EPOCH_GONE_S = 2.0  # no sample of the old clock this long: the new one is all there is
+    BUCKET_S = 1.0
+    BUCKETS = 10  # the contradiction is judged over this many seconds
+    CONTRADICTION_MIN_BAD = 100
+    CONTRADICTION_MAX_USED_HZ = 10.0
+
+    def __init__(self, timeline: Timeline | None = None, clock_map: ClockMap | None = None,
+                 *, confirm_span_s: float = 0.05, min_epoch_gap_s: float = 5.0,
+                 heartbeat_gap_s: float = 1.5) -> None:
+        self.confirm_span_s = confirm_span_s
+        self.min_epoch_gap_s = min_epoch_gap_s
+        self.heartbeat_gap_s = heartbeat_gap_s
         self.map = clock_map or ClockMap()
         self.stats = VehicleClockStats()
         self.listeners: list[Callable[[Epoch], None]] = []
         self.last_imu_t = -math.inf
+        self.contradiction: str | None = None
         self._epochs = 0
-        self._tl_epochs = 0
+        self._last_hb: float | None = None
+        self._hb_gap_end = -math.inf
+        self._buckets: deque[list[float]] = deque(maxlen=self.BUCKETS)  # [start, used, bad]
+        self._future_since: float | None = None
+        self._families = {"us": _Family("us", timeline or self._timeline("us"), False),
+                          "ms": _Family("ms", self._timeline("ms"), True)}
+        self.driver = "us"
 
-    def imu(self, t_raw: float, recv: float | None) -> float | None:
-        """The continuous time of an IMU sample (the stream that drives the clock), or None
-        when it is held, dropped or not later than the previous IMU sample."""
-        t = self.timeline.map(t_raw, recv, drive=True)
-        if t is None:
-            self.stats.held += 1
-            return None
-        if self.timeline.stats.epochs != self._tl_epochs:
-            self._new_epoch(t)
-        if recv is not None:
-            self.map.update(t, recv)
-        if t <= self.last_imu_t:
-            self.stats.backwards += 1
-            return None
-        self.last_imu_t = t
-        return t
+    def _timeline(self, family: str) -> Timeline:
+        return Timeline(confirm_span_s=self.confirm_span_s,
+                        min_epoch_gap_s=self.min_epoch_gap_s,
+                        approve=lambda raw, first_recv, now: self._approve(family, raw,
+                                                                           first_recv, now))
 
-    def follow(self, t_raw: float, recv: float | None) -> float | None:
-        """The continuous time of another vehicle stream's sample (barometer, attitude,
-        position): it follows the IMU's epochs; None when it does not fit them."""
-        return self.timeline.map(t_raw, recv, drive=False)
+    @property
+    def timeline(self) -> Timeline:
+        """The driving clock's timeline."""
+        return self._families[self.driver].timeline
+
+    # ------------------------------------------------------------------ epochs
+    def heartbeat(self, recv: float | None) -> None:
+        """The vehicle's HEARTBEAT arrived (an autopilot pauses it while it reboots)."""
+        if recv is None:
+            return
+        last = self._last_hb
+        if last is not None and recv - last >= self.heartbeat_gap_s:
+            self._hb_gap_end = recv
+        if last is None or recv > last:
+            self._last_hb = recv
+
+    def _approve(self, family: str, first_raw: float, first_recv: float | None,
+                 now: float | None) -> bool:
+        """May the run of candidates of ``family``'s clock start a new epoch?"""
+        if family != self.driver:
+            return False  # the other clock jumps with the driving one, never alone
+        fam = self._families[family]
+        if now is None or first_recv is None:
+            return True  # a log without a receive clock: the timeline's rules alone
+        if now - fam.timeline.last_consistent_recv >= self.OLD_EPOCH_GONE_S:
+            return True  # the old clock is gone: the new one is all there is
+        other = self._families["ms" if family == "us" else "us"]
+        other_agrees = other.timeline.last_consistent_recv < first_recv - 0.5
+        hb = self._last_hb
+        paused = hb is None or now - hb >= self.heartbeat_gap_s or \
+            self._hb_gap_end >= first_recv - self.heartbeat_gap_s
+        if other_agrees and paused:
+            return True
+        self.stats.refused_epochs += 1
+        return False
 
     def _new_epoch(self, t: float) -> None:
-        st = self.timeline.stats
-        self._tl_epochs = st.epochs
+        fam = self._families[self.driver]
+        st = fam.timeline.stats
+        fam.epochs_seen = st.epochs
+        if fam.unwrap is not None:
+            fam.unwrap.reset()
+        other = self._families["ms" if self.driver == "us" else "us"]
+        other.offset = None  # the other clock restarted too: placed afresh
+        other.timeline.restart(0.0)
+        if other.unwrap is not None:
+            other.unwrap.reset()
         self._epochs += 1
         before, after = st.last_jump or (math.nan, math.nan)
         epoch = Epoch(self._epochs, t, before, after)
@@ -518,11 +601,14 @@ class VehicleClock:
 
     def restart(self, why: str) -> None:
         """Forget the clock (another vehicle): a new epoch for the listeners."""
-        self.timeline = Timeline(self.timeline.jump_tol_s, self.timeline.confirm,
-                                 self.timeline.back_tol_s)
+        self._families = {"us": _Family("us", self._timeline("us"), False),
+                          "ms": _Family("ms", self._timeline("ms"), True)}
+        self.driver = "us"
         self.map.reset()
         self.last_imu_t = -math.inf
-        self._tl_epochs = 0
+        self._last_hb = None
+        self._buckets.clear()
+        self.contradiction = None
         self._epochs += 1
         epoch = Epoch(self._epochs, math.nan, math.nan, math.nan, why)
         for listener in self.listeners:
@@ -531,6 +617,133 @@ class VehicleClock:
     @property
     def epochs(self) -> int:
         return self._epochs
+
+    @property
+    def wraps(self) -> int:
+        """time_boot_ms wraps undone."""
+        u = self._families["ms"].unwrap
+        return u.wraps if u is not None else 0
+
+    # ------------------------------------------------------------------ samples
+    def _count(self, recv: float | None, used: bool) -> None:
+        """Per second of receive time: samples used and not; judge the contradiction."""
+        if recv is None:
+            return
+        b = self._buckets
+        if not b or recv - b[-1][0] >= self.BUCKET_S:
+            if b:
+                self._judge()
+            b.append([recv, 0.0, 0.0])
+        b[-1][1 if used else 2] += 1.0
+
+    def _judge(self) -> None:
+        used = sum(x[1] for x in self._buckets)
+        bad = sum(x[2] for x in self._buckets)
+        span = max(self.BUCKET_S, len(self._buckets) * self.BUCKET_S)
+        if bad >= self.CONTRADICTION_MIN_BAD and used / span < self.CONTRADICTION_MAX_USED_HZ:
+            if self.contradiction is None:
+                self.contradiction = (f"its clock jumps ({bad:.0f} of {bad + used:.0f} "
+                                      f"IMU samples in {span:.0f} s)")
+        elif self.contradiction is not None and bad < 0.1 * max(used, 1.0):
+            self.contradiction = None
+
+    def imu(self, t_raw: float, recv: float | None, boot_ms: bool = False) -> float | None:
+        """The continuous time of an IMU sample (the stream that drives the clock), or None
+        when it is held, dropped or not later than the previous IMU sample. ``boot_ms``:
+        its time is a ``time_boot_ms`` (SCALED_IMU), else a ``time_usec``."""
+        name = "ms" if boot_ms else "us"
+        if name != self.driver:
+            self._switch_driver(name)
+        fam = self._families[name]
+        tl = fam.timeline
+        t = tl.map(fam.raw(t_raw, recv), recv, drive=True)
+        if t is None:
+            self.stats.held += 1
+            self._count(recv, False)
+            return None
+        if tl.stats.epochs != fam.epochs_seen:
+            self._new_epoch(t)
+        elif recv is not None and self._from_the_future(t, recv):
+            self.stats.held += 1
+            self._count(recv, False)
+            return None
+        if recv is not None:
+            self.map.update(t, recv)
+        if t <= self.last_imu_t:
+            self.stats.backwards += 1
+            self._count(recv, False)
+            return None
+        self.last_imu_t = t
+        self._count(recv, True)
+        return t
+
+    def _from_the_future(self, t: float, recv: float) -> bool:
+        """Stamped later than it could have been sent, by the receive clock's map (a
+        spoofed sample; it would hold every real one back): True to drop it. A latency that
+        fell for good (nothing else arrived for :data:`FUTURE_PERSIST_S`) resets the map."""
+        v = self.map.to_vehicle(recv)
+        if v is None or t <= v + self.FUTURE_TOL_S:
+            self._future_since = None
+            return False
+        since = self._future_since
+        if since is None:
+            self._future_since = recv
+        elif recv - since >= self.FUTURE_PERSIST_S:
+            self._future_since = None
+            self.map.reset()
+            return False
+        self.stats.future += 1
+        return True
+
+    def _switch_driver(self, name: str) -> None:
+        """The IMU stream now carries the other clock (a failover to SCALED_IMU): that
+        clock drives, on the same continuous axis."""
+        new, old = self._families[name], self._families[self.driver]
+        if new.offset is not None:
+            new.timeline.shift += new.offset
+        new.offset = None
+        old.offset = 0.0
+        self.driver = name
+
+    def follow(self, t_raw: float, recv: float | None, boot_ms: bool = True) -> float | None:
+        """The continuous time of another vehicle stream's sample (barometer, attitude,
+        position; ``boot_ms``: its time is a ``time_boot_ms``): it follows the IMU's
+        epochs; None when it does not fit them."""
+        name = "ms" if boot_ms else "us"
+        fam = self._families[name]
+        raw = fam.raw(t_raw, recv)
+        if name == self.driver:
+            t = fam.timeline.map(raw, recv, drive=False)
+        else:
+            t = fam.timeline.map(raw, recv, drive=True)  # its own epochs are never approved
+            if t is None:
+                return None
+            if fam.offset is None:
+                fam.offset = self._place(fam, raw, t, recv)
+                if fam.offset is None:
+                    return None
+            t += fam.offset
+        if t is not None and recv is not None:
+            v = self.map.to_vehicle(recv)
+            if v is not None and t > v + self.FUTURE_TOL_S:
+                self.stats.future += 1
+                return None
+        return t
+
+    def _place(self, fam: _Family, raw: float, t: float, recv: float | None) -> float | None:
+        """The offset of the other clock: zero when it reads the same boot clock as the
+        driving one (within half a second at the same arrival), else from the receive
+        clock."""
+        drv = self._families[self.driver].timeline
+        if drv.last_raw is None:
+            return None
+        if recv is None:
+            return drv.shift - fam.timeline.shift
+        expected = drv.last_raw + (recv - drv.last_recv)
+        if abs(raw - expected) <= 0.5:
+            return drv.shift - fam.timeline.shift
+        v = self.map.to_vehicle(recv)
+        return None if v is None else v - t
 
     # ------------------------------------------------------------------ receive clock
     def to_vehicle(self, recv: float) -> float | None:

@@ -1,17 +1,24 @@
-"""The two clock models: the vehicle's boot clock made continuous, and receive ↔ vehicle time.
+"""The clock models: the vehicle's boot clocks made continuous, and receive ↔ vehicle time.
 
-Both are pure models; :class:`companion.pipeline.authority.VehicleClock` owns one of each
-and is what everything else asks:
+They are pure models; :class:`companion.pipeline.authority.VehicleClock` owns them and is
+what everything else asks:
 
-:class:`Timeline` — the vehicle's boot clock made continuous. An autopilot reboot makes
-its ``time_boot_ms`` / ``time_usec`` jump backwards; a glitch can make one timestamp jump
+:class:`Timeline` — one boot clock made continuous. An autopilot reboot makes its
+``time_boot_ms`` / ``time_usec`` jump backwards; a glitch can make one timestamp jump
 anywhere. A sample whose vehicle time goes back by more than ``back_tol_s``, or runs ahead
 of the receive time elapsed by more than ``jump_tol_s`` (plus 10 %), is held as a candidate
-(a jump of the receive clock alone is no vehicle event); ``confirm`` consecutive candidates
-that agree among themselves start a new epoch, shifted so that the continuous vehicle time
-goes on by the receive-time gap (the estimator then sees an ordinary gap). Candidates that
-do not confirm are dropped and counted. Smaller backwards steps (duplicates, jitter) pass
-through: the vehicle clock drops them.
+(a jump of the receive clock alone is no vehicle event). Candidates that agree among
+themselves — at least ``confirm`` of them, spanning ``confirm_span_s`` — may start a new
+epoch, shifted so that the continuous vehicle time goes on by the receive-time gap (the
+estimator then sees an ordinary gap), if no epoch started within ``min_epoch_gap_s`` and the
+``approve`` hook agrees (the vehicle clock checks the other clock and the HEARTBEAT there).
+Candidates that do not confirm, or are not approved, are dropped and counted; a sample
+consistent with the current epoch ends a run of candidates. Smaller backwards steps
+(duplicates, jitter) pass through: the vehicle clock drops them.
+
+:class:`Unwrap` — ``time_boot_ms`` is a uint32 of milliseconds: it wraps after 49.7 days.
+A step back by almost 2³² ms that matches the receive time elapsed is a wrap (the clock is
+unwrapped), not a reboot.
 
 :class:`ClockMap` — a running map between the receive clock r (the tlog timestamp, or
 ``time.monotonic()`` live) and the vehicle clock v. The offset o = r − v is the transport
@@ -33,35 +40,71 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 REBOOT_BACKSTEP_S = 1.0  # the boot clock going back more than this is a reboot candidate
+WRAP_MS_S = 2**32 / 1000.0  # time_boot_ms wraps after this many seconds (49.7 days)
+
+# approve(first candidate raw time, its receive time, receive time now) -> start the epoch?
+Approve = Callable[[float, float | None, float | None], bool]
 
 
 @dataclass(slots=True)
 class TimelineStats:
     epochs: int = 0  # new epochs started (reboots or time jumps)
     dropped: int = 0  # samples dropped as unconfirmed jumps (incl. the confirming ones)
+    refused: int = 0  # runs of candidates that agreed but were not allowed an epoch
     last_jump: tuple[float, float] | None = None  # boot time before and after the last epoch
 
 
 class Timeline:
     """Vehicle boot time → continuous vehicle time over reboots and time jumps."""
 
-    __slots__ = ("_cand", "_last_cont", "_last_raw", "_last_recv", "back_tol_s", "confirm",
-                 "jump_tol_s", "shift", "stats")
+    __slots__ = ("_c_first_raw", "_c_first_recv", "_c_last_raw", "_c_last_recv", "_c_n",
+                 "_last_cont", "_last_epoch_at", "_last_raw", "_last_recv", "approve",
+                 "back_tol_s", "confirm", "confirm_span_s", "jump_tol_s",
+                 "last_consistent_recv", "min_epoch_gap_s", "shift", "stats")
 
     def __init__(self, jump_tol_s: float = 2.0, confirm: int = 5,
-                 back_tol_s: float = REBOOT_BACKSTEP_S) -> None:
+                 back_tol_s: float = REBOOT_BACKSTEP_S, confirm_span_s: float = 0.0,
+                 min_epoch_gap_s: float = 0.0, approve: Approve | None = None) -> None:
         self.jump_tol_s = jump_tol_s
         self.back_tol_s = back_tol_s
         self.confirm = confirm
+        self.confirm_span_s = confirm_span_s
+        self.min_epoch_gap_s = min_epoch_gap_s
+        self.approve = approve
         self.shift = 0.0  # continuous = raw + shift
         self._last_raw: float | None = None
         self._last_recv = 0.0
         self._last_cont = 0.0
-        self._cand: list[tuple[float, float]] = []
+        self._last_epoch_at = -math.inf  # receive time (or raw time) of the last epoch
+        self.last_consistent_recv = -math.inf  # a sample of the current epoch arrived then
+        self._c_n = 0  # candidates held: count, first and last (raw, receive time)
+        self._c_first_raw = self._c_first_recv = self._c_last_raw = self._c_last_recv = 0.0
         self.stats = TimelineStats()
+
+    @property
+    def last_raw(self) -> float | None:
+        return self._last_raw
+
+    @property
+    def last_recv(self) -> float:
+        return self._last_recv
+
+    @property
+    def candidates(self) -> int:
+        return self._c_n
+
+    @property
+    def candidates_since(self) -> float | None:
+        """Receive time of the first candidate held (None: none held)."""
+        return self._c_first_recv if self._c_n else None
+
+    def _drop_candidates(self) -> None:
+        self.stats.dropped += self._c_n
+        self._c_n = 0
 
     def map(self, t_raw: float, recv: float | None, drive: bool = True) -> float | None:
         """Continuous vehicle time of a sample, or None when it is held or dropped.
@@ -73,9 +116,12 @@ class Timeline:
         if not math.isfinite(t_raw):
             return None
         last = self._last_raw
+        r = recv if recv is not None else 0.0
         if last is None:
-            self._last_raw, self._last_recv = t_raw, (recv if recv is not None else 0.0)
+            self._last_raw, self._last_recv = t_raw, r
             self._last_cont = t_raw + self.shift
+            if recv is not None:
+                self.last_consistent_recv = recv
             return self._last_cont
         if recv is None:
             consistent = t_raw > last - self.back_tol_s
@@ -86,40 +132,106 @@ class Timeline:
             dv = t_raw - last
             consistent = -self.back_tol_s <= dv <= max(dr, 0.0) + self.jump_tol_s + 0.1 * abs(dr)
         if consistent:
+            if recv is not None and recv > self.last_consistent_recv:
+                self.last_consistent_recv = recv
             if drive:
-                if self._cand:  # the held candidates were outliers after all
-                    self.stats.dropped += len(self._cand)
-                    self._cand.clear()
+                if self._c_n:  # the held candidates were outliers after all
+                    self._drop_candidates()
                 if t_raw > last:
-                    self._last_raw, self._last_recv = t_raw, (recv if recv is not None else 0.0)
+                    self._last_raw, self._last_recv = t_raw, r
                     self._last_cont = t_raw + self.shift
             return t_raw + self.shift
         if not drive:
             self.stats.dropped += 1
             return None
-        cand = self._cand
-        if cand:
-            c_raw, c_recv = cand[-1]
-            ok = (t_raw >= c_raw - 1e-6) and (
-                recv is None or abs((t_raw - c_raw) - (recv - c_recv)) <= self.jump_tol_s)
+        if self._c_n:
+            ok = (t_raw >= self._c_last_raw - 1e-6) and (
+                recv is None
+                or abs((t_raw - self._c_last_raw) - (r - self._c_last_recv)) <= self.jump_tol_s)
             if not ok:
-                self.stats.dropped += len(cand)
-                cand.clear()
-        cand.append((t_raw, recv if recv is not None else 0.0))
-        if len(cand) < self.confirm:
+                self._drop_candidates()
+        if not self._c_n:
+            self._c_first_raw, self._c_first_recv = t_raw, r
+        self._c_n += 1
+        self._c_last_raw, self._c_last_recv = t_raw, r
+        span = (r - self._c_first_recv) if recv is not None else (t_raw - self._c_first_raw)
+        if self._c_n < self.confirm or span < self.confirm_span_s:
             return None
-        # confirmed: a new epoch continuing the continuous time by the receive-time gap
-        first_raw, first_recv = cand[0]
+        # confirmed: a new epoch, if one may start now
+        now = r if recv is not None else t_raw
+        if now - self._last_epoch_at < self.min_epoch_gap_s or (
+                self.approve is not None
+                and not self.approve(self._c_first_raw,
+                                     self._c_first_recv if recv is not None else None, recv)):
+            self.stats.refused += 1
+            self._drop_candidates()
+            return None
+        first_raw, first_recv = self._c_first_raw, self._c_first_recv
         gap = (first_recv - self._last_recv) if recv is not None else 0.001
         gap = max(gap, 1e-3)
         self.shift = self._last_cont + gap - first_raw
         self.stats.epochs += 1
         self.stats.last_jump = (last, first_raw)
-        self.stats.dropped += len(cand) - 1
-        cand.clear()
-        self._last_raw, self._last_recv = t_raw, (recv if recv is not None else 0.0)
+        self.stats.dropped += self._c_n - 1
+        self._c_n = 0
+        self._last_epoch_at = now
+        self._last_raw, self._last_recv = t_raw, r
         self._last_cont = t_raw + self.shift
+        if recv is not None:
+            self.last_consistent_recv = recv
         return self._last_cont
+
+    def restart(self, shift: float) -> None:
+        """Continue on the same continuous axis from ``shift`` (a new epoch of the other
+        clock): the next sample is taken as it comes."""
+        self.shift = shift
+        self._last_raw = None
+        self._c_n = 0
+
+
+class Unwrap:
+    """``time_boot_ms`` (as seconds) with its uint32 wraps undone (see the module
+    docstring). Only plausible forward motion moves it on; anything else is left to the
+    timeline to judge."""
+
+    __slots__ = ("_last", "_last_recv", "offset", "tol_s", "wraps")
+
+    def __init__(self, tol_s: float = 2.0) -> None:
+        self.tol_s = tol_s
+        self.offset = 0.0
+        self.wraps = 0
+        self._last: float | None = None
+        self._last_recv: float | None = None
+
+    def reset(self) -> None:
+        """A new epoch (a reboot): the next sample starts afresh."""
+        self._last = self._last_recv = None
+
+    def _plausible(self, dv: float, recv: float | None) -> bool:
+        if dv < -self.tol_s:
+            return False
+        if recv is None or self._last_recv is None:
+            return True
+        dr = recv - self._last_recv
+        return dv <= max(dr, 0.0) + self.tol_s + 0.1 * abs(dr)
+
+    def __call__(self, t_s: float, recv: float | None) -> float:
+        last = self._last
+        if last is None or not math.isfinite(t_s):
+            if math.isfinite(t_s):
+                self._last, self._last_recv = t_s, recv
+            return t_s + self.offset
+        if t_s < last - WRAP_MS_S / 2:  # back by almost 2^32 ms: wrapped?
+            if self._plausible(t_s + WRAP_MS_S - last, recv):
+                self.offset += WRAP_MS_S
+                self.wraps += 1
+                self._last, self._last_recv = t_s, recv
+            return t_s + self.offset
+        if t_s > last + WRAP_MS_S / 2:  # from before the last wrap, arriving late
+            return t_s + self.offset - WRAP_MS_S
+        if t_s >= last and self._plausible(t_s - last, recv):
+            self._last, self._last_recv = t_s, recv
+        return t_s + self.offset
 
 
 @dataclass(slots=True)

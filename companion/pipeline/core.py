@@ -144,6 +144,7 @@ class Pipeline:
         self._ref_covered_s = 0.0
         self._ref_timeout_s = self.config.reference.timeout_s
         self._imu_decoder: Callable[[Message], decode.ImuTuple | None] = decode.imu_highres
+        self._imu_boot_ms = False  # the IMU's time is a time_boot_ms (else a time_usec)
         self._handlers: dict[str, Callable[[float | None, Message], bool]] = {}
         for name in mavlink.IMU_TYPES:
             self._handlers[name] = self._on_imu_msg
@@ -284,6 +285,7 @@ class Pipeline:
 
     def _imu_chosen(self, key: Key, t: float) -> None:
         self._imu_decoder = decode.IMU_DECODERS[key[0]]
+        self._imu_boot_ms = key[0] in mavlink.IMU_TIME_BOOT_MS
         self.imu_history.append((t, key[0]))
         if not self._window.open:
             self._update_plan()
@@ -339,7 +341,10 @@ class Pipeline:
         if s is None:
             self.counters.imu_not_updated += 1
             return False
-        t = self.clock.imu(s[0], recv_t)
+        t = self.clock.imu(s[0], recv_t, self._imu_boot_ms)
+        refused = self.clock.contradiction
+        if refused != self.identity.vehicle_refused:
+            self.identity.refuse_vehicle(refused)
         if t is None:
             return False
         if not self.est.imu(t, s[1], s[2], s[3], s[4], s[5], s[6]):
@@ -458,6 +463,7 @@ class Pipeline:
         if not is_vehicle:
             return False
         stream.used += 1
+        self.clock.heartbeat(recv_t)
         self.armed_sample(armed)
         return False
 
@@ -506,7 +512,7 @@ class Pipeline:
         key = (source, 0, 0)
         self.baro.offer(key, None)
         stream = self._stream(key, t_raw)
-        t = self.clock.follow(t_raw, None)
+        t = self.clock.follow(t_raw, None, boot_ms=False)
         if t is None:
             self.counters.time_dropped += 1
             return False
@@ -522,7 +528,7 @@ class Pipeline:
         key = (source, 0, 0)
         self.attitude.offer(key, None)
         stream = self._stream(key, t_raw)
-        t = self.clock.follow(t_raw, None)
+        t = self.clock.follow(t_raw, None, boot_ms=False)
         if t is None:
             self.counters.time_dropped += 1
             return False

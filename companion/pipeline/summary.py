@@ -84,6 +84,8 @@ def summarize(pipe: Pipeline) -> dict[str, Any]:
         "streams": streams,
         "counters": counters,
         "timeline_dropped": clock.timeline.stats.dropped,
+        "clock_epochs_refused": clock.stats.refused_epochs,
+        "clock_wraps": clock.wraps,
         "ignored_types": pipe.ignored_types,
         "estimator": est.stats.as_dict(),
         "accel_bias_mps2": est.accel_bias,

@@ -227,7 +227,8 @@ def test_reboot_detected_and_streams_asked_again():
         clk.t += 0.005
         feed_both(imu(300.0 + k * 0.005))
     n = len(requested(be))
-    for k in range(5):  # the clock restarted
+    clk.t += 2.0  # the autopilot reboots: silent, then its clock restarts
+    for k in range(20):
         clk.t += 0.005
         feed_both(imu(0.4 + k * 0.005))
     kinds = [k for k, _ in link.pop_events()]
