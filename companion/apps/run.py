@@ -63,6 +63,7 @@ log = logging.getLogger(__name__)
 RESUME_HOLDOFF_S = 1.0  # healthy this long (wall clock) before sending starts or resumes
 POLL_PERIOD_S = 0.02  # link housekeeping (heartbeat, requests, time-outs) at 50 Hz
 HEALTH_CHECK_PERIOD_S = 0.05  # while sending, health is re-checked this often without IMU
+TURN_BUDGET_S = 0.015  # messages handled per turn for this long at most (a flood is dropped)
 
 
 class Companion:
@@ -104,6 +105,7 @@ class Companion:
         self.sent = 0
         self.refused = 0  # estimates the encoder refused (never sent)
         self.clamped = 0
+        self.overload_dropped = 0  # messages dropped: more arrived than one turn may handle
         self.latencies: list[float] = []  # IMU arrival → sent, s (kept when record_latency)
         self.record_latency = False
         self.sending = False
@@ -169,7 +171,11 @@ class Companion:
             log.warning("receive failed: %s", exc)
             time.sleep(min(timeout_s, 0.05))
             batch = []
-        for rx in batch:
+        deadline = self.clock() + TURN_BUDGET_S
+        for i, rx in enumerate(batch):
+            if i & 63 == 63 and self.clock() > deadline:
+                self.overload_dropped += len(batch) - i  # bounded work per turn
+                break
             self._on_rx(rx)
         if self.ref_backend is not None:
             try:

@@ -7,6 +7,12 @@ time-out). On ArduPilot, where HIGHRES_IMU exists only on large boards and is in
 default stream, RAW_IMU (then SCALED_IMU) is asked for when HIGHRES_IMU is refused or does
 not arrive. The rates that actually arrive are measured (:class:`RateMeter`); streams that
 do not arrive are asked for again.
+
+Rate limits (whatever arrives, a storm of reboots or link losses cannot make the companion
+flood the autopilot with commands): the whole set is asked for at most once per
+:data:`MIN_SET_PERIOD_S` (a request that comes sooner waits for its turn), each command is
+tried at most :data:`MAX_TRIES` times, and a single stream is asked again at most every
+:data:`REASK_PERIOD_S`.
 """
 
 from __future__ import annotations
@@ -35,6 +41,7 @@ ACK_TIMEOUT_S = 0.5
 MAX_TRIES = 4
 STREAM_CHECK_AFTER_S = 3.0  # asked this long ago and not arriving: ask again / fall back
 REASK_PERIOD_S = 5.0
+MIN_SET_PERIOD_S = 5.0  # the whole set at most this often
 RATE_WINDOW_S = 2.0
 
 
@@ -93,6 +100,11 @@ class StreamRequests:
         self.autopilot: str | None = None
         self.imu_fallback = 0  # index into IMU_FALLBACK being asked for
         self._last_check = -math.inf
+        self._last_set = -math.inf
+        self._deferred = False  # a set asked for too soon: done when its turn comes
+        self.sets = 0  # sets asked for
+        self.sets_deferred = 0
+        self.commands = 0  # COMMAND_LONG sent
 
     def wanted(self) -> list[StreamRequest]:
         c = self.cfg
@@ -105,8 +117,21 @@ class StreamRequests:
         ]
 
     def ask_all(self, t: float, target: tuple[int, int], autopilot: str | None) -> None:
-        """(Again) ask ``target`` for every stream: a new autopilot, a reboot, a link back."""
+        """(Again) ask ``target`` for every stream: a new autopilot, a reboot, a link back
+        (at most once per :data:`MIN_SET_PERIOD_S`; sooner, it waits for its turn)."""
+        new_target = target != self.target
         self.target, self.autopilot = target, autopilot
+        if not new_target and t - self._last_set < MIN_SET_PERIOD_S:
+            if not self._deferred:
+                self.sets_deferred += 1
+            self._deferred = True
+            return
+        self._start_set(t)
+
+    def _start_set(self, t: float) -> None:
+        self._deferred = False
+        self._last_set = t
+        self.sets += 1
         self.requests = self.wanted()
         self.inflight = None
         self._last_check = t
@@ -123,6 +148,7 @@ class StreamRequests:
         req.tries += 1
         req.asked_at = t
         self.inflight = req
+        self.commands += 1
         self.backend.send(
             "COMMAND_LONG",
             target_system=self.target[0],
@@ -140,7 +166,10 @@ class StreamRequests:
 
     def pump(self, t: float) -> None:
         """The next command: retry the one in flight after its time-out, else ask the
-        next stream not asked yet."""
+        next stream not asked yet (a deferred set starts when its turn has come)."""
+        if self._deferred and t - self._last_set >= MIN_SET_PERIOD_S:
+            self._start_set(t)
+            return
         cur = self.inflight
         if cur is not None:
             if t - cur.asked_at < ACK_TIMEOUT_S:
@@ -175,8 +204,7 @@ class StreamRequests:
         result = getattr(msg, "result", -1)
         cur.acked = result == MAV_RESULT_ACCEPTED
         if not cur.acked:
-            self.event("ack", f"autopilot refused {cur.name} at {cur.rate_hz:g} Hz "
-                              f"(result {result})")
+            self.event("ack", f"{cur.name} {cur.rate_hz:g} Hz refused (result {result})")
             if self._fall_back(cur):
                 self.event("rates", f"asking for {cur.name} instead")
         self.inflight = None

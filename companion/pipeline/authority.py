@@ -58,6 +58,7 @@ log = logging.getLogger(__name__)
 REFERENCE_LINK_SYSID = 250
 MAX_SYSTEMS_TRACKED = 256  # other autopilots / reference candidates remembered
 SIGMAS = 5.0  # a climb counts beyond this many standard errors of its fit
+MAX_NOTES = 20  # strangers logged one by one; beyond, one line in a thousand
 
 
 @dataclass(slots=True)
@@ -181,8 +182,8 @@ class Identity:
     the reference (log replay); live it is off.
     """
 
-    __slots__ = ("_watch", "auto_reference", "autopilot", "candidates", "events", "limits",
-                 "listeners", "other_vehicles", "own", "reference", "reference_origin",
+    __slots__ = ("_notes", "_watch", "auto_reference", "autopilot", "candidates", "events",
+                 "limits", "listeners", "other_vehicles", "own", "reference", "reference_origin",
                  "reference_pinned", "reference_sysid", "refused", "revoked",
                  "use_reference", "vehicle", "vehicle_from_heartbeat", "vehicle_heard_t",
                  "vehicle_refused", "vehicle_sysid", "vehicle_type")
@@ -212,6 +213,12 @@ class Identity:
         self.listeners: list[Callable[[tuple[int, int], tuple[int, int] | None], None]] = []
         self.events: list[tuple[str, str]] = []  # (kind, text) for the companion to say
         self._watch: ReferenceWatch | None = None
+        self._notes = 0  # systems logged (a flood of strangers must not flood the log)
+
+    def _note(self) -> bool:
+        """Log this stranger? The first :data:`MAX_NOTES`, then one in a thousand."""
+        self._notes += 1
+        return self._notes <= MAX_NOTES or self._notes % 1000 == 0
 
     def _event(self, kind: str, text: str) -> None:
         log.warning("%s", text)
@@ -324,10 +331,11 @@ class Identity:
             if len(others) >= MAX_SYSTEMS_TRACKED:
                 others.popitem(last=False)
             v = self.vehicle
-            if autopilot is not None:
-                log.warning("another autopilot, system %d (%s): not followed (%s)", sysid,
-                            autopilot_label(autopilot),
-                            f"the vehicle is system {v[0]}" if v else "not the one configured")
+            if autopilot is not None and self._note():
+                log.warning("another autopilot, system %d (%s): not followed (%s; %d other "
+                            "systems so far)", sysid, autopilot_label(autopilot),
+                            f"the vehicle is system {v[0]}" if v else "not the one configured",
+                            self._notes)
             n = 0
         others[sysid] = n + (1 if autopilot is not None else 0)
         ref = self.reference
@@ -406,8 +414,10 @@ class Identity:
         if sysid not in c:
             if len(c) >= MAX_SYSTEMS_TRACKED:
                 c.popitem(last=False)
-            log.warning("system %d component %d sends SCALED_PRESSURE: not used as the "
-                        "reference unless named (--reference-sysid %d)", sysid, compid, sysid)
+            if self._note():
+                log.warning("system %d component %d sends SCALED_PRESSURE: not used as the "
+                            "reference unless named (--reference-sysid %d)", sysid, compid,
+                            sysid)
         c[sysid] = c.get(sysid, 0) + 1
 
     def reference_sample(self, t: float, pressure_pa: float) -> bool:

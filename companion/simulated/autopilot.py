@@ -114,7 +114,10 @@ class SimStats:
     received: dict[str, int] = field(default_factory=dict)
     requests: list[tuple[str, float]] = field(default_factory=list)  # (message, rate Hz)
     heartbeats: list[tuple[int, int, int, int]] = field(default_factory=list)  # sys, comp, type, ap
-    statustext: list[str] = field(default_factory=list)
+    statustext: list[str] = field(default_factory=list)  # whole texts (chunks reassembled)
+    statustext_chunks: list[tuple[int, int, int, str]] = field(default_factory=list)
+    statustext_parts: dict[int, list[str]] = field(default_factory=dict)
+    statustext_bad_chunks: int = 0
     timesync_replies: int = 0  # companion answers to our requests
     timesync_answered: int = 0  # companion requests we answered
     bad_replies: int = 0
@@ -534,6 +537,27 @@ class SimAutopilot:
             for msg in msgs:
                 self._handle(msg, now_t)
 
+    def _statustext(self, msg: Message) -> None:
+        """A STATUSTEXT: one text (id 0), or a chunk of one (reassembled by id, in order,
+        as a ground station does); every chunk is kept in ``stats.statustext_chunks``."""
+        raw = msg.text if isinstance(msg.text, bytes) else msg.text.encode("ascii", "replace")
+        text = raw.rstrip(b"\x00").decode("ascii", "replace")
+        tid, seq = int(getattr(msg, "id", 0)), int(getattr(msg, "chunk_seq", 0))
+        st = self.stats
+        st.statustext_chunks.append((tid, seq, len(raw.rstrip(b"\x00")), text))
+        if tid == 0:
+            st.statustext.append(text)
+            return
+        parts = st.statustext_parts.setdefault(tid, [])
+        if seq != len(parts):
+            st.statustext_bad_chunks += 1
+            st.statustext_parts.pop(tid, None)
+            return
+        parts.append(text)
+        if len(text) < 50:  # the short (NUL-ended) chunk is the last
+            st.statustext.append("".join(parts))
+            st.statustext_parts.pop(tid, None)
+
     def _reboot_silent(self, t: float) -> bool:
         return any(f.kind == "reboot" and f.start <= t < f.start + REBOOT_SILENCE_S
                    for f in self.faults)
@@ -562,8 +586,7 @@ class SimAutopilot:
         elif kind == "TIMESYNC":
             self._timesync(msg, now_t)
         elif kind == "STATUSTEXT":
-            text = msg.text if isinstance(msg.text, str) else msg.text.decode("ascii", "replace")
-            self.stats.statustext.append(text.rstrip("\x00"))
+            self._statustext(msg)
         elif kind in ("ODOMETRY", "VISION_POSITION_ESTIMATE", "DISTANCE_SENSOR"):
             r, p = self._last_att[0], self._last_att[1]
             with self._lock:

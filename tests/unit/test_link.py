@@ -12,6 +12,7 @@ from companion.config import LinkConfig
 from companion.io.transport import Backend, Received
 from companion.link import Link
 from companion.link.streams import ACK_TIMEOUT_S, STREAM_CHECK_AFTER_S, RateMeter
+from companion.link.streams import MIN_SET_PERIOD_S as STREAM_SET_PERIOD_S
 from companion.mavlink import MAV_CMD_SET_MESSAGE_INTERVAL, msg_name
 from companion.pipeline import Pipeline
 from companion.pipeline.authority import Identity
@@ -234,6 +235,10 @@ def test_reboot_detected_and_streams_asked_again():
     kinds = [k for k, _ in link.pop_events()]
     assert "reboot" in kinds
     assert link.reboots == 1
+    assert len(requested(be)) == n  # the set was asked for < 5 s ago: it waits its turn
+    clk.t += STREAM_SET_PERIOD_S
+    feed(link, clk, heartbeat())
+    link.poll()
     assert len(requested(be)) == n + 1
 
 
@@ -249,6 +254,10 @@ def test_link_loss_and_return(setup):
     feed(link, clk, heartbeat())
     assert link.connected
     assert [k for k, _ in link.pop_events()] == ["regained"]
+    assert len(requested(be)) == n  # the set was asked for < 5 s ago: it waits its turn
+    clk.t += STREAM_SET_PERIOD_S
+    feed(link, clk, heartbeat())
+    link.poll()
     assert len(requested(be)) == n + 1  # asked again: it may have rebooted meanwhile
 
 
@@ -279,11 +288,17 @@ def test_no_reference_locked_before_the_autopilot_is_known():
     assert feed(link, clk, pressure(1)) == "vehicle"
 
 
-def test_statustext_fits_50_bytes(setup):
+def test_statustext_fits_50_bytes_or_is_split_in_chunks(setup):
     be, _, link = setup
+    link.send_statustext("short")
+    one = be.of("STATUSTEXT")[-1]
+    assert one["text"] == b"hf: short" and one["id"] == 0 and one["chunk_seq"] == 0
     link.send_statustext("x" * 80)
-    text = be.of("STATUSTEXT")[-1]["text"]
-    assert isinstance(text, bytes) and len(text) == 50
+    chunks = be.of("STATUSTEXT")[-2:]
+    assert [len(c["text"]) for c in chunks] == [50, 34]
+    assert chunks[0]["id"] == chunks[1]["id"] != 0
+    assert [c["chunk_seq"] for c in chunks] == [0, 1]
+    assert b"".join(c["text"] for c in chunks) == b"hf: " + b"x" * 80
 
 
 def test_rate_meter():
