@@ -38,6 +38,7 @@ class LinkConfig:
     imu_rate_hz: float = 250.0  # asked for; use what arrives
     attitude_rate_hz: float = 100.0
     pressure_rate_hz: float = 50.0
+    reference_rate_hz: float = 10.0  # asked of a reference on its own link
     heartbeat_rate_hz: float = 1.0
     answer_timesync: bool = True
     link_timeout_s: float = 3.0

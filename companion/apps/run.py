@@ -44,9 +44,9 @@ from companion.io.signing import signing_state
 from companion.io.transport import Arrival, Backend
 from companion.io.udp_transport import DECODERS
 from companion.link import Link
+from companion.link.reference import ReferenceLink
 from companion.link.streams import RateMeter
 from companion.mavlink import (
-    BARO_TYPES,
     MAV_SEVERITY_CRITICAL,
     MAV_SEVERITY_INFO,
     MAV_SEVERITY_NOTICE,
@@ -100,6 +100,8 @@ class Companion:
             vehicle_from_heartbeat=True, limits=RoleLimits(vehicle_timeout_s=lc.link_timeout_s)))
         self.link = Link(self.backend, lc, clock=clock, identity=self.pipeline.identity,
                          vehicle_clock=self.pipeline.clock)
+        self.ref_link = (ReferenceLink(self.ref_backend, lc, self.pipeline.identity, clock)
+                         if self.ref_backend is not None else None)
         self.gate = OutputGate(self.pipeline, cfg.output)
         self.out_rates = RateMeter()
         self.sent = 0
@@ -191,6 +193,10 @@ class Companion:
                 self._on_link_event(kind, text)
             for _, text in self.pipeline.identity.pop_events():
                 self.say(text, MAV_SEVERITY_WARNING)
+            if self.ref_link is not None:
+                self.ref_link.poll(now)
+                for _, text in self.ref_link.pop_events():
+                    self.say(text, MAV_SEVERITY_WARNING)
         self._maybe_send(now)
         if self.sending and now - self._last_check >= HEALTH_CHECK_PERIOD_S:
             # nothing arrives (link lost, IMU gone): notice it without waiting for data
@@ -214,9 +220,11 @@ class Companion:
             self._maybe_send(self.clock())
 
     def _on_reference_link(self, rx: Arrival) -> None:
-        if rx.msg.get_type() in BARO_TYPES:
+        ref = self.ref_link
+        if ref is not None and ref.handle(rx):
             self._last_ref_rx = rx.t
-        self.pipeline.feed_reference_link(rx.t, rx.msg)
+            self.pipeline.feed_reference_link(rx.t, rx.msg,
+                                              ref.describe() if ref.can else None)
 
     def _on_link_event(self, kind: str, text: str) -> None:
         if kind == "reboot":  # the output gate takes the datum again
@@ -331,7 +339,9 @@ class Companion:
             "imu_hz": self.link.imu_rate(now),
             "att_hz": r.rate("ATTITUDE", now),
             "baro_hz": r.rate("SCALED_PRESSURE", now),
-            "ref_hz": r.rate("REFERENCE", now),
+            "ref_hz": (self.ref_link.rate(now) if self.ref_link is not None
+                       else r.rate("REFERENCE", now)),
+            "reference": self.pipeline.identity.reference_label(),
             "out_hz": self.out_rates.rate("out", now),
             "height_m": est.height if math.isfinite(est.t) else math.nan,
             "sigma_m": est.height_std if math.isfinite(est.t) else math.nan,
@@ -350,8 +360,9 @@ class Companion:
         h, sig = s["height_m"], s["sigma_m"]
         height = (f"h {h:+.2f} m sigma {sig:.2f}" if math.isfinite(h) and math.isfinite(sig)
                   else "h - (no estimate yet)")
+        who = f" ({s['reference']})" if s["reference"] else ""
         return (f"in: imu {s['imu_hz']:.0f} Hz att {s['att_hz']:.0f} baro {s['baro_hz']:.0f} "
-                f"ref {s['ref_hz']:.0f} | out {s['out_hz']:.1f} Hz {s['output'] or '-'} | "
+                f"ref {s['ref_hz']:.0f}{who} | out {s['out_hz']:.1f} Hz {s['output'] or '-'} | "
                 f"{height} | ref age {ref} | {state}")
 
     def _status_line(self, now: float) -> None:

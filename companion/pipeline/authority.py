@@ -183,8 +183,8 @@ class Identity:
     """
 
     __slots__ = ("_notes", "_watch", "auto_reference", "autopilot", "candidates", "events",
-                 "limits", "listeners", "other_vehicles", "own", "reference", "reference_origin",
-                 "reference_pinned", "reference_sysid", "refused", "revoked",
+                 "limits", "listeners", "other_vehicles", "own", "reference", "reference_name",
+                 "reference_origin", "reference_pinned", "reference_sysid", "refused", "revoked",
                  "use_reference", "vehicle", "vehicle_from_heartbeat", "vehicle_heard_t",
                  "vehicle_refused", "vehicle_sysid", "vehicle_type")
 
@@ -204,6 +204,7 @@ class Identity:
         self.vehicle_type: int | None = None
         self.reference: Key | None = None  # the reference stream (type, sysid, compid)
         self.reference_origin: tuple[int, int] | None = None  # its real (sysid, compid)
+        self.reference_name: str | None = None  # what it is, when ids say little (CAN)
         self.reference_pinned = False  # the reference has a link of its own
         self.other_vehicles: OrderedDict[int, int] = OrderedDict()  # sysid -> HEARTBEATs
         self.candidates: OrderedDict[int, int] = OrderedDict()  # unnamed baro systems
@@ -357,10 +358,11 @@ class Identity:
         self.vehicle_refused = reason
 
     # ------------------------------------------------------------------ the reference
-    def reference_link(self, sysid: int, compid: int) -> Key | None:
+    def reference_link(self, sysid: int, compid: int, name: str | None = None) -> Key | None:
         """A barometer on the reference's own link: the first system heard there is the
         reference (that link is dedicated to it), whatever the main link carries. Returns
-        its stream key, or None for another system on that link (or one refused)."""
+        its stream key, or None for another system on that link (or one refused).
+        ``name``: what it is, for a person ("DroneCAN node 42")."""
         if not self.use_reference:
             return None
         if sysid in self.refused and self.reference_pinned and self.reference is None:
@@ -369,9 +371,10 @@ class Identity:
             self.reference_pinned = True
             self.reference = ("SCALED_PRESSURE", REFERENCE_LINK_SYSID, compid)
             self.reference_origin = (sysid, compid)
+            self.reference_name = name
             self._watch = ReferenceWatch(self.limits)
-            log.info("reference barometer: system %d component %d on its own link", sysid,
-                     compid)
+            log.info("reference barometer: %s on its own link",
+                     name or f"system {sysid} component {compid}")
         if self.reference is None or self.reference_origin != (sysid, compid):
             return None
         return self.reference
@@ -444,7 +447,7 @@ class Identity:
             return None
         sysid, compid = self.reference_origin or (self.reference[1], self.reference[2])
         where = " (own link)" if self.reference_pinned else ""
-        return f"sys {sysid} comp {compid}{where}"
+        return f"{self.reference_name or f'sys {sysid} comp {compid}'}{where}"
 
 
 @dataclass(slots=True, frozen=True)

@@ -193,14 +193,16 @@ class Pipeline:
             self.counters.undecodable += 1
             return False
 
-    def feed_reference_link(self, recv_t: float, msg: Message) -> bool:
+    def feed_reference_link(self, recv_t: float, msg: Message, name: str | None = None
+                            ) -> bool:
         """A message from a link that carries only the reference barometer (``--reference
-        URL``, a CAN bus): the first system's SCALED_PRESSURE there is the reference."""
+        URL``, a CAN bus): the first system's SCALED_PRESSURE there is the reference
+        (``name``: what it is, for a person)."""
         try:
             if msg.get_type() not in mavlink.BARO_TYPES:
                 self.ignored_types += 1
                 return False
-            key = self.identity.reference_link(msg.get_srcSystem(), msg.get_srcComponent())
+            key = self.identity.reference_link(msg.get_srcSystem(), msg.get_srcComponent(), name)
             if key is None:
                 self.counters.reference_ignored += 1
                 return False

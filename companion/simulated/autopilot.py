@@ -84,6 +84,10 @@ ARDUPILOT_MAX_PRESSURE_HZ = 20.0
 LPN_NOISE_M = 0.05
 UNIX_EPOCH0 = 1.8e9  # tlog time of dataset t = 0
 
+# the ground reference: streams from the start (a script), only once asked with
+# SET_MESSAGE_INTERVAL (an ArduPilot board whose stream rate is not set), or never (refuses)
+REFERENCE_MODES = ("stream", "on_request", "refuse")
+
 STREAMED = ("SCALED_IMU", "RAW_IMU", "SCALED_PRESSURE", "ATTITUDE", "ATTITUDE_QUATERNION",
             "LOCAL_POSITION_NED", "HIGHRES_IMU")
 
@@ -113,6 +117,7 @@ class SimStats:
     sent: dict[str, int] = field(default_factory=dict)
     received: dict[str, int] = field(default_factory=dict)
     requests: list[tuple[str, float]] = field(default_factory=list)  # (message, rate Hz)
+    reference_requests: list[tuple[str, float]] = field(default_factory=list)
     heartbeats: list[tuple[int, int, int, int]] = field(default_factory=list)  # sys, comp, type, ap
     statustext: list[str] = field(default_factory=list)  # whole texts (chunks reassembled)
     statustext_chunks: list[tuple[int, int, int, str]] = field(default_factory=list)
@@ -147,11 +152,16 @@ class SimAutopilot:
         bind: tuple[str, int] = ("127.0.0.1", 0),
         sink: Callable[[float, bytes], None] | None = None,
         reference_target: tuple[str, int] | None = None,
+        reference_mode: str = "stream",
     ) -> None:
         if flavour not in ("px4", "ardupilot"):
             raise ValueError(f"flavour must be px4 or ardupilot, not {flavour!r}")
         if not speed > 0:
             raise ValueError("speed must be positive")
+        if reference_mode not in REFERENCE_MODES:
+            raise ValueError(f"reference_mode must be one of {REFERENCE_MODES}")
+        self.reference_mode = reference_mode
+        self.reference_streaming = reference_mode == "stream"
         self.ds = dataset
         self.flavour = flavour
         self.target = target
@@ -399,8 +409,13 @@ class SimAutopilot:
         self._send(self.mav, "HEARTBEAT", **msgs.heartbeat_fields(
             ap, armed, MAV_STATE_ACTIVE if armed else MAV_STATE_STANDBY))
         if self.use_reference and not self._faulty("reference_silence", t):
-            self._send(self.mav_ref, "HEARTBEAT", **msgs.heartbeat_fields(
-                MAV_AUTOPILOT_INVALID, False, MAV_STATE_ACTIVE, MAV_TYPE_GENERIC, base_mode=0))
+            if self.reference_mode == "stream":  # a script, a generic device
+                fields = msgs.heartbeat_fields(MAV_AUTOPILOT_INVALID, False, MAV_STATE_ACTIVE,
+                                               MAV_TYPE_GENERIC, base_mode=0)
+            else:  # an ArduPilot board on the ground
+                fields = msgs.heartbeat_fields(MAV_AUTOPILOT_ARDUPILOTMEGA, False,
+                                               MAV_STATE_STANDBY)
+            self._send(self.mav_ref, "HEARTBEAT", **fields)
 
     def _emit_imu(self, i: int, t: float) -> None:
         row = self.ds.imu[i]
@@ -465,7 +480,7 @@ class SimAutopilot:
 
     def _emit_reference(self, i: int, t: float) -> None:
         ref = self.ds.reference
-        if ref is None or self._faulty("reference_silence", t):
+        if ref is None or self._faulty("reference_silence", t) or not self.reference_streaming:
             return
         _, p, temp = (float(v) for v in ref[i])
         self._send_pressure(self.mav_ref, t + REFERENCE_CLOCK_OFFSET_S, p, temp)
@@ -582,7 +597,10 @@ class SimAutopilot:
             self.stats.heartbeats.append((msg.get_srcSystem(), msg.get_srcComponent(),
                                           msg.type, msg.autopilot))
         elif kind == "COMMAND_LONG" and msg.command == MAV_CMD_SET_MESSAGE_INTERVAL:
-            self._set_interval(msg)
+            if msg.target_system == REFERENCE_SYSID:
+                self._reference_request(msg)
+            else:
+                self._set_interval(msg)
         elif kind == "TIMESYNC":
             self._timesync(msg, now_t)
         elif kind == "STATUSTEXT":
@@ -617,6 +635,20 @@ class SimAutopilot:
             self._rates[name] = rate
             self.stats.requests.append((name, rate))
         self._send(self.mav, "COMMAND_ACK", command=MAV_CMD_SET_MESSAGE_INTERVAL,
+                   result=MAV_RESULT_ACCEPTED if ok else MAV_RESULT_FAILED, progress=0,
+                   result_param2=0, target_system=msg.get_srcSystem(),
+                   target_component=msg.get_srcComponent())
+
+    def _reference_request(self, msg: Message) -> None:
+        """The ground board asked for SCALED_PRESSURE: it streams (``on_request``) or says
+        no (``refuse``)."""
+        name = msg_name(int(msg.param1))
+        self.stats.reference_requests.append((name or "?", 1e6 / msg.param2
+                                              if msg.param2 > 0 else 0.0))
+        ok = name == "SCALED_PRESSURE" and self.reference_mode != "refuse"
+        if ok:
+            self.reference_streaming = True
+        self._send(self.mav_ref, "COMMAND_ACK", command=MAV_CMD_SET_MESSAGE_INTERVAL,
                    result=MAV_RESULT_ACCEPTED if ok else MAV_RESULT_FAILED, progress=0,
                    result_param2=0, target_system=msg.get_srcSystem(),
                    target_component=msg.get_srcComponent())

@@ -47,6 +47,7 @@ def run_session(
     overrides: dict[str, Any] | None = None,
     timeout_s: float = 40.0,
     separate_reference: bool = False,
+    sim_kwargs: dict[str, Any] | None = None,
 ) -> Session:
     """Stream ``duration`` dataset seconds to a companion on a free port; both stop after."""
     ds = copy.copy(dataset())
@@ -66,7 +67,7 @@ def run_session(
     comp.open()
     sim = SimAutopilot(ds, flavour=flavour, target=("127.0.0.1", port), speed=speed,
                        reference=reference, faults=faults or [], seed=5,
-                       reference_target=ref_target)
+                       reference_target=ref_target, **(sim_kwargs or {}))
     t0 = time.monotonic()
     done = threading.Event()
 
