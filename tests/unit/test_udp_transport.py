@@ -13,7 +13,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from companion.io.signing import SigningState, Verifier, parse_key
+from companion.io.signing import SigningState, Verifier, now_timestamp, parse_key
 from companion.io.udp_transport import LIVE_TYPES, MAX_PEERS, DatagramBackend
 from companion.mavlink import dialect
 from companion.simulated import hostile
@@ -219,8 +219,9 @@ def test_key_file_formats(tmp_path: Any) -> None:
 def test_signed_frames_accepted_wrong_key_unsigned_and_replays_refused() -> None:
     state = SigningState(KEY, 1, None)
     be = DatagramBackend("udpin:127.0.0.1:0", signing=state)
-    good = hostile.encoder(1, 1, KEY, link_id=3)
-    bad = hostile.encoder(1, 1, bytes(32), link_id=3)
+    t0 = now_timestamp()  # the wrong key's frame after the good ones: not a replay
+    good = hostile.encoder(1, 1, KEY, link_id=3, timestamp=t0)
+    bad = hostile.encoder(1, 1, bytes(32), link_id=3, timestamp=t0 + 1000)
     plain = hostile.encoder(1, 1)
     f_good = hostile.autopilot_heartbeat(good)
     assert len(decoded(be, f_good)) == 1
