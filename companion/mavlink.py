@@ -66,6 +66,9 @@ MAV_ESTIMATOR_TYPE_VIO: int = dialect.MAV_ESTIMATOR_TYPE_VIO
 MAV_DISTANCE_SENSOR_UNKNOWN: int = dialect.MAV_DISTANCE_SENSOR_UNKNOWN
 MAV_SENSOR_ROTATION_PITCH_270: int = dialect.MAV_SENSOR_ROTATION_PITCH_270
 
+# GPS_RAW_INT
+GPS_FIX_TYPE_3D_FIX: int = dialect.GPS_FIX_TYPE_3D_FIX
+
 # HIGHRES_IMU fields_updated: the accelerometer bits
 HIGHRES_IMU_UPDATED_ACCEL: int = (
     dialect.HIGHRES_IMU_UPDATED_XACC | dialect.HIGHRES_IMU_UPDATED_YACC
@@ -77,16 +80,19 @@ MG_TO_MPS2 = 9.80665e-3
 MRAD_TO_RAD = 1.0e-3
 HPA_TO_PA = 100.0
 CDEG_TO_DEG = 0.01
+MM_TO_M = 1.0e-3
 
 # the message families the companion reads, each in order of preference
 IMU_TYPES = ("HIGHRES_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "RAW_IMU")
 BARO_TYPES = ("SCALED_PRESSURE", "SCALED_PRESSURE2", "SCALED_PRESSURE3")
 ATTITUDE_TYPES = ("ATTITUDE", "ATTITUDE_QUATERNION")
+GNSS_TYPES = ("GPS_RAW_INT",)  # the receiver's own altitude (GLOBAL_POSITION_INT is the
+# autopilot's estimate, its barometer in it: not an independent measurement)
 OTHER_TYPES = ("HEARTBEAT", "LOCAL_POSITION_NED")
 # the IMU messages stamped with time_boot_ms (the others carry time_usec); every other
-# message read is stamped with time_boot_ms
+# message read is stamped with time_boot_ms, except GPS_RAW_INT (time_usec)
 IMU_TIME_BOOT_MS = ("SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3")
-READ_TYPES = IMU_TYPES + BARO_TYPES + ATTITUDE_TYPES + OTHER_TYPES
+READ_TYPES = IMU_TYPES + BARO_TYPES + ATTITUDE_TYPES + GNSS_TYPES + OTHER_TYPES
 
 # the autopilots served, by the names used in configuration and on the command line
 PX4 = "px4"

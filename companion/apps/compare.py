@@ -18,7 +18,8 @@ that produced each row.
 
 For the real log (no truth): RMS differences of our height, the EKF (−EKF1.PD or
 −XKF1.PD) and GPS altitude from one another, referred the same way (origin: the first EKF
-sample), on the DataFlash boot clock.
+sample), on the DataFlash boot clock. The same for the PX4 ULogs (``real_logs/ulog/``),
+with EKF2's height (vehicle_local_position) and the barometer's own height beside ours.
 """
 
 from __future__ import annotations
@@ -37,7 +38,10 @@ import numpy as np
 
 from companion import decode
 from companion.apps.replay import load_app_config, replay_file
-from companion.io.dataflash import DataflashReader
+from companion.errors import UsageError
+from companion.io.dataflash import DataflashInput
+from companion.io.dataflash_parser import DataFlashLog
+from companion.io.logs import DATAFLASH, TLOG, ULOG, detect_kind
 from companion.io.tlog import TlogReader
 from fusion.atmosphere import hypsometric_height
 
@@ -128,6 +132,10 @@ def compare_sitl(path: Path, smooth: bool = False, use_reference: bool = True,
     if air is None and math.isfinite(res.final.get("temperature_c", math.nan)):
         air = res.final["temperature_c"]  # the raw barometer at the estimator's temperature
     ref = _sitl_series(path, air)
+    if not len(ref["truth"].t):
+        raise UsageError(f"{path}: no truth in this tlog (SIM_STATE from ArduPilot SITL or "
+                         "HIL_STATE_QUATERNION from PX4 SIH); a flight log without truth is "
+                         "compared by 'heightfuse replay --plot'")
     t0 = ref["origin"]
     truth = ref["truth"].referred(t0, t0 + GROUND_S)
     ours = Series(cols["recv_s"], cols["height_m"]).referred(t0, t0 + GROUND_S)
@@ -145,36 +153,40 @@ def compare_sitl(path: Path, smooth: bool = False, use_reference: bool = True,
 
 
 def read_reference_heights(path: str | Path) -> dict[str, Any]:
-    """A DataFlash log's own heights for comparison: the EKF's (−PD of EKF1, or XKF1 core
-    0), GPS altitude (3-D fix only; timed by ``T``, boot ms, in old firmware, where
-    ``TimeMS`` is the GPS time of week), and the boot time of the first ACRO switch."""
+    """A DataFlash log's own heights for comparison: the autopilot EKF's (XKF1, NKF1 or
+    EKF1, see :mod:`companion.io.dataflash`), GPS altitude (3-D fix only), and the boot
+    time of the first ACRO switch (MODE)."""
     ekf_t: list[float] = []
     ekf_h: list[float] = []
     gps_t: list[float] = []
     gps_h: list[float] = []
-    stress_from = math.inf
-    for m in DataflashReader(path).messages(("EKF1", "XKF1", "GPS", "MODE")):
-        name = m.get_type()
-        if name in ("EKF1", "XKF1"):
-            ekf = decode.df_ekf_height(m)
-            if ekf is not None:
-                ekf_t.append(decode.df_time_s(m))
-                ekf_h.append(ekf[0])
-        elif name == "GPS":
-            if getattr(m, "I", 0) not in (0, None) or getattr(m, "Status", 3) < 3:
-                continue
-            t = getattr(m, "T", None)
-            gps_t.append(t * 1.0e-3 if t is not None else decode.df_time_s(m))
-            gps_h.append(m.Alt)
-        elif name == "MODE":
-            mode = getattr(m, "ModeNum", getattr(m, "Mode", None))
-            if mode == COPTER_ACRO and not math.isfinite(stress_from):
-                stress_from = decode.df_time_s(m)
+    with DataflashInput(path, ekf=True, gnss=True) as src:
+        for ev in src.events():
+            if ev[0] == "ekf_height":
+                ekf_t.append(ev[1])
+                ekf_h.append(ev[2])
+            elif ev[0] == "gnss":
+                gps_t.append(ev[1])
+                gps_h.append(ev[2])
     return {
         "ekf": Series(np.array(ekf_t), np.array(ekf_h)),
         "gps": Series(np.array(gps_t), np.array(gps_h)),
-        "stress_from": stress_from,
+        "stress_from": acro_from(path),
     }
+
+
+def acro_from(path: str | Path) -> float:
+    """Boot time (s) of a DataFlash log's first switch to ACRO (inf: none)."""
+    with DataFlashLog(path, types=("MODE",)) as lg:
+        if not lg.types().get("MODE"):
+            return math.inf
+        cols = lg.columns("MODE")
+    mode = cols.get("ModeNum", cols.get("Mode"))
+    t = decode.df_time_s(cols)
+    if mode is None or t is None:
+        return math.inf
+    hits = np.flatnonzero(np.asarray(mode) == COPTER_ACRO)
+    return float(t[hits[0]]) if hits.size else math.inf
 
 
 def compare_dataflash(path: Path, smooth: bool = False,
@@ -187,14 +199,8 @@ def compare_dataflash(path: Path, smooth: bool = False,
     t0 = float(ekf.t[0]) if len(ekf.t) else float(cols["time_s"][0])
     ours = Series(cols["time_s"], cols["height_m"]).referred(t0, t0 + GROUND_S)
     ekf_r = ekf.referred(t0, t0 + GROUND_S)
-    gps_r = gps
-    if len(gps.t):
-        # GPS gets its fix later: refer it over its own first 5 s to the EKF there
-        g0 = max(t0, float(gps.t[0]))
-        gps_r = gps.referred(g0, g0 + GROUND_S)
-        m = (ekf_r.t >= g0) & (ekf_r.t < g0 + GROUND_S)
-        if m.any():
-            gps_r = Series(gps_r.t, gps_r.h + float(np.mean(ekf_r.h[m])))
+    # GPS gets its fix later: refer it over its own first 5 s to the EKF there
+    gps_r = _gps_referred(gps, ekf_r, t0) if len(gps.t) else gps
     end = refs.get("stress_from", math.inf)
     return {
         "log": path.name,
@@ -207,6 +213,77 @@ def compare_dataflash(path: Path, smooth: bool = False,
         "imu": res.summary.get("imu"),
         "wall_s": res.wall_s,
     }
+
+
+def compare_ulog(path: Path, smooth: bool = False,
+                 config_files: list[str] | None = None) -> dict[str, Any]:
+    """A PX4 ULog: our height beside EKF2's (vehicle_local_position) and GNSS altitude,
+    and the barometer's own height. Heights referred to their means over the first 5 s
+    after EKF2's first sample (GNSS, which starts later, to EKF2 over its own first 5 s;
+    ``*_vs_gps`` also without any offset: the RMS of the difference about its mean), on the
+    vehicle clock. ``max_vs_baro`` / ``max_vs_ekf``: the largest difference from the
+    barometer's height and from EKF2's over the whole log."""
+    res = replay_file(path, None, smooth=smooth, keep_track=True, config_files=config_files)
+    cols = res.cols
+    assert cols is not None
+    ekf = Series(*(np.asarray(x, dtype=float) for x in res.lines.get("ekf", ([], []))))
+    gps = Series(*(np.asarray(x, dtype=float) for x in res.lines.get("gnss", ([], []))))
+    t_ours = np.asarray(cols["time_s"])
+    t0 = float(ekf.t[0]) if len(ekf.t) else float(t_ours[0])
+    ours = Series(t_ours, cols["height_m"]).referred(t0, t0 + GROUND_S)
+    baro = Series(t_ours, cols["baro_height_m"]).referred(t0, t0 + GROUND_S)
+    ekf_r = ekf.referred(t0, t0 + GROUND_S) if len(ekf.t) else ekf
+    gps_r = _gps_referred(gps, ekf_r, t0) if len(gps.t) else gps
+    start = t0 + GROUND_S if float(t_ours[-1]) > t0 + 2 * GROUND_S else t0
+    have_gps, have_ekf = len(gps.t) > 1, len(ekf.t) > 1
+    return {
+        "log": path.name,
+        "ours_vs_gps": rms_against(ours, gps_r, start) if have_gps else math.nan,
+        "ekf_vs_gps": rms_against(ekf_r, gps_r, start) if have_gps and have_ekf else math.nan,
+        "ours_vs_gps_centred": std_against(ours, gps, start) if have_gps else math.nan,
+        "ekf_vs_gps_centred": (std_against(ekf_r, gps, start) if have_gps and have_ekf
+                               else math.nan),
+        "ours_vs_ekf": rms_against(ours, ekf_r, start) if have_ekf else math.nan,
+        "max_vs_ekf": max_against(ours, ekf_r, t0) if have_ekf else math.nan,
+        "max_vs_baro": max_against(ours, baro, t0),
+        "duration_s": res.summary.get("duration_s", 0.0),
+        "imu": res.summary.get("imu"),
+        "wall_s": res.wall_s,
+    }
+
+
+def _gps_referred(gps: Series, ekf: Series, t0: float) -> Series:
+    """GNSS altitude referred over its own first 5 s to the (referred) EKF there."""
+    g0 = max(t0, float(gps.t[0]))
+    out = gps.referred(g0, g0 + GROUND_S)
+    m = (ekf.t >= g0) & (ekf.t < g0 + GROUND_S)
+    if m.any():
+        out = Series(out.t, out.h + float(np.mean(ekf.h[m])))
+    return out
+
+
+def std_against(x: Series, truth: Series, t_from: float, t_to: float = math.inf) -> float:
+    """RMS of x − truth about its mean (no offset between the two counts) over
+    [t_from, t_to]."""
+    m = (x.t >= t_from) & (x.t <= t_to) & np.isfinite(x.h)
+    m &= (x.t >= truth.t[0]) & (x.t <= truth.t[-1])
+    if not m.any():
+        return math.nan
+    d = x.h[m] - np.interp(x.t[m], truth.t, truth.h)
+    return float(np.std(d))
+
+
+def max_against(x: Series, ref: Series, t_from: float, t_to: float = math.inf) -> float:
+    """The largest |x − ref| (ref interpolated at x's times) over [t_from, t_to]."""
+    m = (x.t >= t_from) & (x.t <= t_to) & np.isfinite(x.h)
+    ok = np.isfinite(ref.h)
+    if not ok.any():
+        return math.nan
+    rt, rh = ref.t[ok], ref.h[ok]
+    m &= (x.t >= rt[0]) & (x.t <= rt[-1])
+    if not m.any():
+        return math.nan
+    return float(np.max(np.abs(x.h[m] - np.interp(x.t[m], rt, rh))))
 
 
 def compare_fixture(path: Path, config_files: list[str] | None = None) -> dict[str, Any]:
@@ -254,6 +331,75 @@ def default_shared() -> Path:
     return ROOT / ".." / "shared"
 
 
+def _print_sitl(logs: list[Path], smooth: bool, config: list[str] | None) -> None:
+    print("| log | ours causal (m) |" + (" ours smoothed (m) |" if smooth else "")
+          + " autopilot EKF (m) | raw baro (m) | IMU used | flight s | replay s |")
+    print("|---|---|" + ("---|" if smooth else "") + "---|---|---|---|---|")
+    for p in logs:
+        row = compare_sitl(p, config_files=config)
+        sm = (f" {compare_sitl(p, smooth=True, config_files=config)['ours']:.3f} |"
+              if smooth else "")
+        print(f"| {p.parent.name + '/' if p.parent.name == 'px4' else ''}{row['log']} | "
+              f"{row['ours']:.3f} |{sm} {row['peer']:.3f} | {row['baro']:.3f} | {row['imu']} | "
+              f"{row['duration_s']:.0f} | {row['wall_s']:.2f} |")
+
+
+def _print_fixtures(fixtures: list[Path], config: list[str] | None) -> None:
+    print("| fixture | ours (m) | simulated autopilot (m) | IMU | baro | reference | "
+          "rows | CRC errors | reboots | replay s |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for f in fixtures:
+        r = compare_fixture(f, config_files=config)
+        print(f"| {r['log']} | {r['ours']:.3f} | {r['peer']:.3f} | {r['imu']} | "
+              f"{r['baro']} | {r['reference']} | {r['rows']} | {r['crc_errors']} | "
+              f"{r['epochs']} | {r['wall_s']:.2f} |")
+
+
+def _print_ulogs(ulogs: list[Path], config: list[str] | None) -> None:
+    print("| PX4 ULog | ours vs GPS (m) | EKF2 vs GPS (m) | ours vs GPS, centred (m) | "
+          "EKF2 vs GPS, centred (m) | ours vs EKF2 (m) | max from EKF2 (m) | "
+          "max from baro (m) | flight s | replay s |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for u in ulogs:
+        r = compare_ulog(u, config_files=config)
+        print(f"| {r['log']} | {r['ours_vs_gps']:.3f} | {r['ekf_vs_gps']:.3f} | "
+              f"{r['ours_vs_gps_centred']:.3f} | {r['ekf_vs_gps_centred']:.3f} | "
+              f"{r['ours_vs_ekf']:.3f} | {r['max_vs_ekf']:.3f} | {r['max_vs_baro']:.3f} | "
+              f"{r['duration_s']:.0f} | {r['wall_s']:.2f} |")
+
+
+def _print_dataflash(logs: list[Path], config: list[str] | None) -> None:
+    print("| real log | ours vs EKF (m) | ours vs GPS (m) | EKF vs GPS (m) | "
+          "ours vs EKF incl. ACRO (m) | compared s | replay s |")
+    print("|---|---|---|---|---|---|---|")
+    for p in logs:
+        r = compare_dataflash(p, config_files=config)
+        print(f"| {r['log']} | {r['ours_vs_ekf']:.3f} | {r['ours_vs_gps']:.3f} | "
+              f"{r['ekf_vs_gps']:.3f} | {r['ours_vs_ekf_all']:.3f} | {r['until_s']:.0f} | "
+              f"{r['wall_s']:.2f} |")
+
+
+def _tables(args: argparse.Namespace) -> list[tuple[str, list[Path]]]:
+    """What to compare: the named logs by their kind, or every shared recording."""
+    if args.logs:
+        kinds = {p: detect_kind(p) for p in args.logs}
+        for p in args.logs:  # a tlog with its truth beside it: a recorded fixture
+            if kinds[p] == TLOG and p.with_name(p.stem + "_truth.csv").exists():
+                kinds[p] = "fixture"
+        return [(k, [p for p in args.logs if kinds[p] == k])
+                for k in (TLOG, "fixture", ULOG, DATAFLASH)]
+    sitl = (sorted((args.shared / "sitl_logs").glob("*.tlog"))
+            + sorted((args.shared / "sitl_logs" / "px4").glob("*.tlog")))
+    if not sitl:
+        print(f"no SITL logs under {args.shared}", file=sys.stderr)
+    fixtures = [f for f in sorted((ROOT / "sitl_fixtures").glob("*.tlog"))
+                if f.with_name(f.stem + "_truth.csv").exists()]
+    real = args.shared / "real_logs" / "arducopter-log171.bin"
+    return [(TLOG, sitl), ("fixture", fixtures),
+            (ULOG, sorted((args.shared / "real_logs" / "ulog").glob("*.ulg"))),
+            (DATAFLASH, [real] if real.exists() else [])]
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="heightfuse bench compare", description=__doc__)
     ap.add_argument("--shared", type=Path, default=default_shared(),
@@ -261,45 +407,29 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--smooth", action="store_true", help="compare the smoothed track too")
     ap.add_argument("--config", action="append", metavar="FILE",
                     help="TOML config for the replays (e.g. a [site] air temperature)")
-    ap.add_argument("logs", nargs="*", type=Path, help="only these SITL tlogs")
+    ap.add_argument("logs", nargs="*", type=Path,
+                    help="only these logs: SITL tlogs with truth, PX4 ULogs, DataFlash logs")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
-    sitl = args.logs or (sorted((args.shared / "sitl_logs").glob("*.tlog"))
-                         + sorted((args.shared / "sitl_logs" / "px4").glob("*.tlog")))
-    if not sitl:
-        print(f"no SITL logs under {args.shared}", file=sys.stderr)
-    print("| log | ours causal (m) |" + (" ours smoothed (m) |" if args.smooth else "")
-          + " autopilot EKF (m) | raw baro (m) | IMU used | flight s | replay s |")
-    print("|---|---|" + ("---|" if args.smooth else "") + "---|---|---|---|---|")
-    for p in sitl:
-        row = compare_sitl(p, config_files=args.config)
-        sm = (f" {compare_sitl(p, smooth=True, config_files=args.config)['ours']:.3f} |"
-              if args.smooth else "")
-        print(f"| {p.parent.name + '/' if p.parent.name == 'px4' else ''}{row['log']} | "
-              f"{row['ours']:.3f} |{sm} {row['peer']:.3f} | {row['baro']:.3f} | {row['imu']} | "
-              f"{row['duration_s']:.0f} | {row['wall_s']:.2f} |")
-    fixtures = sorted((ROOT / "sitl_fixtures").glob("*.tlog"))
-    fixtures = [f for f in fixtures if f.with_name(f.stem + "_truth.csv").exists()]
-    if fixtures and not args.logs:
-        print()
-        print("| fixture | ours (m) | simulated autopilot (m) | IMU | baro | reference | "
-              "rows | CRC errors | reboots | replay s |")
-        print("|---|---|---|---|---|---|---|---|---|---|")
-        for f in fixtures:
-            r = compare_fixture(f, config_files=args.config)
-            print(f"| {r['log']} | {r['ours']:.3f} | {r['peer']:.3f} | {r['imu']} | "
-                  f"{r['baro']} | {r['reference']} | {r['rows']} | {r['crc_errors']} | "
-                  f"{r['epochs']} | {r['wall_s']:.2f} |")
-    real = args.shared / "real_logs" / "arducopter-log171.bin"
-    if real.exists() and not args.logs:
-        r = compare_dataflash(real, config_files=args.config)
-        print()
-        print("| real log | ours vs EKF (m) | ours vs GPS (m) | EKF vs GPS (m) | "
-              "ours vs EKF incl. ACRO (m) | compared s | replay s |")
-        print("|---|---|---|---|---|---|---|")
-        print(f"| {r['log']} | {r['ours_vs_ekf']:.3f} | {r['ours_vs_gps']:.3f} | "
-              f"{r['ekf_vs_gps']:.3f} | {r['ours_vs_ekf_all']:.3f} | {r['until_s']:.0f} | "
-              f"{r['wall_s']:.2f} |")
+    try:
+        first = True
+        for kind, logs in _tables(args):
+            if not logs:
+                continue
+            if not first:
+                print()
+            first = False
+            if kind == TLOG:
+                _print_sitl(logs, args.smooth, args.config)
+            elif kind == ULOG:
+                _print_ulogs(logs, args.config)
+            elif kind == DATAFLASH:
+                _print_dataflash(logs, args.config)
+            else:
+                _print_fixtures(logs, args.config)
+    except UsageError as e:
+        print(f"heightfuse bench compare: {e}", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -1,9 +1,15 @@
 """``heightfuse replay LOG --out est.csv``: a recorded flight through the one pipeline.
 
 LOG is a MAVLink tlog (read by the fast :mod:`companion.io.tlog` reader), an ArduPilot
-DataFlash ``.bin`` (:mod:`companion.io.dataflash`), or a directory of them (replayed in
-parallel with ``--jobs`` processes, or on a Dask cluster with ``--dask ADDRESS``; one CSV —
-and plot — per log into the ``--out`` directory, and a fleet summary table).
+DataFlash ``.bin`` (:mod:`companion.io.dataflash`, on the project's own DataFlash reader),
+a PX4 ULog ``.ulg`` (:mod:`companion.io.ulog`, the ``ulog`` extra), or a directory of
+them (replayed in parallel with ``--jobs`` processes, or on a Dask cluster with ``--dask
+ADDRESS``; one CSV — and plot — per log into the ``--out`` directory, and a fleet summary
+table). The kind is told by the file's bytes.
+
+Hostile input: LOG must be a regular file (a FIFO or a device is refused, never waited
+on); the outputs are checked before any work (a missing directory, ``/proc``, a full
+device); every error a reader or a writer meets is one line and exit status 2.
 
 A thin composition: a reader (:mod:`companion.io`) drives the pipeline with the log's own
 clock, a :class:`~companion.output.track.TrackRecorder` keeps one row per IMU sample, and
@@ -14,32 +20,47 @@ and the report.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
-import math
 import multiprocessing as mp
 import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
-from companion import decode
-from companion.apps.progress import ByteProgress, items
+import numpy as np
+
+from companion import mavlink
+from companion.apps.progress import ByteProgress, Progress, items
 from companion.config import AppConfig, load_config
 from companion.errors import UsageError
-from companion.io.dataflash import DataflashReader
-from companion.io.logs import TLOG, detect_kind, find_logs
-from companion.io.tlog import TlogReader
+from companion.io.dataflash import DataflashInput
+from companion.io.dataflash_parser import DataFlashError
+from companion.io.files import MappedLog, zero_runs
+from companion.io.logs import DATAFLASH, TLOG, ULOG, detect_kind, find_logs
+from companion.io.tlog import ReadStats, TlogReader
+from companion.io.ulog import ULogError, read_ulog
 from companion.output import plots, report
+from companion.output.files import check_directory, check_writable, write_error
 from companion.output.report import ReplayResult
-from companion.output.track import TrackRecorder, track_arrays, write_csv
+from companion.output.track import CsvWriter, TrackRecorder
 from companion.pipeline import Pipeline
 
 log = logging.getLogger(__name__)
 
-DATAFLASH_TYPES = ("IMU", "BARO", "ATT", "EV")
+# the stream names a log's samples carry in the pipeline, per log kind
+LOG_SOURCES = {
+    DATAFLASH: {"imu": "IMU", "baro": "BARO", "attitude": "ATT", "ekf": "EKF", "gnss": "GPS"},
+    ULOG: {"imu": "sensor_combined", "baro": "vehicle_air_data",
+           "attitude": "vehicle_attitude", "ekf": "vehicle_local_position",
+           "gnss": "vehicle_gps_position"},
+}
+READ_ERRORS = (DataFlashError, ULogError, OSError)
+RELEASE_BEHIND = 1 << 20  # bytes of a mapped tlog kept resident behind the reader
+TLOG_ZERO_RUN = 1 << 16  # zero bytes in a row no tlog record holds (a record is < 300 B)
 
 
 # ------------------------------------------------------------------------ one log
@@ -54,62 +75,160 @@ def load_app_config(config_files: Sequence[str | Path] | None, use_reference: bo
 
 
 def run_pipeline_tlog(path: str | Path, pipe: Pipeline, recorder: TrackRecorder | None,
-                      progress: bool = False) -> dict[str, Any]:
-    """Feed a tlog's messages through the pipeline; return the reader's counters."""
-    with ByteProgress(path, progress) as bar:
-        reader = TlogReader(path, types=pipe.wanted_types(), progress=bar.tick)
-        pipe.plan_hook = reader.set_plan  # skip the payloads of the streams not used
-        feed = pipe.feed
-        if recorder is not None:
-            for msg in reader:
-                t = msg[-1]  # the record's receive time (tuple-based records)
-                recorder.recv_t = t
-                feed(t, msg)
-        else:
-            for msg in reader:
-                feed(msg[-1], msg)
+                      bar: Progress | None = None) -> dict[str, Any]:
+    """Feed a tlog's messages through the pipeline; return the reader's counters.
+
+    The log is mapped here and its pages released behind the reader (bounded memory). Runs
+    of zero bytes longer than any record (a block never written) are skipped in one search
+    and counted as bad bytes: the parts between them are read as logs of their own (no
+    frame can span such a run)."""
+    tick = bar.tick if bar is not None else None
+    total: dict[str, Any] = {}
+    prefix = 0  # zero bytes the reader saw (and counted) again at the segments' starts
+    with MappedLog(path, OSError) as mapped:
+        if mapped.mm is None:
+            return ReadStats().as_dict()
+        runs = zero_runs(mapped.mm, TLOG_ZERO_RUN, mapped.release_below)
+        mapped.release_below(mapped.size)
+        starts = [0] + [e for _, e in runs]
+        ends = [s for s, _ in runs] + [mapped.size]
+        for a, b in zip(starts, ends, strict=True):
+            if b <= a:
+                continue
+            if not runs:  # the common case: the whole file, as it is
+                buf, lead = mapped.mm, 0
+            else:  # maps start on a page: ``lead`` bytes of the run before ``a`` come too
+                buf, lead = mapped.segment(a, b)
+                prefix += lead
+            try:
+                stats = _feed_tlog(buf, a - lead, pipe, recorder, tick, mapped.release_below)
+            finally:
+                if buf is not mapped.mm:
+                    buf.close()
+            for k, v in stats.items():
+                total[k] = total.get(k, 0) + v
         pipe.end_of_input()
+    if runs:
+        skipped = sum(e - s for s, e in runs)
+        total["bad_bytes"] = total.get("bad_bytes", 0) + skipped - prefix
+        total["bytes_total"] = mapped.size
+        total["zero_runs"] = len(runs)
+        log.info("%s: %d runs of zero bytes (%d B) skipped", path, len(runs), skipped)
+    return total
+
+
+def _feed_tlog(buf: Any, origin: int, pipe: Pipeline, recorder: TrackRecorder | None,
+               tick: Callable[[float], None] | None, release: Callable[[int], None]
+               ) -> dict[str, Any]:
+    """One mapped stretch of a tlog (``origin``: the file offset of its first byte)
+    through the pipeline."""
+
+    def progress(pos: float) -> None:
+        release(origin + int(pos) - RELEASE_BEHIND)
+        if tick is not None:
+            tick(origin + pos)
+
+    reader = TlogReader(buf, types=pipe.wanted_types(), progress=progress)
+    pipe.plan_hook = reader.set_plan  # skip the payloads of the streams not used
+    feed = pipe.feed
+    if recorder is not None:
+        for msg in reader:
+            t = msg[-1]  # the record's receive time (tuple-based records)
+            recorder.recv_t = t
+            feed(t, msg)
+    else:
+        for msg in reader:
+            feed(msg[-1], msg)
     return reader.stats.as_dict()
 
 
-def run_pipeline_dataflash(path: str | Path, pipe: Pipeline) -> dict[str, Any]:
-    """Feed a DataFlash log's IMU, BARO, ATT and arming events through the pipeline (its
-    sample-level entry points: the log has only the vehicle clock); return the counts."""
-    reader = DataflashReader(path)
-    counts = {"IMU": 0, "BARO": 0, "ATT": 0, "EV": 0, "other_instance": 0, "bad_time": 0}
-    peer = pipe.peer_log  # a list when the caller wants the autopilot's EKF height
-    types = DATAFLASH_TYPES + (("EKF1", "XKF1") if peer is not None else ())
-    for m in reader.messages(types):
-        name = m.get_type()
-        t = decode.df_time_s(m)
-        if not math.isfinite(t):
-            counts["bad_time"] += 1
-            continue
-        if name in ("IMU", "BARO") and decode.df_instance(m) != 0:
-            counts["other_instance"] += 1
-            continue
-        if name == "IMU":
-            counts["IMU"] += 1
-            pipe.imu_sample(t, *decode.df_imu(m), source="IMU")
-        elif name == "BARO":
-            counts["BARO"] += 1
-            pipe.baro_sample(t, *decode.df_baro(m), source="BARO")
-        elif name == "ATT":
-            counts["ATT"] += 1
-            pipe.attitude_sample(t, *decode.df_attitude(m), source="ATT")
-        elif name == "EV":
-            armed = decode.df_armed(m)
-            if armed is not None:
-                counts["EV"] += 1
-                pipe.armed_sample(armed)
-        elif peer is not None:
-            ekf = decode.df_ekf_height(m)
-            if ekf is not None:
-                peer.append((t, *ekf))
-    if counts["IMU"] == 0:
-        raise UsageError(f"{path}: DataFlash log without IMU messages")
-    return {"frames": sum(counts[k] for k in DATAFLASH_TYPES), "crc_errors": 0,
-            "bad_bytes": reader.complaints, "resyncs": 0, "truncated_tail": 0, **counts}
+def run_pipeline_samples(events: Iterable[tuple[Any, ...]], pipe: Pipeline,
+                         sources: dict[str, str],
+                         tick: Callable[[float], None] | None = None) -> None:
+    """Feed a log's samples (:meth:`companion.io.dataflash.DataflashInput.events`) through
+    the pipeline's sample-level entry points (the log has only the vehicle clock);
+    ``tick(samples done)``: a progress bar's callback."""
+    imu, baro = pipe.imu_sample, pipe.baro_sample
+    src_imu, src_baro, src_att = sources["imu"], sources["baro"], sources["attitude"]
+    src_ekf, src_gnss = sources["ekf"], sources["gnss"]
+    for i, ev in enumerate(events):
+        if tick is not None and not i & 0xFFFF:
+            tick(i)
+        kind = ev[0]
+        if kind == "imu":
+            imu(ev[1], ev[2], ev[3], ev[4], ev[5], ev[6], ev[7], src_imu)
+        elif kind == "baro":
+            baro(ev[1], ev[2], ev[3], src_baro)
+        elif kind == "attitude":
+            pipe.attitude_sample(ev[1], ev[2], ev[3], ev[4], src_att)
+        elif kind == "attitude_q":
+            pipe.attitude_quaternion_sample(ev[1], ev[2], ev[3], ev[4], ev[5], src_att)
+        elif kind == "armed":
+            pipe.armed_sample(bool(ev[2]))
+        elif kind == "ekf_height":
+            pipe.peer_sample(ev[1], ev[2], ev[3], src_ekf)
+        elif kind == "gnss":
+            pipe.gnss_sample(ev[1], ev[2], ev[3], src_gnss)
+    pipe.end_of_input()
+
+
+def run_pipeline_dataflash(path: str | Path, pipe: Pipeline, bar: Progress | None = None
+                           ) -> dict[str, Any]:
+    """Feed a DataFlash log's IMU, barometer, attitude, arming and GPS samples through the
+    pipeline (and the autopilot's EKF height when ``pipe.peer_log`` is a list); return
+    the reader's counts."""
+    with DataflashInput(path, ekf=pipe.peer_log is not None, gnss=True) as src:
+        sources = dict(LOG_SOURCES[DATAFLASH])
+        sources["baro"] = src.stream("baro") or sources["baro"]
+        sources["ekf"] = src.stream("ekf_height") or sources["ekf"]
+        run_pipeline_samples(src.events(bar.tick if bar is not None else None), pipe,
+                             sources)
+        stats = src.read_stats()
+    for note in stats["notes"][:5]:
+        log.warning("%s: %s", path, note)
+    return stats
+
+
+def check_outputs(out: str | Path | None, plot: str | Path | None) -> None:
+    """The CSV and the plot can be written (UsageError, one line, before any work)."""
+    if out is not None:
+        check_writable(out, "--out", make_parent=True)
+    if plot is not None:
+        plots.check_available()
+        check_writable(plot, "--plot", make_parent=True)
+
+
+def run_pipeline_ulog(path: str | Path, pipe: Pipeline, bar: Progress | None = None
+                      ) -> dict[str, Any]:
+    """Feed a PX4 ULog's IMU, barometer, attitude, arming and GNSS samples through the
+    pipeline (and EKF2's height when ``pipe.peer_log`` is a list); return the reader's
+    counts."""
+    data = read_ulog(path)  # pyulog reads it at once: the bar counts samples from here
+    st = data.stats
+    sources = dict(LOG_SOURCES[ULOG])
+    for kind, key in (("imu", "imu"), ("baro", "baro"), ("attitude", "attitude"),
+                      ("local_position", "ekf"), ("gnss", "gnss")):
+        if kind in st.streams:
+            s = st.streams[kind]
+            sources[key] = s.topic if not s.instance else f"{s.topic}.{s.instance}"
+    kinds = {"imu", "baro", "attitude", "armed", "gnss"}
+    if pipe.peer_log is not None:
+        kinds.add("local_position")
+    if bar is not None:
+        bar.set_total(sum(data.streams[k]["t"].size for k in kinds if k in data.streams),
+                      "samples")
+    run_pipeline_samples(data.events(kinds), pipe, sources,
+                         bar.tick if bar is not None else None)
+    for note in st.notes[:5]:
+        log.warning("%s: %s", path, note)
+    for kind, why in st.missing.items():
+        log.info("%s: no %s (%s)", path, kind, why)
+    rows = {k: v.rows for k, v in st.streams.items()}
+    left_out = sum(v.nonfinite + v.non_monotonic + v.other for v in st.streams.values())
+    return {"frames": sum(rows.values()), "crc_errors": 0, "bad_bytes": 0, "resyncs": 0,
+            "truncated_tail": 0, "rows_left_out": left_out, "dropouts": st.dropouts,
+            "dropout_s": st.dropout_s, "corrupt": int(st.corrupt),
+            **{k.upper(): v.kept for k, v in st.streams.items()}}
 
 
 def replay_file(
@@ -122,63 +241,142 @@ def replay_file(
     use_reference: bool = True,
     smooth: bool = False,
     plot: str | Path | None = None,
-    progress: bool = False,
+    progress: bool | None = False,
     keep_track: bool = False,
 ) -> ReplayResult:
-    """Replay one log: the per-log job of the CLI, of ``--jobs`` and of ``--dask``."""
+    """Replay one log: the per-log job of the CLI, of ``--jobs`` and of ``--dask``.
+    UsageError (one line) for anything a user can mend: an unreadable, non-regular or
+    foreign LOG, a log without the data replay needs, an output that cannot be written."""
     t0 = time.perf_counter()
     p = Path(path)
+    check_outputs(out, plot)
     kind = detect_kind(p)
     cfg = load_app_config(config_files, use_reference)
-    recorder = TrackRecorder()
+    # the whole track is kept only for what needs it; else it streams into the CSV
+    keep = smooth or keep_track or plot is not None
+    writer = CsvWriter(out) if out is not None else None
+    recorder = TrackRecorder(sink=writer.write if writer is not None and not smooth else None,
+                             keep=keep)
     pipe = Pipeline(cfg.estimator, vehicle_sysid=vehicle_sysid,
                     reference_sysid=reference_sysid, use_reference=use_reference,
                     record=smooth, on_imu=recorder)
-    if plot is not None:
-        pipe.peer_log = []  # the autopilot's own height, for the figure
-    if kind == TLOG:
-        read_stats = run_pipeline_tlog(p, pipe, recorder, progress=progress)
-    else:
-        read_stats = run_pipeline_dataflash(p, pipe)
-    track = recorder.track
-    if len(track) == 0:
-        raise UsageError(f"{p}: no usable IMU and barometer data from a vehicle "
-                         f"({pipe.sel.imu[0] if pipe.sel.imu else 'no IMU messages'})")
-    cols = track_arrays(track)
-    if smooth:
-        sm = pipe.est.smooth()
-        if len(sm["t"]) == len(cols["time_s"]):
-            cols["height_m"] = sm["height"]
-            cols["vz_mps"] = sm["vz"]
-            cols["height_std_m"] = sm["height_std"]
-        else:  # pragma: no cover - the estimator records exactly the rows we keep
-            log.warning("smoothed track has %d rows, causal %d: writing the causal track",
-                        len(sm["t"]), len(cols["time_s"]))
-    if out is not None:
-        write_csv(out, cols)
+    want_lines = plot is not None or keep_track
+    if want_lines:  # the autopilot's own height and GNSS altitude, for the figure, compare
+        pipe.peer_log = []
+        pipe.gnss_log = []
+    bar = ByteProgress(p, progress)
+    ok = False
+    try:
+        try:
+            if kind == TLOG:
+                read_stats = run_pipeline_tlog(p, pipe, recorder, bar)
+            elif kind == ULOG:
+                read_stats = run_pipeline_ulog(p, pipe, bar)
+            else:
+                read_stats = run_pipeline_dataflash(p, pipe, bar)
+            recorder.flush()
+        except READ_ERRORS as exc:
+            raise UsageError(_one_line(p, exc)) from None
+        if len(recorder) == 0:
+            raise UsageError(f"{p}: no usable IMU and barometer data from a vehicle "
+                             f"({_why_no_rows(pipe)})")
+        cols = recorder.columns() if keep else {}
+        if smooth:
+            _smoothed(pipe, cols)
+            if writer is not None:
+                writer.write(cols)
+        if writer is not None:
+            writer.close()
+        ok = True
+    finally:
+        if not ok:
+            bar.close()
+            if writer is not None:
+                with contextlib.suppress(OSError):
+                    writer.close(ok=False)
     summary = pipe.summary()
     info = {k: str(v) for k, v in pipe.est.info().items()}
     info["config"] = cfg.source
     info["calibration"] = info.get("calibration", cfg.calibration_source)
     info["smoothed"] = str(bool(smooth))
+    last = {k: float(v[-1]) for k, v in cols.items()} if smooth else recorder.last
     final = {
-        "height_m": float(cols["height_m"][-1]),
-        "height_std_m": float(cols["height_std_m"][-1]),
-        "accel_bias_mps2": float(cols["accel_bias_mps2"][-1]),
-        "baro_bias_m": float(cols["baro_bias_m"][-1]),
-        "max_abs_height_m": float(abs(cols["height_m"]).max()),
-        "before_init": float(track.before_init),
+        "height_m": last["height_m"],
+        "height_std_m": last["height_std_m"],
+        "accel_bias_mps2": last["accel_bias_mps2"],
+        "baro_bias_m": last["baro_bias_m"],
+        "max_abs_height_m": (float(np.nanmax(np.abs(cols["height_m"]))) if smooth
+                             else recorder.max_abs_height),
+        "before_init": float(recorder.before_init),
         "temperature_c": float(pipe.est.temperature.value_c),
     }
+    lines = _lines(pipe) if want_lines else {}
     plot_path = None
     if plot is not None:
-        plot_path = str(plots.plot_replay(cols, plot, title=p.name,
-                                          peer=pipe.peer_log))
+        try:
+            plot_path = str(plots.plot_replay(cols, plot, title=p.name, lines=lines))
+        except OSError as exc:
+            raise write_error("--plot", plot, exc) from None
     res = ReplayResult(path=str(p), kind=kind, out=str(out) if out is not None else None,
-                       rows=len(track), summary=summary, read_stats=read_stats,
+                       rows=len(recorder), summary=summary, read_stats=read_stats,
                        wall_s=time.perf_counter() - t0, info=info, final=final,
-                       plot=plot_path, cols=cols if keep_track else None)
+                       plot=plot_path, cols=cols if keep_track else None,
+                       lines=lines if keep_track else {})
+    bar.finish(figures(res))
     return res
+
+
+def _smoothed(pipe: Pipeline, cols: dict[str, Any]) -> None:
+    """The RTS-smoothed heights in place of the causal ones."""
+    sm = pipe.est.smooth()
+    if len(sm["t"]) == len(cols["time_s"]):
+        cols["height_m"] = sm["height"]
+        cols["vz_mps"] = sm["vz"]
+        cols["height_std_m"] = sm["height_std"]
+    else:  # pragma: no cover - the estimator records exactly the rows we keep
+        log.warning("smoothed track has %d rows, causal %d: writing the causal track",
+                    len(sm["t"]), len(cols["time_s"]))
+
+
+def figures(res: ReplayResult) -> str:
+    """The figures of a finished replay in a few words (the progress bar's last line)."""
+    dur = float(res.summary.get("duration_s", 0.0))
+    x = f", {dur / res.wall_s:.0f}× real time" if res.wall_s > 0 and dur > 0 else ""
+    return f"{res.rows} rows, {dur:.0f} s of flight in {res.wall_s:.1f} s{x}"
+
+
+def _one_line(path: Path, exc: BaseException) -> str:
+    """A reader's error as one line that names the file."""
+    text = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+    if isinstance(exc, OSError) and exc.strerror:
+        text = exc.strerror
+    return text if str(path) in text else f"{path}: {text}"
+
+
+def _why_no_rows(pipe: Pipeline) -> str:
+    """What was missing when a replay produced no row (for its error message)."""
+    sel = pipe.sel
+    heard = sorted({k[0] for k in pipe.streams})
+    has = f"the log has {', '.join(heard)}" if heard else "no message replay reads"
+    if sel.imu is None:
+        return f"no IMU message ({', '.join(mavlink.IMU_TYPES)}) from a vehicle; {has}"
+    if sel.baro is None:
+        return (f"IMU {sel.imu[0]}, but no barometer "
+                f"({', '.join(mavlink.BARO_TYPES)}) from the vehicle; {has}")
+    c = pipe.counters
+    return (f"IMU {sel.imu[0]} and barometer {sel.baro[0]}, but the filter never started: "
+            f"{c.imu_rejected} IMU samples refused, {c.baro_rejected} barometer samples "
+            f"refused, {c.time_dropped} off the vehicle clock")
+
+
+def _lines(pipe: Pipeline) -> dict[str, tuple[list[float], list[float]]]:
+    """The log's own heights beside ours: the autopilot's EKF, GNSS altitude."""
+    lines = {}
+    if pipe.peer_log:
+        lines["ekf"] = ([x[0] for x in pipe.peer_log], [x[1] for x in pipe.peer_log])
+    if pipe.gnss_log:
+        lines["gnss"] = ([x[0] for x in pipe.gnss_log], [x[1] for x in pipe.gnss_log])
+    return lines
 
 
 def _replay_job(args: tuple[str, str, dict[str, Any]]) -> ReplayResult:
@@ -199,15 +397,16 @@ def _replay_job(args: tuple[str, str, dict[str, Any]]) -> ReplayResult:
 
 def replay_fleet(
     directory: Path, out_dir: Path, *, jobs: int | None = None, dask_address: str | None = None,
-    plot_dir: Path | None = None, **kw: Any,
+    plot_dir: Path | None = None, progress: bool | None = None, **kw: Any,
 ) -> list[ReplayResult]:
-    """Replay every log of ``directory``: one CSV (and plot) each into ``out_dir``."""
+    """Replay every log of ``directory``: one CSV (and plot) each into ``out_dir``, with a
+    bar over the logs (``progress``: see :mod:`companion.apps.progress`)."""
     logs = find_logs(directory)
     if not logs:
-        raise UsageError(f"{directory}: no *.tlog or *.bin logs in it")
-    if out_dir.exists() and not out_dir.is_dir():
-        raise UsageError(f"{out_dir}: --out must be a directory when LOG is a directory")
-    out_dir.mkdir(parents=True, exist_ok=True)
+        raise UsageError(f"{directory}: no *.tlog, *.bin or *.ulg logs in it")
+    check_directory(out_dir, "--out")
+    if plot_dir is not None:
+        check_directory(plot_dir, "--plot")
     tasks = []
     used_names: set[str] = set()
     for p in logs:
@@ -223,12 +422,30 @@ def replay_fleet(
         return _run_dask(dask_address, tasks)
     n_jobs = jobs if jobs and jobs > 0 else (os.cpu_count() or 1)
     n_jobs = min(n_jobs, len(tasks))
+    tally = _Tally()
     if n_jobs <= 1:
-        return [_replay_job(t) for t in tasks]
+        return list(items(map(_replay_job, tasks), len(tasks), "logs", progress, tally))
     ctx = mp.get_context("spawn" if sys.platform == "darwin" else "fork")
     with ProcessPoolExecutor(max_workers=n_jobs, mp_context=ctx) as ex:
-        results = list(items(ex.map(_replay_job, tasks), len(tasks), "logs"))
+        results = list(items(ex.map(_replay_job, tasks), len(tasks), "logs", progress,
+                             tally))
     return results
+
+
+class _Tally:
+    """The figures of a fleet so far (the bar's postfix): logs ok and failed, flight time."""
+
+    def __init__(self) -> None:
+        self.ok = self.failed = 0
+        self.flight_s = 0.0
+
+    def __call__(self, res: ReplayResult) -> str:
+        if res.error is None:
+            self.ok += 1
+            self.flight_s += float(res.summary.get("duration_s", 0.0))
+        else:
+            self.failed += 1
+        return f"{self.ok} ok, {self.failed} failed, {self.flight_s / 3600:.2f} h of flight"
 
 
 def _run_dask(address: str, tasks: list[tuple[str, str, dict[str, Any]]]) -> list[ReplayResult]:
@@ -255,10 +472,11 @@ def _run_dask(address: str, tasks: list[tuple[str, str, dict[str, Any]]]) -> lis
 def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]
                ) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
-        "replay", help="replay a tlog / DataFlash log (or a directory of them) to a CSV",
+        "replay", help="replay a tlog / DataFlash / ULog (or a directory of them) to a CSV",
         description=__doc__.split("\n\n")[0],
     )
-    p.add_argument("log", metavar="LOG", help="a .tlog, a DataFlash .bin, or a directory")
+    p.add_argument("log", metavar="LOG",
+                   help="a .tlog, a DataFlash .bin, a PX4 .ulg, or a directory of them")
     p.add_argument("--out", required=True,
                    help="CSV to write (a directory when LOG is a directory)")
     p.add_argument("--plot", metavar="PNG",
@@ -276,13 +494,19 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]
                    help="parallel processes for a directory (default: all cores)")
     p.add_argument("--dask", metavar="ADDRESS",
                    help="run a directory's logs on this Dask scheduler (tcp://host:8786)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    bars = p.add_mutually_exclusive_group()
+    bars.add_argument("--progress", action="store_true", default=None,
+                      help="a progress bar even when stderr is not a terminal or the log "
+                           "is small (default: on a terminal, for large logs and "
+                           "directories), the figures in its last line")
+    bars.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
     return p
 
 
 def run(args: argparse.Namespace) -> int:
     src = Path(args.log)
+    bars: bool | None = True if args.progress else False if args.no_progress else None
     kw: dict[str, Any] = {
         "config_files": args.config,
         "vehicle_sysid": args.vehicle_sysid,
@@ -295,17 +519,14 @@ def run(args: argparse.Namespace) -> int:
     if src.is_dir():
         plot_dir = Path(args.plot) if args.plot else None
         if plot_dir is not None:
-            plot_dir.mkdir(parents=True, exist_ok=True)
+            plots.check_available()
         t0 = time.perf_counter()
         results = replay_fleet(src, Path(args.out), jobs=args.jobs, dask_address=args.dask,
-                               plot_dir=plot_dir, **kw)
+                               plot_dir=plot_dir, progress=bars, **kw)
         print(report.fleet_table(results, wall_s=time.perf_counter() - t0))
         return 0 if all(r.error is None for r in results) else 2
     if args.dask:
         raise UsageError("--dask needs a directory of logs")
-    if Path(args.out).is_dir():
-        raise UsageError(f"{args.out}: is a directory (give a CSV file name)")
-    res = replay_file(src, args.out, plot=args.plot,
-                      progress=not args.no_progress and sys.stderr.isatty(), **kw)
+    res = replay_file(src, args.out, plot=args.plot, progress=bars, **kw)
     print(report.format_report(res))
     return 0

@@ -29,6 +29,8 @@ class ReplayResult:
     plot: str | None = None
     error: str | None = None
     cols: dict[str, Any] | None = None  # the track's columns (keep_track=True)
+    # the log's own heights (keep_track=True): name -> (times, heights), vehicle clock
+    lines: dict[str, tuple[list[float], list[float]]] = field(default_factory=dict)
 
 
 def _fmt_counts(d: dict[str, Any], keys: list[str] | None = None) -> str:
@@ -85,10 +87,13 @@ def format_report(res: ReplayResult) -> str:
     for k in ("calibration", "gravity", "temperature", "baro_formula", "config"):
         if k in info:
             lines.append(f"{k:<13} {info[k]}")
-    lines.append("messages      type sysid/compid: count, used, rate")
+    lines.append("messages      type sysid/compid: count, used, rate where present, gaps")
     for x in s.get("streams", []):
-        lines.append(f"  {x['type']:<20} {x['sysid']:>3}/{x['compid']:<3} {x['count']:>8} "
-                     f"{x['used']:>8} {x['rate_hz']:8.1f} Hz")
+        gaps = (f"  {_plural(x['gaps'], 'gap')}, {x['gap_s']:.1f} s" if x.get("gaps")
+                else "")
+        lines.append(f"  {x['type']:<24} {x['sysid']:>3}/{x['compid']:<3} {x['count']:>8} "
+                     f"{x['used']:>8} {x['rate_hz']:8.1f} Hz{gaps}")
+    lines.extend(_gap_lines(s.get("streams", []), s.get("streams_t0", 0.0)))
     if rs:
         lines.append(f"reader        {rs.get('frames', 0)} frames ok, "
                      f"crc errors {rs.get('crc_errors', 0)}, bad bytes {rs.get('bad_bytes', 0)}"
@@ -109,11 +114,11 @@ def format_report(res: ReplayResult) -> str:
         "imu_backwards",
         "other_baro_stream", "other_attitude_stream", "reference_repeats",
         "reference_ignored", "reference_before_clock", "reference_rejected", "reference_revoked",
-        "time_dropped", "undecodable"]))
+        "reference_bad_time", "time_dropped", "undecodable"]))
     lines.append("estimator     " + _fmt_counts(est, [
         "imu_nonfinite", "imu_backwards", "imu_no_attitude", "attitude_invalid",
         "baro_early", "reference_used", "reference_invalid", "reference_out_of_order",
-        "reference_regained", "zupt_updates", "clock_resets"]))
+        "reference_regained", "zupt_updates"]))
     f = res.final or {}
     if f:
         lines.append(f"final         height {f.get('height_m', 0.0):+.2f} m "
@@ -125,9 +130,25 @@ def format_report(res: ReplayResult) -> str:
     return "\n".join(lines)
 
 
+def _plural(n: int, word: str) -> str:
+    return f"{n} {word}" + ("" if n == 1 else "s")
+
+
+def _gap_lines(streams: list[dict[str, Any]], t0: float, shown: int = 3) -> list[str]:
+    """The gaps of the streams used, largest first (from the log's start)."""
+    out = []
+    for x in streams:
+        if not x.get("gaps") or not x.get("used"):
+            continue
+        big = ", ".join(f"{dt:.1f} s at +{t - t0:.1f} s" for t, dt in x["largest_gaps"][:shown])
+        more = f" (and {x['gaps'] - shown} more)" if x["gaps"] > shown else ""
+        out.append(f"  gaps of {x['type']} {x['sysid']}/{x['compid']}: {big}{more}")
+    return out
+
+
 def fleet_table(results: list[ReplayResult], wall_s: float | None = None) -> str:
     """One line per log: what it was, what was used, how it ended."""
-    head = (f"{'log':<32} {'kind':<9} {'dur s':>7} {'rows':>7} {'IMU':<12} {'baro':<16} "
+    head = (f"{'log':<32} {'kind':<9} {'dur s':>7} {'rows':>7} {'IMU':<15} {'baro':<16} "
             f"{'ref':>5} {'crc':>5} {'h end':>7} {'σ end':>6} {'bias':>7} {'wall s':>6}  status")
     lines = [head, "-" * len(head)]
     ok = 0
@@ -141,7 +162,7 @@ def fleet_table(results: list[ReplayResult], wall_s: float | None = None) -> str
         name = os.path.relpath(r.path, root) if root else r.path
         name = name if len(name) <= 32 else "…" + name[-31:]
         if r.error:
-            lines.append(f"{name:<32} {'':<9} {'':>7} {'':>7} {'':<12} {'':<16} {'':>5} "
+            lines.append(f"{name:<32} {'':<9} {'':>7} {'':>7} {'':<15} {'':<16} {'':>5} "
                          f"{'':>5} {'':>7} {'':>6} {'':>7} {'':>6}  ERROR {r.error}")
             continue
         ok += 1
@@ -151,12 +172,14 @@ def fleet_table(results: list[ReplayResult], wall_s: float | None = None) -> str
         ref = f"{100 * s.get('reference_coverage', 0.0):.0f}%" if s.get("reference") else "-"
         lines.append(
             f"{name:<32} {r.kind:<9} {s.get('duration_s', 0.0):7.1f} {r.rows:7d} "
-            f"{(s.get('imu') or '-'):<12} {(s.get('baro') or '-'):<16} {ref:>5} "
+            f"{(s.get('imu') or '-'):<15} {(s.get('baro') or '-'):<16} {ref:>5} "
             f"{r.read_stats.get('crc_errors', 0):5d} {f.get('height_m', 0.0):+7.2f} "
             f"{f.get('height_std_m', 0.0):6.2f} {f.get('accel_bias_mps2', 0.0):+7.3f} "
             f"{r.wall_s:6.2f}  ok")
     tail = f"{ok}/{len(results)} logs ok, {total_dur:.0f} s of flight"
     if wall_s is not None:
         tail += f" in {wall_s:.1f} s wall"
+        if wall_s > 0 and total_dur > 0:
+            tail += f" ({total_dur / wall_s:.0f}× real time)"
     lines.append(tail)
     return "\n".join(lines)

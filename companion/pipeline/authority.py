@@ -718,14 +718,19 @@ class VehicleClock:
         old.offset = 0.0
         self.driver = name
 
-    def follow(self, t_raw: float, recv: float | None, boot_ms: bool = True) -> float | None:
+    def follow(self, t_raw: float, recv: float | None, boot_ms: bool = True,
+               stream: object = None) -> float | None:
         """The continuous time of another vehicle stream's sample (barometer, attitude,
         position; ``boot_ms``: its time is a ``time_boot_ms``): it follows the IMU's
-        epochs; None when it does not fit them."""
+        epochs; None when it does not fit them. In a log without a receive clock,
+        ``stream`` (its key) lets a stream that still fits its own history go on when the
+        IMU's clock jumped alone."""
         name = "ms" if boot_ms else "us"
         fam = self._families[name]
         raw = fam.raw(t_raw, recv)
         if name == self.driver:
+            if recv is None and stream is not None:
+                return fam.timeline.follow_log(stream, raw)
             t = fam.timeline.map(raw, recv, drive=False)
         else:
             t = fam.timeline.map(raw, recv, drive=True)  # its own epochs are never approved

@@ -20,6 +20,14 @@ consistent with the current epoch ends a run of candidates. Smaller backwards st
 A step back by almost 2³² ms that matches the receive time elapsed is a wrap (the clock is
 unwrapped), not a reboot.
 
+A log without a receive clock (DataFlash, ULog) has its other streams as the witness: a
+forward jump of the driving stream by more than ``log_jump_s`` is held too, and the first
+other stream to speak decides — one that jumped as well makes it a pause of the whole log
+(kept as a gap), one that did not makes it a jump of the driving stream alone, which then
+starts a new epoch that continues by the stream's own sample period (never dead-reckoned
+across). An other stream that no longer fits the driving stream's epoch continues on its
+own history (:meth:`Timeline.follow_log`).
+
 :class:`ClockMap` — a running map between the receive clock r (the tlog timestamp, or
 ``time.monotonic()`` live) and the vehicle clock v. The offset o = r − v is the transport
 latency plus a clock offset that drifts: a crystal's ppm, or a simulator running at 0.95×
@@ -45,6 +53,9 @@ from dataclasses import dataclass
 
 REBOOT_BACKSTEP_S = 1.0  # the boot clock going back more than this is a reboot candidate
 WRAP_MS_S = 2**32 / 1000.0  # time_boot_ms wraps after this many seconds (49.7 days)
+LOG_JUMP_S = 10.0  # a log's clock going forward more than this between two samples is held
+LOG_HOLD_MAX = 64  # samples held at most for another stream of a log to speak
+MAX_PERIOD_S = 1.0  # the longest sample period a new epoch of a log continues by
 
 # approve(first candidate raw time, its receive time, receive time now) -> start the epoch?
 Approve = Callable[[float, float | None, float | None], bool]
@@ -56,21 +67,26 @@ class TimelineStats:
     dropped: int = 0  # samples dropped as unconfirmed jumps (incl. the confirming ones)
     refused: int = 0  # runs of candidates that agreed but were not allowed an epoch
     last_jump: tuple[float, float] | None = None  # boot time before and after the last epoch
+    pauses: int = 0  # forward jumps of a whole log (every stream): kept as gaps
+    realigned: int = 0  # samples of another stream placed by that stream's own history
 
 
 class Timeline:
     """Vehicle boot time → continuous vehicle time over reboots and time jumps."""
 
     __slots__ = ("_c_first_raw", "_c_first_recv", "_c_last_raw", "_c_last_recv", "_c_n",
-                 "_last_cont", "_last_epoch_at", "_last_raw", "_last_recv", "approve",
-                 "back_tol_s", "confirm", "confirm_span_s", "jump_tol_s",
-                 "last_consistent_recv", "min_epoch_gap_s", "shift", "stats")
+                 "_contradicted", "_last_cont", "_last_epoch_at", "_last_raw", "_last_recv",
+                 "_own", "_period", "approve", "back_tol_s", "confirm", "confirm_span_s",
+                 "jump_tol_s", "last_consistent_recv", "log_jump_s", "min_epoch_gap_s",
+                 "shift", "stats")
 
     def __init__(self, jump_tol_s: float = 2.0, confirm: int = 5,
                  back_tol_s: float = REBOOT_BACKSTEP_S, confirm_span_s: float = 0.0,
-                 min_epoch_gap_s: float = 0.0, approve: Approve | None = None) -> None:
+                 min_epoch_gap_s: float = 0.0, approve: Approve | None = None,
+                 log_jump_s: float = LOG_JUMP_S) -> None:
         self.jump_tol_s = jump_tol_s
         self.back_tol_s = back_tol_s
+        self.log_jump_s = log_jump_s
         self.confirm = confirm
         self.confirm_span_s = confirm_span_s
         self.min_epoch_gap_s = min_epoch_gap_s
@@ -79,10 +95,13 @@ class Timeline:
         self._last_raw: float | None = None
         self._last_recv = 0.0
         self._last_cont = 0.0
-        self._last_epoch_at = -math.inf  # receive time (or raw time) of the last epoch
+        self._last_epoch_at = -math.inf  # receive (a log: continuous) time of the last epoch
         self.last_consistent_recv = -math.inf  # a sample of the current epoch arrived then
         self._c_n = 0  # candidates held: count, first and last (raw, receive time)
         self._c_first_raw = self._c_first_recv = self._c_last_raw = self._c_last_recv = 0.0
+        self._period = 1e-3  # the driving stream's last sample period (a log's new epoch)
+        self._contradicted = False  # another stream of a log spoke on the old time
+        self._own: dict[object, tuple[float, float]] = {}  # a log's streams: (raw, cont)
         self.stats = TimelineStats()
 
     @property
@@ -105,6 +124,7 @@ class Timeline:
     def _drop_candidates(self) -> None:
         self.stats.dropped += self._c_n
         self._c_n = 0
+        self._contradicted = False
 
     def map(self, t_raw: float, recv: float | None, drive: bool = True) -> float | None:
         """Continuous vehicle time of a sample, or None when it is held or dropped.
@@ -124,7 +144,15 @@ class Timeline:
                 self.last_consistent_recv = recv
             return self._last_cont
         if recv is None:
-            consistent = t_raw > last - self.back_tol_s
+            # a log: no receive clock to say how much time passed; a jump far forward is
+            # held until another stream confirms or contradicts it
+            consistent = last - self.back_tol_s < t_raw <= last + self.log_jump_s
+            if not drive and self._held_forward():
+                if t_raw >= self._c_first_raw - self.jump_tol_s:
+                    last = self._pause()  # another stream jumped too: the whole log paused
+                    consistent = last - self.back_tol_s < t_raw <= last + self.log_jump_s
+                elif consistent:
+                    self._contradicted = True  # it did not: the driving stream jumped
         else:
             # the vehicle clock may not go back, nor run ahead of the receive clock (which
             # may itself jump: a host clock step is no vehicle event)
@@ -138,6 +166,8 @@ class Timeline:
                 if self._c_n:  # the held candidates were outliers after all
                     self._drop_candidates()
                 if t_raw > last:
+                    if t_raw - last <= MAX_PERIOD_S:
+                        self._period = t_raw - last
                     self._last_raw, self._last_recv = t_raw, r
                     self._last_cont = t_raw + self.shift
             return t_raw + self.shift
@@ -146,8 +176,8 @@ class Timeline:
             return None
         if self._c_n:
             ok = (t_raw >= self._c_last_raw - 1e-6) and (
-                recv is None
-                or abs((t_raw - self._c_last_raw) - (r - self._c_last_recv)) <= self.jump_tol_s)
+                t_raw - self._c_last_raw <= self.log_jump_s if recv is None
+                else abs((t_raw - self._c_last_raw) - (r - self._c_last_recv)) <= self.jump_tol_s)
             if not ok:
                 self._drop_candidates()
         if not self._c_n:
@@ -157,8 +187,16 @@ class Timeline:
         span = (r - self._c_first_recv) if recv is not None else (t_raw - self._c_first_raw)
         if self._c_n < self.confirm or span < self.confirm_span_s:
             return None
-        # confirmed: a new epoch, if one may start now
-        now = r if recv is not None else t_raw
+        if recv is None and self._held_forward() and not self._contradicted:
+            # a log's clock jumped forward: a new epoch only when another stream says the
+            # driving stream jumped alone; none speaking for long is a pause of the log
+            if self._c_n < LOG_HOLD_MAX:
+                return None
+            return self._pause(keep_last=True) + self.shift
+        self._contradicted = False
+        # confirmed: a new epoch, if one may start now (a log: on the continuous time, as
+        # its boot time goes back at every reboot)
+        now = r if recv is not None else self._last_cont
         if now - self._last_epoch_at < self.min_epoch_gap_s or (
                 self.approve is not None
                 and not self.approve(self._c_first_raw,
@@ -166,8 +204,10 @@ class Timeline:
             self.stats.refused += 1
             self._drop_candidates()
             return None
+        # a new epoch continuing the continuous time by the receive-time gap (a log: by
+        # the driving stream's own sample period)
         first_raw, first_recv = self._c_first_raw, self._c_first_recv
-        gap = (first_recv - self._last_recv) if recv is not None else 0.001
+        gap = (first_recv - self._last_recv) if recv is not None else self._period
         gap = max(gap, 1e-3)
         self.shift = self._last_cont + gap - first_raw
         self.stats.epochs += 1
@@ -181,12 +221,58 @@ class Timeline:
             self.last_consistent_recv = recv
         return self._last_cont
 
+    def _held_forward(self) -> bool:
+        """A jump forward of a log's driving stream is held (not a step back)."""
+        last = self._last_raw
+        return bool(self._c_n) and last is not None and \
+            self._c_first_raw > last + self.log_jump_s
+
+    def _pause(self, keep_last: bool = False) -> float:
+        """The held forward jump was the whole log's: a gap, kept as one (the held samples
+        dropped, but the last with ``keep_last``). Returns the boot time the log goes on
+        from."""
+        raw = self._c_last_raw
+        self.stats.pauses += 1
+        self.stats.dropped += self._c_n - (1 if keep_last else 0)
+        self._c_n = 0
+        self._contradicted = False
+        self._last_raw = raw
+        self._last_cont = raw + self.shift
+        return raw
+
+    def follow_log(self, key: object, t_raw: float) -> float | None:
+        """Continuous time of a sample of stream ``key`` (not the driving one) of a log
+        without a receive clock: the driving stream's epoch when the sample fits it, else
+        the stream's own history (the driving stream's clock jumped alone), else None."""
+        t = self.map(t_raw, None, drive=False) if self._fits_log(t_raw) else None
+        own = self._own.get(key)
+        if t is None and own is not None and math.isfinite(t_raw):
+            raw, cont = own
+            if raw - self.back_tol_s < t_raw <= raw + self.log_jump_s:
+                t = cont + (t_raw - raw)
+                self.stats.realigned += 1
+        if t is None:
+            self.stats.dropped += 1
+            return None
+        if own is None or t_raw > own[0]:
+            self._own[key] = (t_raw, t)
+        return t
+
+    def _fits_log(self, t_raw: float) -> bool:
+        last = self._last_raw
+        if last is None or not math.isfinite(t_raw):
+            return last is None and math.isfinite(t_raw)
+        if self._held_forward() and t_raw >= self._c_first_raw - self.jump_tol_s:
+            return True  # confirms a held jump (a pause)
+        return last - self.back_tol_s < t_raw <= last + self.log_jump_s
+
     def restart(self, shift: float) -> None:
         """Continue on the same continuous axis from ``shift`` (a new epoch of the other
         clock): the next sample is taken as it comes."""
         self.shift = shift
         self._last_raw = None
         self._c_n = 0
+        self._contradicted = False
 
 
 class Unwrap:

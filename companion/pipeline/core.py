@@ -46,6 +46,7 @@ from companion.mavlink import Message
 from companion.pipeline.authority import Epoch, Identity, RoleLimits, VehicleClock
 from companion.pipeline.select import (
     CURRENT,
+    GAP_MIN_S,
     OTHER,
     SWITCHED,
     Key,
@@ -60,6 +61,9 @@ from fusion.samples import Health
 
 log = logging.getLogger(__name__)
 
+# a reference arriving further than this from the vehicle's newest IMU time (vehicle clock)
+# cannot be placed on it: its receive time is wrong, or the vehicle fell silent
+REFERENCE_TIME_TOL_S = 10.0
 
 
 @dataclass(slots=True, frozen=True)
@@ -132,6 +136,7 @@ class Pipeline:
         self.vehicle_xy: tuple[float, float] | None = None  # LOCAL_POSITION_NED x, y
         self.vehicle_attitude: tuple[float, float, float] | None = None  # ATTITUDE, rad
         self.peer_log: list[tuple[float, float, float]] | None = None  # set to a list to keep
+        self.gnss_log: list[tuple[float, float]] | None = None  # GNSS altitudes, to keep
         self.first_recv: float | None = None
         self.last_recv: float | None = None
         self.first_t: float | None = None  # first continuous vehicle time used
@@ -152,6 +157,8 @@ class Pipeline:
             self._handlers[name] = self._on_baro_msg
         for name in mavlink.ATTITUDE_TYPES:
             self._handlers[name] = self._on_attitude_msg
+        for name in mavlink.GNSS_TYPES:
+            self._handlers[name] = self._on_gnss_msg
         self._handlers["HEARTBEAT"] = self._on_heartbeat
         self._handlers["LOCAL_POSITION_NED"] = self._on_local_position
 
@@ -251,6 +258,8 @@ class Pipeline:
                 s.first_recv = recv_t
         s.count += 1
         if recv_t is not None:
+            if recv_t - s.last_recv > GAP_MIN_S:  # NaN before the first: False
+                s.silence(recv_t, recv_t - s.last_recv)
             s.last_recv = recv_t
         return s
 
@@ -456,6 +465,35 @@ class Pipeline:
             stream.used += 1
         return False
 
+    def _on_gnss_msg(self, recv_t: float | None, msg: Message) -> bool:
+        """GPS_RAW_INT of the vehicle: its fix time on the vehicle clock (or, when the
+        receiver stamps in another clock, its arrival mapped onto it)."""
+        sysid = msg.get_srcSystem()
+        stream = self._stream((msg.get_type(), sysid, msg.get_srcComponent()), recv_t)
+        if not self.identity.is_vehicle(sysid):
+            return False
+        fix = decode.gnss_raw_int(msg)
+        if fix is None:
+            self.counters.gnss_no_fix += 1
+            return False
+        t = self.clock.follow(fix[0], recv_t, boot_ms=False)  # time_usec
+        if t is None and recv_t is not None:
+            t = self.clock.to_vehicle(recv_t)
+        if t is None:
+            self.counters.time_dropped += 1
+            return False
+        return self._feed_gnss(t, fix[1], fix[2], stream)
+
+    def _feed_gnss(self, t: float, alt_m: float, vacc_m: float | None,
+                   stream: StreamInfo) -> bool:
+        if self.gnss_log is not None:
+            self.gnss_log.append((t, alt_m))
+        if self.est.gnss(t, alt_m, vacc_m):
+            stream.used += 1
+            return True
+        self.counters.gnss_rejected += 1
+        return False
+
     def _on_heartbeat(self, recv_t: float | None, msg: Message) -> bool:
         sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
         stream = self._stream(("HEARTBEAT", sysid, compid), recv_t)
@@ -511,12 +549,8 @@ class Pipeline:
                     source: str = "BARO") -> bool:
         """A barometer sample from a DataFlash log (one record per new reading: a repeated
         value there is a real, quantised reading)."""
-        key = (source, 0, 0)
-        self.baro.offer(key, None)
-        stream = self._stream(key, t_raw)
-        t = self.clock.follow(t_raw, None, boot_ms=False)
+        t, stream = self._log_sample_time(self.baro, source, t_raw)
         if t is None:
-            self.counters.time_dropped += 1
             return False
         if self.est.baro(t, pressure_pa, temperature_c):
             stream.used += 1
@@ -526,18 +560,63 @@ class Pipeline:
 
     def attitude_sample(self, t_raw: float, roll: float, pitch: float, yaw: float = 0.0,
                         source: str = "ATT") -> bool:
-        """An attitude sample (rad) on the vehicle clock (DataFlash logs)."""
-        key = (source, 0, 0)
-        self.attitude.offer(key, None)
-        stream = self._stream(key, t_raw)
-        t = self.clock.follow(t_raw, None, boot_ms=False)
+        """An attitude sample (Euler angles, rad) on the vehicle clock (DataFlash logs)."""
+        t, stream = self._log_sample_time(self.attitude, source, t_raw)
         if t is None:
-            self.counters.time_dropped += 1
             return False
         if self.est.attitude(t, roll, pitch, yaw):
             stream.used += 1
             return True
         return False
+
+    def attitude_quaternion_sample(self, t_raw: float, w: float, x: float, y: float,
+                                   z: float, source: str = "vehicle_attitude") -> bool:
+        """An attitude sample (the body FRD → NED quaternion) on the vehicle clock (ULog)."""
+        t, stream = self._log_sample_time(self.attitude, source, t_raw)
+        if t is None:
+            return False
+        if self.est.attitude_quaternion(t, w, x, y, z):
+            stream.used += 1
+            return True
+        return False
+
+    def peer_sample(self, t_raw: float, height_m: float, vz_mps: float,
+                    source: str = "EKF") -> bool:
+        """The autopilot's own height (up) and vertical speed from a log (its EKF), on the
+        vehicle clock: what LOCAL_POSITION_NED gives on a link."""
+        key = (source, 0, 0)
+        stream = self._stream(key, t_raw)
+        t = self.clock.follow(t_raw, None, boot_ms=False, stream=key)
+        if t is None:
+            return False
+        stream.used += 1
+        self.peer = (t, height_m, vz_mps)
+        if self.peer_log is not None:
+            self.peer_log.append(self.peer)
+        return True
+
+    def _log_sample_time(self, selector: StreamSelector, source: str, t_raw: float
+                         ) -> tuple[float | None, StreamInfo]:
+        """The stream of a log's sample counted, and its continuous time (None: dropped)."""
+        key = (source, 0, 0)
+        selector.offer(key, None)
+        stream = self._stream(key, t_raw)
+        t = self.clock.follow(t_raw, None, boot_ms=False, stream=key)
+        if t is None:
+            self.counters.time_dropped += 1
+        return t, stream
+
+    def gnss_sample(self, t_raw: float, alt_m: float, vacc_m: float | None,
+                    source: str = "GPS") -> bool:
+        """A GNSS altitude (m MSL) and vertical accuracy (m, None: unknown) on the vehicle
+        clock (DataFlash and ULog logs)."""
+        key = (source, 0, 0)
+        stream = self._stream(key, t_raw)
+        t = self.clock.follow(t_raw, None, boot_ms=False, stream=key)
+        if t is None:
+            self.counters.time_dropped += 1
+            return False
+        return self._feed_gnss(t, alt_m, vacc_m, stream)
 
     def armed_sample(self, armed: bool) -> None:
         """The vehicle's arming state (its HEARTBEAT, or a DataFlash EV message)."""
@@ -554,6 +633,12 @@ class Pipeline:
         t = self.clock.to_vehicle(recv_t)
         if t is None:
             self.counters.reference_before_clock += 1
+            return False
+        now = self.est.t
+        if math.isfinite(now) and abs(t - now) > REFERENCE_TIME_TOL_S:
+            # a receive time far from the vehicle's (a tlog's time has no checksum: one
+            # flipped bit moves a record by hours): no place on the vehicle clock
+            self.counters.reference_bad_time += 1
             return False
         return self.reference_sample(t, pressure_pa, temperature_c, stream)
 

@@ -15,7 +15,7 @@ import pytest
 
 from fusion.atmosphere import G0, P0_PA, hypsometric_height, isothermal_pressure
 from fusion.estimator import Estimator
-from fusion.samples import AttitudeSample, BaroSample, Health, ImuSample, ReferenceSample
+from fusion.samples import Health
 
 DT = 0.005
 BARO_EVERY = 4  # 50 Hz
@@ -139,7 +139,9 @@ def test_single_baro_spike_does_not_move_height() -> None:
     assert spiked_est.stats.baro_rejected >= 1
 
 
-def test_lasting_baro_step_is_reacquired() -> None:
+def test_lasting_baro_step_the_imu_did_not_see_is_a_fault() -> None:
+    """A +3 m barometer step at rest, the IMU still: a barometer fault. The height stays
+    on the IMU, the step is never taken in, and the output goes unhealthy."""
     tr = track(rest(30.0))
     t_step = 15.0
     offset = np.where(tr.t >= t_step, 3.0, 0.0)
@@ -151,13 +153,86 @@ def test_lasting_baro_step_is_reacquired() -> None:
             flags.append((t, e.health))
 
     out = run(est, tr, seed=5, baro_offset_m=offset, probe=probe)
-    assert est.stats.baro_resets >= 1
-    after = tr.t >= t_step + 5.0
-    # the height follows the barometer's new level within 5 s
-    assert np.max(np.abs(out["h"][after] - 3.0)) < 0.15
+    assert est.stats.baro_faults == 1 and est.height_resets == 0
+    assert np.max(np.abs(out["h"] - tr.h)) < 0.1
     assert np.all(np.isfinite(out["h"])) and np.all(np.isfinite(out["s"]))
-    assert any(h & Health.BARO_RESET for t, h in flags if t_step <= t <= t_step + 10)
-    assert any(h & Health.BARO_REJECTING for t, h in flags if t_step <= t <= t_step + 5)
+    assert all(h & Health.BARO_REJECTING for t, h in flags if t_step + 0.1 <= t)
+    assert all(h & Health.BARO_FAULT for t, h in flags if t_step + 2.5 <= t)
+    late = [h for t, h in flags if t > t_step + 5.5]
+    assert late and all(h & Health.BARO_REJECTED_TOO_LONG and not h.healthy for h in late)
+
+
+def test_lasting_baro_step_with_the_imu_clipping_is_taken() -> None:
+    """The same step while the accelerometer clips: the IMU is the one that is wrong, so
+    the height is reset to the barometer — counted, the jump exposed, flagged."""
+    tr = track(rest(30.0))
+    t_step = 15.0
+    offset = np.where(tr.t >= t_step, 3.0, 0.0)
+    est = Estimator()
+    flags = []
+
+    def probe(i: int, t: float, e: Estimator) -> None:
+        if t_step - 0.2 < t < t_step + 0.3 and i % 20 == 0:
+            e.imu(t + 1e-4, 160.0, 0.0, -G0)  # clipped samples (a shock)
+        if i % 50 == 0:
+            flags.append((t, e.health))
+
+    out = run(est, tr, seed=5, baro_offset_m=offset, probe=probe)
+    assert est.stats.imu_clipped > 0
+    assert est.height_resets == 1 and est.stats.baro_resets == 1
+    assert est.last_reset_m == pytest.approx(3.0, abs=0.3)
+    after = tr.t >= t_step + 4.0
+    assert np.max(np.abs(out["h"][after] - 3.0)) < 0.15
+    assert any(h & Health.BARO_RESET for t, h in flags if t_step <= t <= t_step + 8)
+    assert est.estimate().height_resets == 1
+
+
+def test_gap_reinitialises_from_the_barometer() -> None:
+    """A 30 s logging gap while the vehicle climbed 10 m: no dead-reckoned velocity, the
+    height continues from the barometer with its σ, and the reset is counted."""
+    est = Estimator()
+    rng = np.random.default_rng(3)
+    est.attitude(0.0, 0.0, 0.0)
+    t = 0.0
+    for i in range(1, 2001):
+        t = i * DT
+        est.imu(t, 0.0, 0.0, -G0 + rng.normal(0.0, 0.02))
+        if i % 4 == 0:
+            est.baro(t, isothermal_pressure(0.0, P0_PA, TEMP_C) + rng.normal(0, 0.5))
+    est.filter.v = 0.8  # the last velocity (a climb) must not be dead-reckoned
+    t += 30.0
+    heights = []
+    for i in range(1, 1001):
+        ti = t + i * DT
+        est.imu(ti, 0.0, 0.0, -G0 + rng.normal(0.0, 0.02))
+        if i % 4 == 0:
+            est.baro(ti, isothermal_pressure(10.0, P0_PA, TEMP_C) + rng.normal(0, 0.5))
+            heights.append(est.height)
+    assert est.height_resets == 1
+    assert est.last_reset_m == pytest.approx(10.0, abs=0.5)
+    assert np.max(np.abs(np.array(heights) - 10.0)) < 1.0
+    assert est.height_std < 0.5
+    assert est.stats.imu_gaps == 0
+
+
+def test_short_pause_is_bridged_and_estimate_at_grows_sigma() -> None:
+    est = Estimator()
+    out = run(est, track(rest(5.0)), seed=2)
+    t = est.t
+    now = est.estimate()
+    ahead = [est.estimate_at(t + d) for d in (0.1, 0.5, 1.0, 2.0)]
+    assert est.t == t and est.estimate().height_std_m == now.height_std_m  # unchanged
+    sig = [e.height_std_m for e in ahead]
+    assert all(b > a for a, b in zip([now.height_std_m, *sig], sig, strict=False))
+    # the documented model: at least (σ_pause·τ²/2)
+    sp = est.config.filter.pause_accel_std_mps2
+    assert sig[-1] >= 0.5 * sp * 2.0**2
+    assert ahead[-1].health & Health.IMU_TIMEOUT
+    assert not ahead[0].health & Health.IMU_TIMEOUT
+    # a 1 s pause is bridged, not a re-initialisation
+    est.imu(t + 1.0, 0.0, 0.0, -G0)
+    assert est.stats.imu_gaps == 1 and est.height_resets == 0
+    assert np.isfinite(out["h"]).all()
 
 
 # ---------------------------------------------------------------- reference barometer
@@ -179,9 +254,11 @@ def test_reference_removes_weather_ramp() -> None:
     weather_h = hypsometric_height(P0_PA + weather[-1], P0_PA, TEMP_C)
     assert est.reference_correction == pytest.approx(-weather_h, abs=0.1)
     assert est.reference_correction > 1.0
-    # the reference did the work: the baro-drift state did not have to absorb the weather
-    # (without the reference it takes up the ~1.3 m itself)
-    assert abs(est.baro_bias) < 0.1
+    # the reference did the work: the weather state took the ~1.3 m, the barometer's own
+    # drift state did not have to absorb it
+    assert est.weather == pytest.approx(weather_h, abs=0.1)
+    assert abs(est.baro_drift) < 0.1
+    assert est.baro_bias == pytest.approx(est.weather + est.baro_drift, abs=1e-9)
     assert est.stats.reference_used > 1000
 
 
@@ -267,19 +344,6 @@ def test_not_initialised_before_baro() -> None:
     assert est.height == 0.0
 
 
-def test_add_dispatches_sample_types() -> None:
-    est = Estimator()
-    assert est.add(AttitudeSample(0.0, 0.0, 0.0))
-    assert est.add(ImuSample(0.005, 0.0, 0.0, -G0))
-    assert est.add(BaroSample(0.005, P0_PA, 20.0))
-    assert est.add(ImuSample(0.010, 0.0, 0.0, -G0))
-    assert est.add(ReferenceSample(0.010, 100900.0, 18.0))
-    assert est.stats.attitude_used == 1 and est.stats.imu_used == 2
-    assert est.stats.baro_used + 1 >= 1 and est.stats.reference_used == 1
-    with pytest.raises(TypeError):
-        est.add(object())
-
-
 def test_quaternion_attitude_equals_euler() -> None:
     from fusion.frames import quaternion_from_euler
 
@@ -333,3 +397,118 @@ def test_imu_gap_during_acceleration_reopens_velocity() -> None:
     dv, sv = first_after
     assert abs(dv) < 3.0 * sv, f"velocity error {dv:.2f} m/s against σ {sv:.3f} m/s"
     assert np.max(np.abs(errs)) < 0.5
+
+
+# ---------------------------------------------------------------- motion never clamped
+def _feed_motion(est: Estimator, t: np.ndarray, h: np.ndarray, a: np.ndarray, *,
+                 seed: int, accel_noise: float, baro_noise: float, baro_every: int = 4,
+                 armed: bool | None = None, gnss: tuple[np.ndarray, float] | None = None,
+                 ref_noise: float | None = None, weather_pa: np.ndarray | None = None):
+    """Feed a vertical motion (level vehicle); returns height, σ at every IMU sample."""
+    rng = np.random.default_rng(seed)
+    n = len(t)
+    w = np.zeros(n) if weather_pa is None else weather_pa
+    est.attitude(0.0, 0.0, 0.0)
+    if armed is not None:
+        est.set_armed(0.0, armed)
+    out_h, out_s = np.full(n, np.nan), np.full(n, np.nan)
+    for i in range(n):
+        ti = float(t[i])
+        est.imu(ti, 0.0, 0.0, float(-(G0 + a[i]) + rng.normal(0.0, accel_noise)))
+        if i % baro_every == 0:
+            hb = h[i] + rng.normal(0.0, baro_noise)
+            est.baro(ti, float(isothermal_pressure(hb, P0_PA, TEMP_C) + w[i]))
+            if ref_noise is not None and i >= 20:
+                hr = rng.normal(0.0, ref_noise)
+                est.reference(ti, float(isothermal_pressure(hr, 100800.0, TEMP_C) + w[i - 20]))
+        if gnss is not None and i % 40 == 0:
+            err, sig = gnss
+            est.gnss(ti, 500.0 + float(h[i] + err[i]) + rng.normal(0.0, sig), 1.0)
+        out_h[i], out_s[i] = est.height, est.height_std
+    return out_h, out_s
+
+
+def _profile(v0: float, seconds: float, *, sweep: float = 0.0, period: float = 8.0):
+    """Height starting at 0 with speed v0 (a start in flight), plus a sinusoidal sweep."""
+    t = np.arange(1, round(seconds / DT) + 1) * DT
+    w = 2.0 * math.pi / period
+    h = v0 * t + sweep * np.sin(w * t)
+    a = -sweep * w * w * np.sin(w * t)
+    return t, h, a
+
+
+def test_start_in_flight_with_unknown_speed_is_honest() -> None:
+    """Started (or restarted) while climbing at 0.9 m/s, armed, on a clean autopilot
+    (baro 0.05 m, IMU 0.03 m/s²): no rest is assumed, and the error stays within its σ."""
+    t, h, a = _profile(0.9, 20.0)
+    est = Estimator()
+    out_h, out_s = _feed_motion(est, t, h, a, seed=1, accel_noise=0.03, baro_noise=0.05,
+                                armed=True)
+    ok = np.isfinite(out_h)
+    err = np.abs(out_h[ok] - h[ok])
+    assert np.all(err < 3.0 * out_s[ok] + 0.02)
+    assert err[t[ok] > 6.0].max() < 0.1
+    assert est.stats.zupt_updates == 0
+    assert est.vz == pytest.approx(0.9, abs=0.05)
+
+
+def test_disarmed_but_carried_is_followed() -> None:
+    """Disarmed, carried through ±3 m: the height follows, no rest is declared in motion."""
+    t, h, a = _profile(0.0, 30.0, sweep=3.0, period=10.0)
+    est = Estimator()
+    out_h, out_s = _feed_motion(est, t, h, a, seed=2, accel_noise=0.05, baro_noise=0.1,
+                                armed=False)
+    late = t > 5.0
+    assert np.max(np.abs(out_h[late] - h[late])) < 0.3
+    assert np.all(np.abs(out_h - h)[np.isfinite(out_h)] < 3.0 * out_s[np.isfinite(out_h)] + 0.05)
+
+
+def test_low_rate_imu_degrades_to_a_barometer_led_honest_estimate() -> None:
+    """IMU and barometer at 2 Hz (a telemetry log): the estimate follows the barometer
+    and its σ stays honest."""
+    t, h, a = _profile(0.0, 120.0, sweep=2.0, period=20.0)
+    keep = np.arange(0, len(t), 100)  # 2 Hz
+    est = Estimator()
+    out_h, out_s = _feed_motion(est, t[keep], h[keep], a[keep], seed=3, accel_noise=0.05,
+                                baro_noise=0.3, baro_every=1)
+    ok = np.isfinite(out_h) & (t[keep] > 10.0)
+    e = out_h[ok] - h[keep][ok]
+    nees = float(np.mean((e / out_s[ok]) ** 2))
+    assert np.sqrt(np.mean(e**2)) < 0.5
+    assert 0.2 < nees < 3.0
+
+
+@pytest.mark.slow
+def test_gnss_bounds_the_weather_drift_without_a_reference() -> None:
+    """Ten minutes hovering (armed: no zero-velocity updates to pin the height), the
+    weather drifting −20 m/h: GNSS altitude (0.4 m off, 0.3 m white) keeps the height
+    within a metre; without it the drift passes."""
+    seconds = 600.0
+    t = np.arange(1, round(seconds / DT) + 1) * DT
+    h = np.zeros(len(t))
+    weather = 240.0 / 3600.0 * t  # +240 Pa/h ≈ −20 m/h
+    err = np.full(len(t), 0.4)  # the receiver's slow error
+    runs = {}
+    for name, gnss in (("gnss", (err, 0.3)), ("none", None)):
+        est = Estimator()
+        out_h, _ = _feed_motion(est, t, h, h, seed=4, accel_noise=0.03, baro_noise=0.2,
+                                gnss=gnss, weather_pa=weather, armed=True)
+        runs[name] = (abs(out_h[-1]), est)
+    assert runs["none"][0] > 2.0
+    assert runs["gnss"][0] < 1.0
+    assert runs["gnss"][1].stats.gnss_used > 1000
+    assert runs["gnss"][1].health & Health.GNSS_ACTIVE
+
+
+def test_a_reference_as_noisy_as_the_vehicle_barometer_does_not_make_it_worse() -> None:
+    """The paper's set-up: two identical barometers (1 m at 7 Hz), the table experiment's
+    motion. With its noise learned the reference helps or stays neutral."""
+    t, h, a = _profile(0.0, 60.0, sweep=1.0, period=6.0)
+    rms = {}
+    for name, ref in (("with", 1.0), ("without", None)):
+        est = Estimator()
+        out_h, _ = _feed_motion(est, t, h, a, seed=5, accel_noise=0.008, baro_noise=1.0,
+                                baro_every=28, ref_noise=ref)
+        ok = np.isfinite(out_h) & (t > 10.0)
+        rms[name] = float(np.sqrt(np.mean((out_h[ok] - h[ok]) ** 2)))
+    assert rms["with"] <= 1.05 * rms["without"]

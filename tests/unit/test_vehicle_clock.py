@@ -169,3 +169,18 @@ def test_a_clock_that_jumps_for_good_is_followed() -> None:
             vc.heartbeat(r)
     assert vc.epochs == 1
     assert sum(x is not None for x in out) > 500
+
+
+def test_a_log_with_two_reboots_has_two_epochs() -> None:
+    """A log (no receive clock) whose boot time goes back twice, a minute apart: two
+    epochs, the continuous time monotonic (the boot time of the second reboot is below the
+    first's, so the gap between epochs is judged on the continuous time)."""
+    vc = VehicleClock()
+    out: list[float] = []
+    for boot0 in (100.0, 3.0, 2.0):
+        for k in range(12_000):  # 60 s at 200 Hz
+            t = vc.imu(boot0 + k * 0.005, None)
+            if t is not None:
+                out.append(t)
+    assert vc.epochs == 2
+    assert monotonic(out) and len(out) > 3 * 12_000 - 40  # the confirming samples held
