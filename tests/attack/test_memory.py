@@ -19,11 +19,18 @@ pytestmark = pytest.mark.slow
 
 GB = 1 << 30
 LIMIT_MB = 200.0
+# the child's own peak: VmHWM of its address space (ru_maxrss is kept across exec on
+# Linux, so a child of a large test process would report the parent's size)
 CHILD = """
 import resource, sys
 from companion.apps.cli import main
 code = main(["-q", "replay", sys.argv[1], "--out", sys.argv[2], "--no-progress"])
-print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
+try:
+    with open("/proc/self/status") as fh:
+        hwm = [line for line in fh if line.startswith("VmHWM:")]
+    print(int(hwm[0].split()[1]) / 1024.0)
+except (OSError, IndexError, ValueError):
+    print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
 sys.exit(code)
 """
 
