@@ -132,6 +132,9 @@ class Companion:
             self.ref_backend.open()
 
     def close(self) -> None:
+        counters = self.backend.link_counters()
+        if counters:
+            log.info("link: %s", ", ".join(f"{k} {v}" for k, v in counters.items()))
         self.backend.close()
         if self.ref_backend is not None:
             self.ref_backend.close()
@@ -351,6 +354,7 @@ class Companion:
             "sent": self.sent,
             "autopilot": self.autopilot,
             "output": self.output,
+            "refused_signing": int(self.backend.link_counters().get("refused_signing", 0)),
         }
 
     def status_text(self, now: float | None = None) -> str:
@@ -361,9 +365,11 @@ class Companion:
         height = (f"h {h:+.2f} m sigma {sig:.2f}" if math.isfinite(h) and math.isfinite(sig)
                   else "h - (no estimate yet)")
         who = f" ({s['reference']})" if s["reference"] else ""
+        refused = (f" | refused (signing) {s['refused_signing']}" if s["refused_signing"]
+                   else "")
         return (f"in: imu {s['imu_hz']:.0f} Hz att {s['att_hz']:.0f} baro {s['baro_hz']:.0f} "
                 f"ref {s['ref_hz']:.0f}{who} | out {s['out_hz']:.1f} Hz {s['output'] or '-'} | "
-                f"{height} | ref age {ref} | {state}")
+                f"{height} | ref age {ref} | {state}{refused}")
 
     def _status_line(self, now: float) -> None:
         if self.status_stream is not None:
