@@ -7,8 +7,9 @@
   the error budget (each error source removed in turn). ``--write`` puts the tables into
   BENCHMARKS.md between markers.
 * ``bench speed`` — the default filter's cost per IMU sample (µs, median over a long run).
-* ``bench replay`` / ``bench live`` — see :mod:`companion.apps.bench_replay`,
-  :mod:`companion.apps.bench_live`.
+* ``bench replay`` / ``bench live`` / ``bench attack`` — see
+  :mod:`companion.apps.bench_replay`, :mod:`companion.apps.bench_live`,
+  :mod:`companion.apps.bench_attack`.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.apps import bench_live, bench_replay, compare
+from companion.apps import bench_attack, bench_live, bench_replay, compare
 from fusion import evaluation as ev
 from fusion.benchmark import population_report, write_section
 from fusion.calibration import SIX_FACES, assess, simulate_static_session
@@ -321,6 +322,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     for name, main, text in (
         ("replay", bench_replay.main, "replay speed against pymavlink"),
         ("live", bench_live.main, "live companion CPU share and latency"),
+        ("attack", bench_attack.main, "the companion attacked on its link, per attack"),
         ("compare", compare.main, "recorded flights replayed against their truth"),
     ):
         d = bsub.add_parser(name, help=text, add_help=False)

@@ -15,7 +15,9 @@ reaches the companion is exactly what a hostile device could send:
 * :class:`FakeReference` — a "ground barometer" whose pressure ramps as if it climbed;
 * :class:`HijackHeartbeat` — an autopilot HEARTBEAT from another system before the real one;
 * :class:`ClockStorm` — IMU messages spoofed as the vehicle whose time_usec alternates between
-  two clocks (a time_boot_ms about to wrap is the simulated autopilot's ``boot_offset_s``).
+  two clocks (a time_boot_ms about to wrap is the simulated autopilot's ``boot_offset_s``);
+* :func:`sign_autopilot` — the simulated autopilot signing with a key, and refusing what
+  is not signed with it (as PX4 and ArduPilot do once a key is set).
 """
 
 from __future__ import annotations
@@ -85,6 +87,20 @@ def encoder(sysid: int, compid: int, key: bytes | None = None, link_id: int = 0,
         mav.signing.timestamp = timestamp if timestamp is not None else int(
             (time.time() - 1_420_070_400) * 100_000)
     return mav
+
+
+def sign_autopilot(sim: Any, key: bytes, link_id: int = 0) -> None:
+    """Make the simulated autopilot ``sim`` sign everything it sends with ``key`` and
+    refuse frames not signed with it (pymavlink's own check: a wrong signature, an
+    unsigned frame or a replayed timestamp is BAD_DATA, counted in ``stats.bad_replies``)."""
+    ts = int((time.time() - 1_420_070_400) * 100_000)
+    for mav in (sim.mav, sim.mav_ref, sim.mav_str):
+        mav.signing.secret_key = key
+        mav.signing.sign_outgoing = True
+        mav.signing.link_id = link_id
+        mav.signing.timestamp = ts
+    sim.parser.signing.secret_key = key
+    sim.parser.signing.timestamp = ts
 
 
 def frame(mav: Any, name: str, **fields: Any) -> bytes:
