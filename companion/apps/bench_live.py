@@ -8,9 +8,15 @@ once the companion is sending:
 
 * CPU share = Δ process CPU time / Δ wall time (100 % = one core);
 * latency = from the arrival of the IMU message (the time stamped by the backend before
-  the frame is parsed) to the return of the send of the estimate propagated to it, p50/p99.
+  the frame is parsed) to the return of the send of the estimate propagated to it, p50/p99;
+* first height = from the simulated autopilot's start to the companion's first send.
 
-Goals: ≤ 5 % of one core, p99 ≤ 2 ms. Printed, never asserted.
+Both UDP frame decoders are measured in the same call, one after the other against the
+same simulated traffic: the project's own (``fast``, :mod:`companion.io.frames`) and
+pymavlink's parser (``pymavlink``), each behind the same datagram transport. Run it on a
+quiet machine: another process taking the cores shows up in the wall-clock figures.
+
+Goals: ≤ 2 % of one core, p99 ≤ 2 ms, first height ≤ 2 s. Printed, never asserted.
 """
 
 from __future__ import annotations
@@ -33,14 +39,17 @@ from companion.simulated.autopilot import SimAutopilot
 from companion.simulated.loopback import free_udp_port
 from companion.simulated.scenario import load_scenario
 
-GOAL_CPU = 5.0
+GOAL_CPU = 2.0
 GOAL_P99_MS = 2.0
+GOAL_FIRST_S = 2.0
+DECODERS = ("fast", "pymavlink")
 
 
 def measure(duration_s: float = 30.0, backend: str = "pymavlink", rate_hz: float = 30.0,
-            warmup_s: float = 8.0) -> dict[str, float]:
+            warmup_s: float = 8.0, decoder: str = "fast") -> dict[str, float]:
     port = free_udp_port()
-    cfg = load_config([], {"output.rate_hz": rate_hz, "output.status_period_s": 3600.0})
+    cfg = load_config([], {"output.rate_hz": rate_hz, "output.status_period_s": 3600.0,
+                           "link.decoder": decoder})
     cfg.link.connect = f"udpin:127.0.0.1:{port}"
     comp = Companion(cfg, backend_name=backend, status_stream=None)
     comp.record_latency = True
@@ -55,11 +64,15 @@ def measure(duration_s: float = 30.0, backend: str = "pymavlink", rate_hz: float
     gc.collect()
     gc.freeze()  # as Companion.run does
     try:
-        t_end_warm = time.monotonic() + warmup_s + 5.0
+        t_start = time.monotonic()
+        t_end_warm = t_start + warmup_s + 5.0
         while not comp.sending and time.monotonic() < t_end_warm:
             comp.step(0.01)
         if not comp.sending:
             raise RuntimeError(f"the companion never started sending ({comp.reason})")
+        first_s = time.monotonic() - t_start  # (the simulator's start-up included)
+        while time.monotonic() - t_start < warmup_s:
+            comp.step(0.01)
         comp.latencies.clear()
         n_imu0 = comp.link.rates.rate("HIGHRES_IMU", time.monotonic())
         cpu0, wall0, sent0 = time.process_time(), time.monotonic(), comp.sent
@@ -88,6 +101,7 @@ def measure(duration_s: float = 30.0, backend: str = "pymavlink", rate_hz: float
         "latency_p99_ms": float(np.percentile(lat, 99)) if lat.size else float("nan"),
         "latency_max_ms": float(lat.max()) if lat.size else float("nan"),
         "samples": float(lat.size),
+        "first_height_s": first_s,
     }
 
 
@@ -126,11 +140,30 @@ def measure_offline(seconds: float = 30.0, backend: str = "pymavlink") -> dict[s
             "sent": float(sent.count("ODOMETRY"))}
 
 
+def report(label: str, r: dict[str, float]) -> list[str]:
+    cpu_ok = "meets" if r["cpu_percent"] <= GOAL_CPU else "MISSES"
+    lat_ok = "meets" if r["latency_p99_ms"] <= GOAL_P99_MS else "MISSES"
+    first_ok = "meets" if r["first_height_s"] <= GOAL_FIRST_S else "MISSES"
+    return [
+        f"live companion, {label}: {r['duration_s']:.0f} s at {r['imu_hz']:.0f} Hz "
+        f"HIGHRES_IMU, output {r['out_hz']:.1f} Hz",
+        f"  CPU: {r['cpu_percent']:.1f} % of one core (user {r['user_percent']:.1f} %, "
+        f"kernel {r['system_percent']:.1f} %; {cpu_ok} the goal ≤ {GOAL_CPU:g} %)",
+        f"  latency IMU arrival → estimate sent: p50 {r['latency_p50_ms']:.2f} ms, "
+        f"p99 {r['latency_p99_ms']:.2f} ms, max {r['latency_max_ms']:.2f} ms over "
+        f"{r['samples']:.0f} messages ({lat_ok} the goal p99 ≤ {GOAL_P99_MS:g} ms)",
+        f"  first height {r['first_height_s']:.1f} s after start, the simulator's start-up "
+        f"included ({first_ok} the goal ≤ {GOAL_FIRST_S:g} s)",
+    ]
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="heightfuse bench live", description=__doc__.split("\n")[0])
     p.add_argument("--duration", type=float, default=30.0, help="measured seconds (default 30)")
     p.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink")
     p.add_argument("--rate", type=float, default=30.0, help="output rate, Hz (default 30)")
+    p.add_argument("--decoder", choices=(*DECODERS, "both"), default="both",
+                   help="UDP frame decoder(s) measured (default both, in the same call)")
     p.add_argument("--offline-only", action="store_true",
                    help="only the per-frame cost without sockets")
     if argv and argv[0] == "--":  # `heightfuse bench live -- --duration 20`
@@ -142,16 +175,18 @@ def main(argv: list[str] | None = None) -> int:
           f"{o['cpu_percent']:.1f} % of one core (the floor, without sockets and wake-ups)")
     if args.offline_only:
         return 0
-    r = measure(args.duration, args.backend, args.rate)
-    cpu_ok = "meets" if r["cpu_percent"] <= GOAL_CPU else "MISSES"
-    lat_ok = "meets" if r["latency_p99_ms"] <= GOAL_P99_MS else "MISSES"
-    print(f"live companion ({args.backend}), {r['duration_s']:.0f} s at {r['imu_hz']:.0f} Hz "
-          f"HIGHRES_IMU, output {r['out_hz']:.1f} Hz")
-    print(f"  CPU: {r['cpu_percent']:.1f} % of one core (user {r['user_percent']:.1f} %, "
-          f"kernel {r['system_percent']:.1f} %; {cpu_ok} the goal ≤ {GOAL_CPU:g} %)")
-    print(f"  latency IMU arrival → estimate sent: p50 {r['latency_p50_ms']:.2f} ms, "
-          f"p99 {r['latency_p99_ms']:.2f} ms, max {r['latency_max_ms']:.2f} ms over "
-          f"{r['samples']:.0f} messages ({lat_ok} the goal p99 ≤ {GOAL_P99_MS:g} ms)")
+    decoders = DECODERS if args.decoder == "both" else (args.decoder,)
+    results = {}
+    for decoder in decoders:  # one after the other, against the same simulated traffic
+        results[decoder] = measure(args.duration, args.backend, args.rate, decoder=decoder)
+        for line in report(f"{args.backend} backend, {decoder} decoder", results[decoder]):
+            print(line, flush=True)
+    if len(results) == 2:
+        fa, pm = results["fast"], results["pymavlink"]
+        print(f"fast decoder vs pymavlink: CPU {fa['cpu_percent']:.1f} % vs "
+              f"{pm['cpu_percent']:.1f} %, p50 {fa['latency_p50_ms']:.2f} vs "
+              f"{pm['latency_p50_ms']:.2f} ms, p99 {fa['latency_p99_ms']:.2f} vs "
+              f"{pm['latency_p99_ms']:.2f} ms")
     return 0
 
 

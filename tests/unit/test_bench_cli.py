@@ -39,3 +39,11 @@ def test_bench_calibration_prints_recovery(capsys) -> None:
     assert main(["bench", "calibration", "--seeds", "2"]) == 0
     out = capsys.readouterr().out
     assert "| 6 faces + 3 tilted |" in out and "good 2" in out
+
+
+@pytest.mark.slow
+def test_bench_live_measures_both_decoders_in_one_call(capsys) -> None:
+    assert main(["bench", "live", "--duration", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "fast decoder:" in out and "pymavlink decoder:" in out
+    assert "fast decoder vs pymavlink: CPU" in out
