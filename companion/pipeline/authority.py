@@ -718,7 +718,7 @@ class VehicleClock:
         old.offset = 0.0
         self.driver = name
 
-    def follow(self, t_raw: float, recv: float | None, boot_ms: bool = True,
+    def follow(self, t_raw: float, recv: float | None, *, boot_ms: bool = True,
                stream: object = None) -> float | None:
         """The continuous time of another vehicle stream's sample (barometer, attitude,
         position; ``boot_ms``: its time is a ``time_boot_ms``): it follows the IMU's
