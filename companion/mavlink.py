@@ -89,6 +89,9 @@ ATTITUDE_TYPES = ("ATTITUDE", "ATTITUDE_QUATERNION")
 GNSS_TYPES = ("GPS_RAW_INT",)  # the receiver's own altitude (GLOBAL_POSITION_INT is the
 # autopilot's estimate, its barometer in it: not an independent measurement)
 OTHER_TYPES = ("HEARTBEAT", "LOCAL_POSITION_NED")
+# the IMU messages stamped with time_boot_ms (the others carry time_usec); every other
+# message read is stamped with time_boot_ms, except GPS_RAW_INT (time_usec)
+IMU_TIME_BOOT_MS = ("SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3")
 READ_TYPES = IMU_TYPES + BARO_TYPES + ATTITUDE_TYPES + GNSS_TYPES + OTHER_TYPES
 
 # the autopilots served, by the names used in configuration and on the command line

@@ -45,12 +45,14 @@ from typing import Any, TextIO
 
 from companion.config import AppConfig, load_config
 from companion.errors import UsageError
-from companion.io.connect import BACKENDS, make_backend
-from companion.io.transport import Backend, Received
+from companion.io.connect import BACKENDS, is_can_url, make_backend
+from companion.io.signing import signing_state
+from companion.io.transport import Arrival, Backend
+from companion.io.udp_transport import DECODERS
 from companion.link import Link
+from companion.link.reference import ReferenceLink
 from companion.link.streams import RateMeter
 from companion.mavlink import (
-    BARO_TYPES,
     MAV_SEVERITY_CRITICAL,
     MAV_SEVERITY_INFO,
     MAV_SEVERITY_NOTICE,
@@ -59,7 +61,7 @@ from companion.mavlink import (
 from companion.output.encode import OUTPUTS, EncodeError
 from companion.output.gate import OutputGate
 from companion.pipeline import Pipeline
-from companion.pipeline.authority import Identity
+from companion.pipeline.authority import Identity, RoleLimits
 from fusion.samples import Health
 
 log = logging.getLogger(__name__)
@@ -67,6 +69,7 @@ log = logging.getLogger(__name__)
 BRIDGE_LATE_FRACTION = 0.5  # no new IMU sample this far past a due send: predict instead
 POLL_PERIOD_S = 0.02  # link housekeeping (heartbeat, requests, time-outs) at 50 Hz
 HEALTH_CHECK_PERIOD_S = 0.05  # while sending, health is re-checked this often without IMU
+TURN_BUDGET_S = 0.015  # messages handled per turn for this long at most (a flood is dropped)
 
 
 class Companion:
@@ -86,21 +89,31 @@ class Companion:
         self.status_stream = status_stream
         lc = cfg.link
         self.backend = make_backend(backend_name, lc.connect, lc.source_system or 1,
-                                    lc.source_component)
+                                    lc.source_component, decoder=lc.decoder,
+                                    signing=signing_state(lc.signing_key_file,
+                                                          lc.signing_link_id,
+                                                          lc.signing_timestamp_file))
         self.ref_backend: Backend | None = None
         if lc.reference:
-            self.ref_backend = make_backend(backend_name, lc.reference, lc.source_system or 1,
-                                            lc.source_component)
+            self.ref_backend = make_backend(
+                backend_name, lc.reference, lc.source_system or 1, lc.source_component,
+                decoder=lc.decoder,
+                signing=None if is_can_url(lc.reference) else signing_state(
+                    lc.signing_key_file, (lc.signing_link_id + 1) % 256,
+                    lc.signing_timestamp_file))
         self.pipeline = Pipeline(cfg.estimator, identity=Identity(
             lc.vehicle_sysid, lc.reference_sysid, cfg.estimator.reference.enabled,
-            vehicle_from_heartbeat=True))
+            vehicle_from_heartbeat=True, limits=RoleLimits(vehicle_timeout_s=lc.link_timeout_s)))
         self.link = Link(self.backend, lc, clock=clock, identity=self.pipeline.identity,
                          vehicle_clock=self.pipeline.clock)
+        self.ref_link = (ReferenceLink(self.ref_backend, lc, self.pipeline.identity, clock)
+                         if self.ref_backend is not None else None)
         self.gate = OutputGate(self.pipeline, cfg.output)
         self.out_rates = RateMeter()
         self.sent = 0
         self.refused = 0  # estimates the encoder refused (never sent)
         self.clamped = 0
+        self.overload_dropped = 0  # messages dropped: more arrived than one turn may handle
         self.latencies: list[float] = []  # IMU arrival → sent, s (kept when record_latency)
         self.record_latency = False
         self.sending = False
@@ -125,6 +138,9 @@ class Companion:
             self.ref_backend.open()
 
     def close(self) -> None:
+        counters = self.backend.link_counters()
+        if counters:
+            log.info("link: %s", ", ".join(f"{k} {v}" for k, v in counters.items()))
         self.backend.close()
         if self.ref_backend is not None:
             self.ref_backend.close()
@@ -166,7 +182,11 @@ class Companion:
             log.warning("receive failed: %s", exc)
             time.sleep(min(timeout_s, 0.05))
             batch = []
-        for rx in batch:
+        deadline = self.clock() + TURN_BUDGET_S
+        for i, rx in enumerate(batch):
+            if i & 63 == 63 and self.clock() > deadline:
+                self.overload_dropped += len(batch) - i  # bounded work per turn
+                break
             self._on_rx(rx)
         if self.ref_backend is not None:
             try:
@@ -180,6 +200,12 @@ class Companion:
             self.link.poll(now)
             for kind, text in self.link.pop_events():
                 self._on_link_event(kind, text)
+            for _, text in self.pipeline.identity.pop_events():
+                self.say(text, MAV_SEVERITY_WARNING)
+            if self.ref_link is not None:
+                self.ref_link.poll(now)
+                for _, text in self.ref_link.pop_events():
+                    self.say(text, MAV_SEVERITY_WARNING)
         self._maybe_send(now)
         if self.sending and now - self._last_check >= HEALTH_CHECK_PERIOD_S:
             # nothing arrives (link lost, IMU gone): notice it without waiting for data
@@ -191,7 +217,7 @@ class Companion:
             self._last_status = now
             self._status_line(now)
 
-    def _on_rx(self, rx: Received) -> None:
+    def _on_rx(self, rx: Arrival) -> None:
         role = self.link.handle(rx)
         if role is None:
             return
@@ -202,10 +228,12 @@ class Companion:
             self._new_imu = True
             self._maybe_send(self.clock())
 
-    def _on_reference_link(self, rx: Received) -> None:
-        if rx.msg.get_type() in BARO_TYPES:
+    def _on_reference_link(self, rx: Arrival) -> None:
+        ref = self.ref_link
+        if ref is not None and ref.handle(rx):
             self._last_ref_rx = rx.t
-        self.pipeline.feed_reference_link(rx.t, rx.msg)
+            self.pipeline.feed_reference_link(rx.t, rx.msg,
+                                              ref.describe() if ref.can else None)
 
     def _on_link_event(self, kind: str, text: str) -> None:
         if kind == "reboot":  # the output gate takes the datum again
@@ -225,6 +253,9 @@ class Companion:
         """None when it is safe to send, else the reason: the link, then the output gate."""
         if not self.link.connected or self.link.vehicle is None:
             return "no autopilot link"
+        refused = self.pipeline.identity.vehicle_refused
+        if refused is not None:
+            return f"vehicle refused: {refused}"
         return self.gate.why_silent(now)
 
     def _set_silent(self, reason: str) -> None:
@@ -335,7 +366,9 @@ class Companion:
             "imu_hz": self.link.imu_rate(now),
             "att_hz": r.rate("ATTITUDE", now),
             "baro_hz": r.rate("SCALED_PRESSURE", now),
-            "ref_hz": r.rate("REFERENCE", now),
+            "ref_hz": (self.ref_link.rate(now) if self.ref_link is not None
+                       else r.rate("REFERENCE", now)),
+            "reference": self.pipeline.identity.reference_label(),
             "out_hz": self.out_rates.rate("out", now),
             "height_m": est.height if math.isfinite(est.t) else math.nan,
             "sigma_m": est.height_std if math.isfinite(est.t) else math.nan,
@@ -345,6 +378,7 @@ class Companion:
             "sent": self.sent,
             "autopilot": self.autopilot,
             "output": self.output,
+            "refused_signing": int(self.backend.link_counters().get("refused_signing", 0)),
         }
 
     def status_text(self, now: float | None = None) -> str:
@@ -354,9 +388,12 @@ class Companion:
         h, sig = s["height_m"], s["sigma_m"]
         height = (f"h {h:+.2f} m sigma {sig:.2f}" if math.isfinite(h) and math.isfinite(sig)
                   else "h - (no estimate yet)")
+        who = f" ({s['reference']})" if s["reference"] else ""
+        refused = (f" | refused (signing) {s['refused_signing']}" if s["refused_signing"]
+                   else "")
         return (f"in: imu {s['imu_hz']:.0f} Hz att {s['att_hz']:.0f} baro {s['baro_hz']:.0f} "
-                f"ref {s['ref_hz']:.0f} | out {s['out_hz']:.1f} Hz {s['output'] or '-'} | "
-                f"{height} | ref age {ref} | {state}")
+                f"ref {s['ref_hz']:.0f}{who} | out {s['out_hz']:.1f} Hz {s['output'] or '-'} | "
+                f"{height} | ref age {ref} | {state}{refused}")
 
     def _status_line(self, now: float) -> None:
         if self.status_stream is not None:
@@ -372,12 +409,18 @@ def config_from_args(args: argparse.Namespace) -> AppConfig:
         "link.reference": args.reference,
         "output.message": args.output,
         "output.rate_hz": args.rate,
+        "link.signing_key_file": getattr(args, "signing_key", None),
+        "link.reference_sysid": getattr(args, "reference_sysid", None),
+        "link.vehicle_sysid": getattr(args, "vehicle_sysid", None),
+        "link.decoder": getattr(args, "decoder", None),
     }
     cfg = load_config(args.config or [], overrides)
     if cfg.output.message not in (*OUTPUTS, "auto"):
         raise UsageError(f"output.message must be auto, {', '.join(OUTPUTS)}")
     if not cfg.output.rate_hz > 0:
         raise UsageError("the output rate must be positive")
+    if cfg.link.decoder not in DECODERS:
+        raise UsageError(f"link.decoder must be one of {', '.join(DECODERS)}")
     return cfg
 
 
@@ -420,7 +463,18 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]
     p.add_argument("--reference", default=None, metavar="URL",
                    help="a separate link to the reference barometer: a MAVLink URL, or "
                         "can:INTERFACE:CHANNEL[:NODEID] for DroneCAN StaticPressure "
-                        "(default: any other system's SCALED_PRESSURE on the main link)")
+                        "(default: none, unless --reference-sysid names one on the main "
+                        "link)")
+    p.add_argument("--reference-sysid", type=int, default=None, metavar="ID",
+                   help="the system on the main link whose SCALED_PRESSURE is the ground "
+                        "reference (never picked automatically)")
+    p.add_argument("--vehicle-sysid", type=int, default=None, metavar="ID",
+                   help="the autopilot's system id (default: the first autopilot heard)")
+    p.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="MAVLink 2 signing key (32 bytes, 64 hex digits or a passphrase): "
+                        "sign what is sent, refuse unsigned or wrongly signed frames")
+    p.add_argument("--decoder", choices=DECODERS, default=None,
+                   help="UDP frame decoder (default fast, the project's own)")
     p.add_argument("--output", choices=OUTPUTS, default=None,
                    help="message to send (default per autopilot: odometry)")
     p.add_argument("--rate", type=float, default=None, metavar="HZ",

@@ -12,6 +12,7 @@ from companion.config import LinkConfig
 from companion.io.transport import Backend, Received
 from companion.link import Link
 from companion.link.streams import ACK_TIMEOUT_S, STREAM_CHECK_AFTER_S, RateMeter
+from companion.link.streams import MIN_SET_PERIOD_S as STREAM_SET_PERIOD_S
 from companion.mavlink import MAV_CMD_SET_MESSAGE_INTERVAL, msg_name
 from companion.pipeline import Pipeline
 from companion.pipeline.authority import Identity
@@ -227,12 +228,17 @@ def test_reboot_detected_and_streams_asked_again():
         clk.t += 0.005
         feed_both(imu(300.0 + k * 0.005))
     n = len(requested(be))
-    for k in range(5):  # the clock restarted
+    clk.t += 2.0  # the autopilot reboots: silent, then its clock restarts
+    for k in range(20):
         clk.t += 0.005
         feed_both(imu(0.4 + k * 0.005))
     kinds = [k for k, _ in link.pop_events()]
     assert "reboot" in kinds
     assert link.reboots == 1
+    assert len(requested(be)) == n  # the set was asked for < 5 s ago: it waits its turn
+    clk.t += STREAM_SET_PERIOD_S
+    feed(link, clk, heartbeat())
+    link.poll()
     assert len(requested(be)) == n + 1
 
 
@@ -248,11 +254,16 @@ def test_link_loss_and_return(setup):
     feed(link, clk, heartbeat())
     assert link.connected
     assert [k for k, _ in link.pop_events()] == ["regained"]
+    assert len(requested(be)) == n  # the set was asked for < 5 s ago: it waits its turn
+    clk.t += STREAM_SET_PERIOD_S
+    feed(link, clk, heartbeat())
+    link.poll()
     assert len(requested(be)) == n + 1  # asked again: it may have rebooted meanwhile
 
 
-def test_unexpected_systems_ignored_reference_accepted(setup):
-    _, clk, link = setup
+def test_unexpected_systems_ignored_reference_accepted():
+    be, clk = FakeBackend(), Clock()
+    link = Link(be, LinkConfig(reference_sysid=2), clock=clk, clock_ns=clk.ns)
     assert feed(link, clk, imu(1.0)) is None  # nothing before the autopilot is known
     feed(link, clk, heartbeat())
     assert feed(link, clk, imu(1.0)) == "vehicle"
@@ -265,21 +276,29 @@ def test_unexpected_systems_ignored_reference_accepted(setup):
     assert link.ignored >= 3
 
 
-def test_no_reference_locked_before_the_autopilot_is_known(setup):
+def test_no_reference_locked_before_the_autopilot_is_known():
     """Joining mid-stream: the autopilot's SCALED_PRESSURE before its first HEARTBEAT must
-    not be taken for the ground reference."""
-    _, clk, link = setup
+    not be taken for the ground reference (replay's policy of picking one unnamed)."""
+    be, clk = FakeBackend(), Clock()
+    link = Link(be, LinkConfig(), clock=clk, clock_ns=clk.ns,
+                identity=Identity(vehicle_from_heartbeat=True, auto_reference=True))
     assert feed(link, clk, pressure(1)) is None
     feed(link, clk, heartbeat())
     assert feed(link, clk, pressure(2)) == "reference"
     assert feed(link, clk, pressure(1)) == "vehicle"
 
 
-def test_statustext_fits_50_bytes(setup):
+def test_statustext_fits_50_bytes_or_is_split_in_chunks(setup):
     be, _, link = setup
+    link.send_statustext("short")
+    one = be.of("STATUSTEXT")[-1]
+    assert one["text"] == b"hf: short" and one["id"] == 0 and one["chunk_seq"] == 0
     link.send_statustext("x" * 80)
-    text = be.of("STATUSTEXT")[-1]["text"]
-    assert isinstance(text, bytes) and len(text) == 50
+    chunks = be.of("STATUSTEXT")[-2:]
+    assert [len(c["text"]) for c in chunks] == [50, 34]
+    assert chunks[0]["id"] == chunks[1]["id"] != 0
+    assert [c["chunk_seq"] for c in chunks] == [0, 1]
+    assert b"".join(c["text"] for c in chunks) == b"hf: " + b"x" * 80
 
 
 def test_rate_meter():
