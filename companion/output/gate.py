@@ -114,6 +114,7 @@ class OutputGate:
         self.events: list[str] = []  # what to tell the autopilot (STATUSTEXT), oldest first
         self._last: tuple[float, float, float] | None = None  # stamp (s), height, σ sent
         self._last_src_t: float | None = None  # the newest sample behind the last message
+        self._health_memo: tuple[tuple[float, float], Health] | None = None
         self._resets_seen: int | None = None  # the estimator's height_resets announced
         self._reset_pending = False  # the next message must carry a new reset_counter
         pipeline.clock.listeners.append(self._on_epoch)
@@ -157,7 +158,15 @@ class OutputGate:
         mapped onto it; a backlog delivered at once is still a pause until it is read)."""
         if self.pause_s(now) > self.imu_timeout_s:
             return True
-        return bool(self.pipeline.health_at_receive(now) & Health.IMU_TIMEOUT)
+        return bool(self._health_at_receive(now) & Health.IMU_TIMEOUT)
+
+    def _health_at_receive(self, now: float) -> Health:
+        """The pipeline's health at ``now``, computed once per (now, newest sample): one
+        send asks several times."""
+        key = (now, self.pipeline.est.t)
+        if self._health_memo is None or self._health_memo[0] != key:
+            self._health_memo = (key, self.pipeline.health_at_receive(now))
+        return self._health_memo[1]
 
     def predicting(self, now: float) -> bool:
         """The estimate for ``now`` must be predicted: bridging, or no new IMU sample since
@@ -200,7 +209,7 @@ class OutputGate:
             if pause > self.config.bridge_max_s:
                 return f"no IMU data for {pause:.1f} s"
         # bridging: the health of the newest sample (the pause's time-outs are bridged)
-        h = pipe.est.health & ~Health.IMU_TIMEOUT if bridging else pipe.health_at_receive(now)
+        h = pipe.est.health & ~Health.IMU_TIMEOUT if bridging else self._health_at_receive(now)
         if not h & Health.INITIALISED:
             return "not initialised (no barometer yet)"
         for flag, text in ((Health.IMU_TIMEOUT, "IMU timeout"),
