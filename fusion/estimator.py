@@ -62,6 +62,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -78,6 +79,7 @@ from fusion.filters.height import (
     GE_,
     H_,
     K_,
+    LAZY_STATES,
     LEVEL,
     N_STATES,
     R_,
@@ -87,6 +89,7 @@ from fusion.filters.height import (
     HeightFilter,
     HeightNoise,
     Innovation,
+    Row,
 )
 from fusion.frames import down_row_from_euler, down_row_from_quaternion
 from fusion.samples import Estimate, Health
@@ -131,6 +134,7 @@ _ACC_PRIOR_WEIGHT = 10.0  # the configured accel noise counts as this many sampl
 _ACC_CLIP = 25.0  # one second difference counts at most this many times the estimate
 _NIS_TAU_S = 10.0  # the barometer's normalised innovations, low-passed over this
 _MAX_IMU_FACTOR = 100.0
+_SCALE_ROW = Row((K_,), (1.0,))  # a known air temperature observes the scale error
 
 SOURCES = ("baro", "reference", "gnss", "zero_velocity")
 _STATUS_COLUMNS = ("innovation", "innovation_variance", "test_ratio", "innovation_rejected",
@@ -195,6 +199,10 @@ class TemperatureInfo:
 
 class Estimator:
     """The default height estimator (see the module docstring)."""
+
+    filter_class: ClassVar[type[HeightFilter]] = HeightFilter
+    """The filter's implementation (the tests run the dense reference form through the
+    whole estimator and hold the two equal)."""
 
     def __init__(self, config: EstimatorConfig | None = None, record: bool = False) -> None:
         self.config = cfg = config or EstimatorConfig()
@@ -375,29 +383,27 @@ class Estimator:
         rec = self._recorder
         if rec is not None and rec.open:
             rec.posterior(flt)
+        mdr = fc.max_dead_reckoning_s
         if dt > fc.max_imu_gap_s:
             self._gap(dt, flt)
-        elif t - self.baro_ctl.status.time_last_fuse > fc.max_dead_reckoning_s \
-                and t - self._t_init > fc.max_dead_reckoning_s:
+            e = a_up - flt.ba
+        elif t > self.baro_ctl.status.time_last_fuse + mdr and t > self._t_init + mdr:
             # the IMU alone for this long says nothing about the height any more: hold it
             # (counted as a re-initialisation: the barometer's return sets the height)
             if self._reset_pending is None:
                 self._reinitialise(flt, flt.h, fc.gap_accel_mps2**2)
             flt.v = 0.0
             flt.predict(dt, flt.bias_up(row), row)
+            e = a_up - flt.ba
         else:
             self._imu_dt += 0.01 * (dt - self._imu_dt)
-            flt.predict(dt, a_up, row)
-            e = a_up - flt.ba
+            e = flt.predict(dt, a_up, row)
             self._dr_h += (self._dr_v + 0.5 * e * dt) * dt
             self._dr_v += e * dt
             self._u_sum += e
             self._u_n += 1
         # rest detection
-        rest = self.rest
-        if rest.sample(t, a_up - flt.ba, gx * gx + gy * gy + gz * gz,
-                       math.sqrt(max(flt.bias_up_var(), 0.0)),
-                       math.sqrt(max(flt.velocity_var(), 0.0))):
+        if self.rest.sample(t, e, gx * gx + gy * gy + gz * gz, self._rest_sigmas):
             self._zero_velocity(t, flt)
         if rec is not None:
             self._rec_t.append(t)
@@ -406,10 +412,17 @@ class Estimator:
             rec.sample(flt)
         return True
 
+    def _rest_sigmas(self) -> tuple[float, float]:
+        """(σ of the bias share, σ of the speed) for the rest detector."""
+        flt = self.filter
+        assert flt is not None
+        return (math.sqrt(max(flt.bias_up_var(), 0.0)),
+                math.sqrt(max(flt.velocity_var(), 0.0)))
+
     def _zero_velocity(self, t: float, flt: HeightFilter) -> None:
         self._propagate_noise()
-        hvec, pred = zupt_row(flt)
-        inn = flt.innovate(hvec, pred, 0.0, zupt_noise(self.config.zero_velocity.noise_mps))
+        row, pred = zupt_row(flt)
+        inn = flt.innovate(row, pred, 0.0, zupt_noise(self.config.zero_velocity.noise_mps))
         if self.rest.decide(t, inn) == ZuptDecision.REJECT:
             self.stats.zupt_rejected += 1
             return
@@ -563,8 +576,8 @@ class Estimator:
         in_ge = self._in_ground_effect(flt)
         r, gate = ctl.noise_and_gate(in_ge)
         u = self._thrust_u()
-        hvec, pred = baro_row(flt, age, u)
-        inn = flt.innovate(hvec, pred, z, r)
+        row, pred = baro_row(flt, age, u)
+        inn = flt.innovate(row, pred, z, r)
         was_fault = ctl.state == BaroState.FAULT
         self._track_nis(t, inn)
         decision, inn = ctl.decide(t, z, inn, gate, self._imu_suspect(t))
@@ -591,8 +604,8 @@ class Estimator:
             self._modify(reset)
             self._count_reset(t)
             self.rest.release()
-            hvec, pred = baro_row(flt, age, u)
-            inn = flt.innovate(hvec, pred, z, r)
+            row, pred = baro_row(flt, age, u)
+            inn = flt.innovate(row, pred, z, r)
             ctl.reset_learning()
             self.rest.climb.reset()
         elif ctl.downweighted:
@@ -685,7 +698,7 @@ class Estimator:
         p0[WD_] = fc.init_weather_rate_std_mps**2
         p0[K_] = self.scale.prior_std**2
         p0[C_] = fc.thrust_error_std_m**2
-        self.filter = HeightFilter(self._noise(), p0_diag=p0)
+        self.filter = self.filter_class(self._noise(), p0_diag=p0, inactive=LAZY_STATES)
         self._t_init = t
         self.baro_ctl.last_sample_t = t
         self._reanchor()
@@ -741,22 +754,22 @@ class Estimator:
 
     def _fuse_offset_source(
         self, ctl: ReferenceControl | GnssControl, t: float, z: float, r: float,
-        row: Callable[[], tuple[np.ndarray, float]], relearn: Callable[[], None],
+        row: Callable[[], tuple[Row, float]], relearn: Callable[[], None],
     ) -> OffsetDecision:
         """Gate and fuse a sample of a source with an offset of its own (reference, GNSS):
         its control decides, a lasting step re-learns the offset first; the control's
         status record says whether it was fused."""
         flt = self.filter
         assert flt is not None
-        hvec, pred = row()
-        inn = flt.innovate(hvec, pred, z, r)
+        hrow, pred = row()
+        inn = flt.innovate(hrow, pred, z, r)
         decision = ctl.decide(t, z, inn)
         if decision == OffsetDecision.REJECT:
             return decision
         if decision == OffsetDecision.RELEARN:
             relearn()
-            hvec, pred = row()
-            inn = flt.innovate(hvec, pred, z, r)
+            hrow, pred = row()
+            inn = flt.innovate(hrow, pred, z, r)
         if flt.fuse(inn, self._scale_consider(t)):
             ctl.fused(t)
         return decision
@@ -769,9 +782,7 @@ class Estimator:
         """A known air temperature observes the scale error directly: z = k."""
         flt = self.filter
         assert flt is not None
-        hvec = np.zeros(N_STATES)
-        hvec[K_] = 1.0
-        flt.fuse(flt.innovate(hvec, flt.mean(K_), k, var))
+        flt.fuse(flt.innovate(_SCALE_ROW, flt.mean(K_), k, var))
 
     # ---------------------------------------------------------------- GNSS
     def gnss(self, t: float, alt_amsl_m: float, vacc_m: float | None = None) -> bool:

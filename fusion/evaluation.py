@@ -24,10 +24,10 @@ import numpy as np
 from fusion.atmosphere import G0, paper_height
 from fusion.config import EstimatorConfig, FilterConfig
 from fusion.estimator import Estimator
-from fusion.filters.height import D_, H_, N_STATES, V_, HeightFilter, HeightNoise
+from fusion.filters.height import D_, H_, N_STATES, V_, HeightFilter, HeightNoise, Row
 from fusion.filters.paper import PaperFilter
 from fusion.imu_model import AccelCalibration
-from fusion.sources.zero_velocity.fusion import ZUPT_HVEC
+from fusion.sources.zero_velocity.fusion import ZUPT_ROW
 
 REF_WINDOW_S = 5.0
 
@@ -109,7 +109,8 @@ def _events(ds, with_reference: bool,
 
 
 def run_default(ds, config: EstimatorConfig | None = None, with_reference: bool = True,
-                use_armed: bool | None = None) -> tuple[Track, Estimator]:
+                use_armed: bool | None = None, estimator_type: type[Estimator] = Estimator,
+                ) -> tuple[Track, Estimator]:
     """Run the default estimator over a dataset; one output per IMU sample. Arming is fed
     when the dataset has any (``use_armed=None``): a hand-held sensor that never arms has
     no arming information, not a "disarmed on the ground" one. GNSS altitude rows (t,
@@ -117,7 +118,7 @@ def run_default(ds, config: EstimatorConfig | None = None, with_reference: bool 
     ``gnss(t, alt_m, vacc_m)`` method (an estimator without one never sees them)."""
     if use_armed is None:
         use_armed = bool(np.any(ds.armed[:, 1] > 0))
-    est = Estimator(config or default_config(ds))
+    est = estimator_type(config or default_config(ds))
     e_gnss = est.gnss
     gnss_rows = getattr(ds, "gnss", None)
     _, kind, idx = _events(ds, with_reference, with_gnss=True)
@@ -253,11 +254,10 @@ def run_oracle(ds) -> Track:
         flt.predict(ti - t_prev, al[i])
         t_prev = ti
         if rest[i] and i % 10 == 0:
-            flt.fuse(flt.innovate(ZUPT_HVEC, flt.v, 0.0, rz))
+            flt.fuse(flt.innovate(ZUPT_ROW, flt.v, 0.0, rz))
         while j < nb and tb[j] <= ti:
             age = ti - tb[j]
-            hb = np.zeros(N_STATES)
-            hb[H_], hb[V_], hb[D_] = 1.0, -age, 1.0
+            hb = Row((H_, V_, D_), (1.0, -age, 1.0))
             flt.fuse(flt.innovate(hb, flt.h - flt.v * age + flt.mean(D_), zb[j], r))
             j += 1
         h[i] = flt.h

@@ -57,16 +57,45 @@ closed form. The noise may change only at those propagation points.
 
 Measurements are scalar, ``z = h(x) + n``, ``n ~ N(0, R)``, linearised at the current mean
 (an extended Kalman filter: only the barometer's ``(1 + k)·h`` is not linear). The sources
-(:mod:`fusion.sources`) build their rows; :meth:`HeightFilter.innovate` returns the
-innovation and its variance once, and :meth:`HeightFilter.fuse` applies it in Joseph form
-``P ← (I − K Hᵀ) P (I − K Hᵀ)ᵀ + K R Kᵀ`` (it cannot lose positive semi-definiteness, and
-stays right for a gain with "consider" states held at zero), then forces symmetry.
+(:mod:`fusion.sources`) build their rows as sparse :class:`Row` s; :meth:`HeightFilter.innovate`
+returns the innovation and its variance once, and :meth:`HeightFilter.fuse` applies it in
+Joseph form ``P ← (I − K H) P (I − K H)ᵀ + K R Kᵀ`` (right also for a gain with
+"consider" states held at zero).
+
+Implementation (the fast path; :class:`fusion.filters.height_dense.DenseHeightFilter` is the
+reference, the same filter written with dense matrices, and the tests hold the two equal to
+1e-9 and both equal to ``filterpy``):
+
+* **Only the states in use are carried.** The reference offset r, the GNSS datum a and
+  slow error e, and the downwash coefficient c are *lazy*: until a measurement row first
+  gives one of them a non-zero coefficient it is uncorrelated with everything (no row
+  has seen it) and is kept as a scalar mean and variance with its own dynamics
+  (``var ← φ²·var + q·τ``); then it joins the covariance, uncorrelated, which is exactly
+  what carrying it all along would have given. A flight without reference or GNSS runs
+  10 states (11 once the motors run); all 14 only with both.
+* **Block-sparse Φ**: Φ differs from I only in the (h, v) rows over (v, b), in (d, ḋ),
+  (w, ẇ) and e's decay, so ``Φ P Φᵀ`` is two small dense products with a preallocated
+  Φ whose few entries are rewritten, and Q's non-zero entries (the (h, v, b) block, the
+  two level-and-rate blocks and a diagonal) are added at fixed flat indices.
+* **Sparse rows**: ``g = P Hᵀ`` from the row's few columns, ``S = H g + R``.
+* **Joseph form in O(n²)**: with g = P Hᵀ the Joseph form is
+  ``P − K gᵀ − g Kᵀ + S K Kᵀ``. For the gain K = g/S it is ``P − u uᵀ`` with
+  ``u = g/√S`` (a symmetric rank-one update, one outer product); a consider state c
+  (K_c = 0) keeps its own block, ``P_cc`` unchanged, while its cross-covariances get the
+  same rank-one share (``P_ic − g_i g_c/S``) — the Joseph form for that gain, term by term.
+  With R > 0, ``P_ii − g_i²/S > 0`` by Cauchy–Schwarz (``g_i² ≤ P_ii·H P Hᵀ < P_ii·S``):
+  the update cannot make a variance negative; one that is not positive and finite is
+  refused, and nothing changes.
+* **Lazy propagation**: the IMU rate moves only h, v and the attitude integrals (plain
+  floats, no allocation); the height and speed variances in between are closed forms in
+  the cached (h, v, b) block.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -75,17 +104,14 @@ H_, V_, BX_, BY_, BZ_, D_, DD_, W_, WD_, K_, C_, R_, GA_, GE_ = range(N_STATES)
 B_ = (BX_, BY_, BZ_)
 STATE_NAMES = ("h", "v", "bx", "by", "bz", "d", "dd", "w", "wd", "k", "c", "r", "a", "e")
 LEVEL = (0.0, 0.0, 1.0)  # the down row of a level vehicle
-_EYE = np.eye(N_STATES)
-_EYE.flags.writeable = False
-_Q_PAIRS = ((H_, H_), (H_, V_), (V_, V_), (H_, BX_), (H_, BY_), (H_, BZ_), (V_, BX_),
-            (V_, BY_), (V_, BZ_), (BX_, BX_), (BY_, BY_), (BZ_, BZ_), (D_, D_), (D_, DD_),
-            (DD_, DD_), (W_, W_), (W_, WD_), (WD_, WD_), (K_, K_), (C_, C_), (R_, R_),
-            (GE_, GE_))
-_Q_UPPER = np.array([i * N_STATES + j for i, j in _Q_PAIRS])
+LAZY_STATES = (C_, R_, GA_, GE_)
+"""States that may start outside the covariance (see the module docstring)."""
+_N_FIXED = K_ + 1  # h … k: always carried, at compact positions equal to their indices
+
+FloatArray = np.ndarray
 
 
-@dataclass(slots=True, frozen=True)
-class HeightNoise:
+class HeightNoise(NamedTuple):
     """Process noise of :class:`HeightFilter` (continuous-time spectral densities)."""
 
     q_accel: float  # m²/s³: (per-sample accel σ)² × IMU interval
@@ -101,16 +127,32 @@ class HeightNoise:
     gnss_tau: float = math.inf  # s: its correlation time T_e
 
 
+class Row(NamedTuple):
+    """A sparse measurement row: the states it touches and their coefficients."""
+
+    idx: tuple[int, ...]
+    val: tuple[float, ...]
+
+    def dense(self) -> FloatArray:
+        """The row as a full vector of :data:`N_STATES` entries."""
+        h = np.zeros(N_STATES)
+        for i, v in zip(self.idx, self.val, strict=True):
+            h[i] += v
+        return h
+
+
 @dataclass(slots=True)
 class Innovation:
     """One scalar measurement, evaluated against the (flushed) state: innovation ν,
-    its variance S = H P Hᵀ + R, and what the update needs (H, P Hᵀ, R)."""
+    its variance S = H P Hᵀ + R, and what the update needs (the row, P Hᵀ, R). ``g`` is
+    the filter's own P Hᵀ (in its internal layout, ``layout`` its version)."""
 
     nu: float
     s: float
     r: float
-    hvec: np.ndarray
-    ph: np.ndarray
+    row: Row
+    g: FloatArray
+    layout: int = 0
 
     @property
     def hph(self) -> float:
@@ -122,11 +164,11 @@ class Innovation:
 
     def with_noise(self, r: float) -> Innovation:
         """The same innovation with another measurement noise (down-weighting)."""
-        return Innovation(self.nu, self.s - self.r + r, r, self.hvec, self.ph)
+        return Innovation(self.nu, self.s - self.r + r, r, self.row, self.g, self.layout)
 
 
 # ------------------------------------------------------------------ reference forms
-def _integrals(tau: float, row: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray]:
+def _integrals(tau: float, row: tuple[float, float, float]) -> tuple[FloatArray, FloatArray]:
     """(I₁, I₂) of a constant attitude row over τ."""
     r = np.array(row, dtype=float)
     return r * tau, r * (0.5 * tau * tau)
@@ -134,7 +176,7 @@ def _integrals(tau: float, row: tuple[float, float, float]) -> tuple[np.ndarray,
 
 def transition(tau: float, gnss_tau: float = math.inf,
                row: tuple[float, float, float] = LEVEL,
-               integrals: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+               integrals: tuple[FloatArray, FloatArray] | None = None) -> FloatArray:
     """Φ(τ) as a matrix, for a constant attitude ``row`` (or the given (I₁, I₂))."""
     i1, i2 = integrals if integrals is not None else _integrals(tau, row)
     f = np.eye(N_STATES)
@@ -148,7 +190,7 @@ def transition(tau: float, gnss_tau: float = math.inf,
     return f
 
 
-def control_matrix(tau: float) -> np.ndarray:
+def control_matrix(tau: float) -> FloatArray:
     """B(τ) for the acceleration input."""
     b = np.zeros((N_STATES, 1))
     b[H_, 0] = 0.5 * tau * tau
@@ -157,21 +199,21 @@ def control_matrix(tau: float) -> np.ndarray:
 
 
 def process_noise(tau: float, noise: HeightNoise,
-                  row: tuple[float, float, float] = LEVEL) -> np.ndarray:
+                  row: tuple[float, float, float] = LEVEL) -> FloatArray:
     """Q(τ), the exact discrete process noise for a constant attitude ``row``."""
     return process_noise_batch(np.array([tau]), [noise], np.array([row], dtype=float))[0]
 
 
 def height_matrices(tau: float, noise: HeightNoise, row: tuple[float, float, float] = LEVEL
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                    ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """(F, B, Q) for one step of τ at attitude ``row``: the reference form run through
     filterpy in the tests."""
     return (transition(tau, noise.gnss_tau, row), control_matrix(tau),
             process_noise(tau, noise, row))
 
 
-def transition_batch(tau: np.ndarray, gnss_tau: np.ndarray, i1: np.ndarray, i2: np.ndarray
-                     ) -> np.ndarray:
+def transition_batch(tau: FloatArray, gnss_tau: FloatArray, i1: FloatArray, i2: FloatArray
+                     ) -> FloatArray:
     """Φ for many intervals at once, shape (n, N, N); ``i1``, ``i2`` shape (n, 3)."""
     n = tau.shape[0]
     f = np.zeros((n, N_STATES, N_STATES))
@@ -187,14 +229,14 @@ def transition_batch(tau: np.ndarray, gnss_tau: np.ndarray, i1: np.ndarray, i2: 
     return f
 
 
-def noise_arrays(noises: list[HeightNoise]) -> dict[str, np.ndarray]:
+def noise_arrays(noises: list[HeightNoise]) -> dict[str, FloatArray]:
     """The fields of many :class:`HeightNoise` as arrays (for the batch forms)."""
-    names = HeightNoise.__slots__
-    return {k: np.array([getattr(n, k) for n in noises], dtype=float) for k in names}
+    return {k: np.array([getattr(n, k) for n in noises], dtype=float)
+            for k in HeightNoise._fields}
 
 
-def process_noise_batch(tau: np.ndarray, noises: list[HeightNoise] | dict[str, np.ndarray],
-                        mean_row: np.ndarray) -> np.ndarray:
+def process_noise_batch(tau: FloatArray, noises: list[HeightNoise] | dict[str, FloatArray],
+                        mean_row: FloatArray) -> FloatArray:
     """Q for many intervals at once, shape (n, N, N); ``mean_row`` (n, 3) = I₁/τ."""
     a = noises if isinstance(noises, dict) else noise_arrays(noises)
     qa, qb = a["q_accel"], a["q_bias"]
@@ -226,46 +268,34 @@ def process_noise_batch(tau: np.ndarray, noises: list[HeightNoise] | dict[str, n
     return q
 
 
-# ------------------------------------------------------------------ the filter
-class HeightFilter:
-    """The fast filter (see the module docstring for the model).
+# ------------------------------------------------------------------ the mean path
+Block = tuple[float, float, float, float, float, float, float, float, float, float, float,
+              float, float, float, float]
+"""The (h, v, b) block of P as plain floats: hh, hv, vv, hb(3), vb(3), bb (xx xy xz yy yz
+zz)."""
 
-    ``predict(dt, a, row)`` moves the mean of h and v only and accumulates the attitude
-    integrals; the covariance (and the slow states' means) are propagated lazily over the
-    accumulated interval by :meth:`flush`, which :meth:`innovate` calls first.
-    """
 
-    __slots__ = ("_c", "_i1x", "_i1y", "_i1z", "_i2x", "_i2y", "_i2z", "_tau", "bx", "by",
-                 "bz", "h", "noise", "p", "row", "v", "x")
+class MeanPath:
+    """What both forms of the filter share: the mean of h and v at the IMU rate, the
+    attitude integrals of the pending interval, and the closed-form variances of h, v and
+    the bias share in between propagations (from :meth:`block`)."""
 
-    def __init__(self, noise: HeightNoise, x0: np.ndarray | list[float] | None = None,
-                 p0_diag: np.ndarray | list[float] | None = None) -> None:
+    __slots__ = ("_i1x", "_i1y", "_i1z", "_i2x", "_i2y", "_i2z", "_tau", "bx", "by", "bz",
+                 "h", "noise", "row", "v")
+
+    def __init__(self, noise: HeightNoise) -> None:
         self.noise = noise
-        x = np.zeros(N_STATES) if x0 is None else np.array(x0, dtype=float)
-        self.x = x  # the full mean; h, v and the bias live in the attributes between flushes
-        self._sync_out()
-        d = np.full(N_STATES, 1.0) if p0_diag is None else np.array(p0_diag, dtype=float)
-        self.p = np.diag(d)
+        self.h = self.v = self.bx = self.by = self.bz = 0.0
         self.row = LEVEL  # the attitude's down row of the last prediction
         self._tau = 0.0  # time accumulated since the covariance was last propagated
         self._clear_integrals()
-        self._c: tuple[float, ...] = ()
-        self._cache()
-
-    def _cache(self) -> None:
-        """The (h, v, b) block of P as plain floats, for the hot-path closed forms."""
-        p = self.p
-        self._c = (
-            float(p[H_, H_]), float(p[H_, V_]), float(p[V_, V_]),
-            float(p[H_, BX_]), float(p[H_, BY_]), float(p[H_, BZ_]),
-            float(p[V_, BX_]), float(p[V_, BY_]), float(p[V_, BZ_]),
-            float(p[BX_, BX_]), float(p[BX_, BY_]), float(p[BX_, BZ_]),
-            float(p[BY_, BY_]), float(p[BY_, BZ_]), float(p[BZ_, BZ_]),
-        )
 
     def _clear_integrals(self) -> None:
         self._i1x = self._i1y = self._i1z = 0.0
         self._i2x = self._i2y = self._i2z = 0.0
+
+    def block(self) -> Block:  # pragma: no cover - provided by each form
+        raise NotImplementedError
 
     # ---------------------------------------------------------------- mean (hot path)
     def bias_up(self, row: tuple[float, float, float] | None = None) -> float:
@@ -280,9 +310,9 @@ class HeightFilter:
         return r[0] * self.bx + r[1] * self.by + r[2] * self.bz
 
     def predict(self, dt: float, accel_up: float,
-                row: tuple[float, float, float] = LEVEL) -> None:
+                row: tuple[float, float, float] = LEVEL) -> float:
         """Advance the mean by dt with measured vertical acceleration ``accel_up``, taken
-        through the attitude ``row``."""
+        through the attitude ``row``; returns the bias-corrected acceleration."""
         rx, ry, rz = row
         self.row = row
         acc = accel_up - (rx * self.bx + ry * self.by + rz * self.bz)
@@ -296,80 +326,26 @@ class HeightFilter:
         self._i1y += ry * dt
         self._i1z += rz * dt
         self._tau += dt
+        return acc
 
     @property
     def pending(self) -> float:
         """Time since the covariance was last propagated (s)."""
         return self._tau
 
-    def pending_integrals(self) -> tuple[np.ndarray, np.ndarray]:
+    def pending_integrals(self) -> tuple[FloatArray, FloatArray]:
         """(I₁, I₂) of the attitude row since the covariance was last propagated."""
         return (np.array([self._i1x, self._i1y, self._i1z]),
                 np.array([self._i2x, self._i2y, self._i2z]))
 
-    # ---------------------------------------------------------------- covariance
-    def set_noise(self, noise: HeightNoise) -> None:
-        """Change the process noise from now on (flushes the interval so far first)."""
-        self.flush()
-        self.noise = noise
-
-    def flush(self) -> None:
-        """Propagate the covariance and the slow states' means over the pending interval:
-        ``P ← Φ P Φᵀ + Q``."""
+    def _take_pending(self) -> tuple[float, tuple[float, float, float],
+                                     tuple[float, float, float]]:
+        """(τ, I₁, I₂) of the pending interval, which is then cleared."""
         tau = self._tau
-        if tau <= 0.0:
-            return
-        n = self.noise
         i1 = (self._i1x, self._i1y, self._i1z)
         i2 = (self._i2x, self._i2y, self._i2z)
         self._tau = 0.0
         self._clear_integrals()
-        phi = math.exp(-tau / n.gnss_tau)
-        x = self.x
-        x[D_] += x[DD_] * tau
-        x[W_] += x[WD_] * tau
-        x[GE_] *= phi
-        # Φ and Q as matrices: P ← Φ P Φᵀ + Q (two small products beat row operations)
-        f = _EYE.copy()
-        f[H_, V_] = tau
-        f[H_, BX_], f[H_, BY_], f[H_, BZ_] = -i2[0], -i2[1], -i2[2]
-        f[V_, BX_], f[V_, BY_], f[V_, BZ_] = -i1[0], -i1[1], -i1[2]
-        f[D_, DD_] = tau
-        f[W_, WD_] = tau
-        f[GE_, GE_] = phi
-        qa, qb = n.q_accel, n.q_bias
-        t2 = tau * tau
-        t3 = t2 * tau
-        rx, ry, rz = i1[0] / tau, i1[1] / tau, i1[2] / tau
-        rr = rx * rx + ry * ry + rz * rz
-        hb, vb = -qb * t3 / 6.0, -qb * t2 / 2.0
-        qdd, qwd = n.q_drift_rate, n.q_weather_rate
-        qv = np.zeros(N_STATES * N_STATES)
-        # the upper triangle's entries, in the order of _Q_UPPER
-        qv[_Q_UPPER] = (
-            qa * t3 / 3.0 + qb * rr * t3 * t2 / 20.0, qa * t2 / 2.0 + qb * rr * t2 * t2 / 8.0,
-            qa * tau + qb * rr * t3 / 3.0,
-            hb * rx, hb * ry, hb * rz, vb * rx, vb * ry, vb * rz, qb * tau, qb * tau, qb * tau,
-            n.q_drift * tau + qdd * t3 / 3.0, qdd * t2 / 2.0, qdd * tau,
-            n.q_weather * tau + qwd * t3 / 3.0, qwd * t2 / 2.0, qwd * tau,
-            n.q_scale * tau, n.q_thrust * tau, n.q_reference * tau,
-            n.gnss_var * (1.0 - phi * phi),
-        )
-        qu = qv.reshape(N_STATES, N_STATES)
-        q = qu + qu.T - np.diag(np.diag(qu))
-        p = f @ self.p @ f.T + q
-        self.p = 0.5 * (p + p.T)
-        self._cache()
-
-    def _ahead(self, extra: float) -> tuple[float, np.ndarray, np.ndarray]:
-        """(τ, I₁, I₂) of the pending interval extended by ``extra`` at the last attitude."""
-        tau = self._tau
-        i1, i2 = self.pending_integrals()
-        if extra > 0.0:
-            r = np.array(self.row)
-            i2 = i2 + i1 * extra + r * (0.5 * extra * extra)
-            i1 = i1 + r * extra
-            tau += extra
         return tau, i1, i2
 
     def _pending(self, extra: float) -> tuple[float, float, float, float, float, float, float]:
@@ -394,7 +370,7 @@ class HeightFilter:
         without propagating: a closed form in the pending interval (plain floats: it is
         read at every IMU sample)."""
         (phh, phv, pvv, phx, phy, phz, pvx, pvy, pvz,
-         pxx, pxy, pxz, pyy, pyz, pzz) = self._c
+         pxx, pxy, pxz, pyy, pyz, pzz) = self.block()
         tau, a1x, a1y, a1z, x, y, z = self._pending(extra)
         if tau <= 0.0:
             return phh
@@ -411,7 +387,7 @@ class HeightFilter:
     def velocity_var(self, extra: float = 0.0) -> float:
         """Var(v) now (or ``extra`` seconds ahead), without propagating (plain floats)."""
         (_, _, pvv, _, _, _, pvx, pvy, pvz,
-         pxx, pxy, pxz, pyy, pyz, pzz) = self._c
+         pxx, pxy, pxz, pyy, pyz, pzz) = self.block()
         tau, x, y, z, _, _, _ = self._pending(extra)
         if tau <= 0.0:
             return pvv
@@ -425,7 +401,7 @@ class HeightFilter:
     def bias_up_var(self, row: tuple[float, float, float] | None = None) -> float:
         """Var(ρ·b) at attitude ``row`` (as of the last flush: the bias barely moves)."""
         x, y, z = self.row if row is None else row
-        (_, _, _, _, _, _, _, _, _, pxx, pxy, pxz, pyy, pyz, pzz) = self._c
+        (_, _, _, _, _, _, _, _, _, pxx, pxy, pxz, pyy, pyz, pzz) = self.block()
         return (x * (pxx * x + pxy * y + pxz * z) + y * (pxy * x + pyy * y + pyz * z)
                 + z * (pxz * x + pyz * y + pzz * z))
 
@@ -437,19 +413,226 @@ class HeightFilter:
             return self.velocity_var()
         return float(self.covariance()[index, index])
 
-    def covariance(self) -> np.ndarray:
+    def covariance(self) -> FloatArray:  # pragma: no cover - provided by each form
+        raise NotImplementedError
+
+
+def block_of(p: FloatArray) -> Block:
+    """The (h, v, b) block of a covariance as plain floats (:data:`Block`)."""
+    r0, r1, r2, r3, r4 = p[:5, :5].tolist()
+    return (r0[0], r0[1], r1[1], r0[2], r0[3], r0[4], r1[2], r1[3], r1[4],
+            r2[2], r2[3], r2[4], r3[3], r3[4], r4[4])
+
+
+def propagate_full(p: FloatArray, noise: HeightNoise, tau: float,
+                   i1: FloatArray, i2: FloatArray) -> FloatArray:
+    """``Φ P Φᵀ + Q`` over τ with the attitude integrals (I₁, I₂), full matrices."""
+    f = transition(tau, noise.gnss_tau, integrals=(i1, i2))
+    q = process_noise_batch(np.array([tau]), [noise], (i1 / tau)[None, :])[0]
+    out: FloatArray = f @ p @ f.T + q
+    return out
+
+
+# ------------------------------------------------------------------ the filter
+class HeightFilter(MeanPath):
+    """The fast filter (see the module docstring for the model and the implementation).
+
+    ``predict(dt, a, row)`` moves the mean of h and v only and accumulates the attitude
+    integrals; the covariance (and the slow states' means) are propagated lazily over the
+    accumulated interval by :meth:`flush`, which :meth:`innovate` calls first.
+    ``inactive``: lazy states (:data:`LAZY_STATES`) that start outside the covariance.
+    """
+
+    __slots__ = (
+        "_F",
+        "_P",
+        "_Pf",
+        "_T",
+        "_act",
+        "_blk",
+        "_flushes",
+        "_layout",
+        "_lazy_m",
+        "_lazy_v",
+        "_pe",
+        "_pos",
+        "_q_c",
+        "_q_e",
+        "_q_r",
+        "_qidx",
+        "_x",
+    )
+
+    def __init__(self, noise: HeightNoise, x0: FloatArray | list[float] | None = None,
+                 p0_diag: FloatArray | list[float] | None = None,
+                 inactive: tuple[int, ...] = ()) -> None:
+        super().__init__(noise)
+        if any(i not in LAZY_STATES for i in inactive):
+            raise ValueError(f"only {LAZY_STATES} may start inactive")
+        x = np.zeros(N_STATES) if x0 is None else np.array(x0, dtype=float)
+        d = np.full(N_STATES, 1.0) if p0_diag is None else np.array(p0_diag, dtype=float)
+        self._lazy_m = x.tolist()  # mean and variance of a state while it is inactive
+        self._lazy_v = d.tolist()
+        self._act = [i for i in range(N_STATES) if i not in inactive]
+        self._x = x[self._act].copy()
+        self._P = np.diag(d[self._act])
+        self._flushes = 0
+        self._layout = 0
+        self._relayout()
+        self._sync_out()
+
+    # ---------------------------------------------------------------- layout
+    def _relayout(self) -> None:
+        """Positions, the Φ buffer and Q's flat indices for the active states."""
+        act = self._act
+        n = len(act)
+        pos = [-1] * N_STATES
+        for p, i in enumerate(act):
+            pos[i] = p
+        self._pos = pos
+        self._Pf = self._P.reshape(-1)  # a view: P is only ever changed in place
+        self._T = np.empty((n, n))
+        self._F = np.eye(n)
+        self._pe = pos[GE_]
+        self._blk: Block | None = None
+        self._layout += 1
+        pairs = [(H_, H_), (H_, V_), (V_, H_), (V_, V_)]
+        for b in B_:
+            pairs += [(H_, b), (b, H_)]
+        for b in B_:
+            pairs += [(V_, b), (b, V_)]
+        pairs += [(b, b) for b in B_]
+        pairs += [(D_, D_), (D_, DD_), (DD_, D_), (DD_, DD_),
+                  (W_, W_), (W_, WD_), (WD_, W_), (WD_, WD_), (K_, K_)]
+        self._q_c, self._q_r, self._q_e = pos[C_] >= 0, pos[R_] >= 0, pos[GE_] >= 0
+        pairs += [(i, i) for i, on in ((C_, self._q_c), (R_, self._q_r), (GE_, self._q_e))
+                  if on]
+        self._qidx = np.array([pos[i] * n + pos[j] for i, j in pairs], dtype=np.intp)
+
+    def _activate(self, i: int) -> None:
+        """Bring lazy state ``i`` into the covariance (flushed first), uncorrelated."""
+        self.flush()
+        self._sync_in()
+        n = len(self._act)
+        p = np.zeros((n + 1, n + 1))
+        p[:n, :n] = self._P
+        p[n, n] = self._lazy_v[i]
+        self._P = p
+        self._x = np.append(self._x, self._lazy_m[i])
+        self._act.append(i)
+        self._relayout()
+
+    @property
+    def active(self) -> tuple[int, ...]:
+        """The states carried in the covariance, in their internal order."""
+        return tuple(self._act)
+
+    def block(self) -> Block:
+        b = self._blk
+        if b is None:
+            b = self._blk = block_of(self._P)
+        return b
+
+    # ---------------------------------------------------------------- covariance
+    def set_noise(self, noise: HeightNoise) -> None:
+        """Change the process noise from now on (flushes the interval so far first)."""
+        self.flush()
+        self.noise = noise
+
+    def flush(self) -> None:
+        """Propagate the covariance and the slow states' means over the pending interval:
+        ``P ← Φ P Φᵀ + Q``."""
+        if self._tau <= 0.0:
+            return
+        tau, (a1x, a1y, a1z), (a2x, a2y, a2z) = self._take_pending()
+        n = self.noise
+        x = self._x
+        x[D_] += x[DD_] * tau
+        x[W_] += x[WD_] * tau
+        f = self._F
+        f[H_, V_] = tau
+        f[H_, BX_] = -a2x
+        f[H_, BY_] = -a2y
+        f[H_, BZ_] = -a2z
+        f[V_, BX_] = -a1x
+        f[V_, BY_] = -a1y
+        f[V_, BZ_] = -a1z
+        f[D_, DD_] = tau
+        f[W_, WD_] = tau
+        pe = self._pe
+        phi = 1.0
+        if pe >= 0 or self._lazy_m[GE_] != 0.0 or self._lazy_v[GE_] != 0.0:
+            phi = math.exp(-tau / n.gnss_tau)
+            if pe >= 0:
+                f[pe, pe] = phi
+                x[pe] *= phi
+        p = self._P
+        np.dot(f, p, out=self._T)
+        np.dot(self._T, f.T, out=p)
+        # Q at its fixed flat indices (the order of _relayout's pairs)
+        qa, qb = n.q_accel, n.q_bias
+        t2 = tau * tau
+        t3 = t2 * tau
+        rx, ry, rz = a1x / tau, a1y / tau, a1z / tau
+        rr = rx * rx + ry * ry + rz * rz
+        hb, vb = -qb * t3 / 6.0, -qb * t2 / 2.0
+        qdd, qwd = n.q_drift_rate, n.q_weather_rate
+        qhv = qa * t2 / 2.0 + qb * rr * t2 * t2 / 8.0
+        hx, hy, hz, vx, vy, vz = hb * rx, hb * ry, hb * rz, vb * rx, vb * ry, vb * rz
+        qbb = qb * tau
+        qd1, qw1 = qdd * t2 / 2.0, qwd * t2 / 2.0
+        q = [qa * t3 / 3.0 + qb * rr * t3 * t2 / 20.0, qhv, qhv, qa * tau + qb * rr * t3 / 3.0,
+             hx, hx, hy, hy, hz, hz, vx, vx, vy, vy, vz, vz, qbb, qbb, qbb,
+             n.q_drift * tau + qdd * t3 / 3.0, qd1, qd1, qdd * tau,
+             n.q_weather * tau + qwd * t3 / 3.0, qw1, qw1, qwd * tau, n.q_scale * tau]
+        lv = self._lazy_v
+        qc, qr = n.q_thrust * tau, n.q_reference * tau
+        qe = n.gnss_var * (1.0 - phi * phi)
+        if self._q_c:
+            q.append(qc)
+        else:
+            lv[C_] += qc
+        if self._q_r:
+            q.append(qr)
+        else:
+            lv[R_] += qr
+        if self._q_e:
+            q.append(qe)
+        else:
+            self._lazy_m[GE_] *= phi
+            lv[GE_] = phi * phi * lv[GE_] + qe
+        self._Pf[self._qidx] += q
+        self._flushes += 1
+        if not self._flushes & 15:
+            self._symmetrise()
+        self._blk = None
+
+    def _symmetrise(self) -> None:
+        p = self._P
+        np.add(p, p.T, out=self._T)
+        np.multiply(self._T, 0.5, out=p)
+
+    @property
+    def p(self) -> FloatArray:
+        """The full covariance as of the last flush (a new array; lazy states on the
+        diagonal, uncorrelated)."""
+        out = np.diag(np.array(self._lazy_v, dtype=float))
+        a = self._act
+        out[np.ix_(a, a)] = 0.5 * (self._P + self._P.T)
+        return out
+
+    def covariance(self) -> FloatArray:
         """The full covariance now (propagated without flushing)."""
         tau = self._tau
         if tau <= 0.0:
-            return self.p.copy()
+            return self.p
         i1, i2 = self.pending_integrals()
-        f = transition(tau, self.noise.gnss_tau, integrals=(i1, i2))
-        q = process_noise_batch(np.array([tau]), [self.noise], (i1 / tau)[None, :])[0]
-        return f @ self.p @ f.T + q
+        return propagate_full(self.p, self.noise, tau, i1, i2)
 
-    def state(self) -> np.ndarray:
+    def state(self) -> FloatArray:
         """The mean now, as an array in the order of :data:`STATE_NAMES`."""
-        x = self.x.copy()
+        x = np.array(self._lazy_m, dtype=float)
+        x[self._act] = self._x
         x[H_], x[V_] = self.h, self.v
         x[BX_], x[BY_], x[BZ_] = self.bx, self.by, self.bz
         tau = self._tau
@@ -461,81 +644,116 @@ class HeightFilter:
 
     def mean(self, index: int) -> float:
         """One state's mean as of the last flush (h, v, the bias: now)."""
-        if index == H_:
-            return self.h
-        if index == V_:
-            return self.v
-        if index == BX_:
-            return self.bx
-        if index == BY_:
-            return self.by
-        if index == BZ_:
-            return self.bz
-        return float(self.x[index])
+        if index < BZ_ + 1:
+            return (self.h, self.v, self.bx, self.by, self.bz)[index]
+        p = self._pos[index]
+        return float(self._x[p]) if p >= 0 else self._lazy_m[index]
 
     # ---------------------------------------------------------------- measurements
-    def innovate(self, hvec: np.ndarray, predicted: float, z: float, r: float) -> Innovation:
-        """Flush, then evaluate z against the prediction ``predicted`` (= h(x̂)) with
-        Jacobian row ``hvec``: ν = z − predicted, S = H P Hᵀ + r. Nothing changes yet."""
+    def innovate(self, row: Row, predicted: float, z: float, r: float) -> Innovation:
+        """Flush, then evaluate z against the prediction ``predicted`` (= h(x̂)) with the
+        sparse Jacobian ``row``: ν = z − predicted, S = H P Hᵀ + r. Nothing changes yet
+        (but a lazy state with a non-zero coefficient joins the covariance)."""
         self.flush()
-        ph = self.p @ hvec
-        s = float(hvec @ ph) + r
-        return Innovation(z - predicted, s, r, hvec, ph)
+        pos = self._pos
+        idx, val = row
+        for i, v in zip(idx, val, strict=True):
+            if pos[i] < 0 and v != 0.0:
+                self._activate(i)
+                pos = self._pos
+        p = self._P
+        if len(idx) == 1:
+            c = pos[idx[0]]
+            v = val[0]
+            g = p[:, c] * v
+            s = float(g[c]) * v + r
+        else:
+            h = np.zeros(len(self._act))
+            for i, v in zip(idx, val, strict=True):
+                c = pos[i]
+                if c >= 0:
+                    h[c] += v
+            g = np.dot(p, h)
+            s = float(np.dot(g, h)) + r
+        return Innovation(z - predicted, s, r, row, g, self._layout)
 
     def fuse(self, inn: Innovation, consider: tuple[int, ...] = ()) -> bool:
-        """Apply an innovation (Joseph form, then symmetry). False — and nothing changed —
-        when its variance is not positive and finite.
+        """Apply an innovation (Joseph form for a scalar measurement in O(n²), module
+        docstring). False — and nothing changed — when its variance is not positive and
+        finite.
 
         ``consider``: states whose uncertainty counts (it is in S) but that this update
         does not move — the Schmidt-Kalman "consider" filter: their gain is set to zero,
-        and the Joseph form keeps the covariance right for that sub-optimal gain."""
+        and the covariance is the Joseph form's for that sub-optimal gain."""
         s = inn.s
         if not (s > 0.0 and math.isfinite(s) and math.isfinite(inn.nu)):
             return False
         self.flush()
-        k = inn.ph / s
-        for i in consider:
-            k[i] = 0.0
+        g = inn.g
+        if inn.layout != self._layout:  # the layout changed since: P Hᵀ again
+            g = self.innovate(inn.row, 0.0, 0.0, inn.r).g
+        nu = inn.nu
         self._sync_in()
-        self.x += k * inn.nu
+        x = self._x
+        x += g * (nu / s)
+        p = self._P
+        u = g * (1.0 / math.sqrt(s))
+        p -= np.multiply.outer(u, u)
+        if consider:
+            pos = self._pos
+            cs = [pos[i] for i in consider if pos[i] >= 0]
+            gl = g.tolist()
+            for a in cs:
+                x[a] -= gl[a] * nu / s
+                for b in cs:
+                    p[a, b] += gl[a] * gl[b] / s
         self._sync_out()
-        a = _EYE - np.outer(k, inn.hvec)
-        p = a @ self.p @ a.T + inn.r * np.outer(k, k)
-        self.p = 0.5 * (p + p.T)
-        self._cache()
+        self._blk = None
         return True
 
     def _sync_in(self) -> None:
-        x = self.x
-        x[H_], x[V_] = self.h, self.v
-        x[BX_], x[BY_], x[BZ_] = self.bx, self.by, self.bz
+        self._x[:5] = (self.h, self.v, self.bx, self.by, self.bz)
 
     def _sync_out(self) -> None:
-        x = self.x
-        self.h, self.v = float(x[H_]), float(x[V_])
-        self.bx, self.by, self.bz = float(x[BX_]), float(x[BY_]), float(x[BZ_])
+        self.h, self.v, self.bx, self.by, self.bz = self._x[:5].tolist()
 
     # ---------------------------------------------------------------- control hooks
     def add_variance(self, index: int, var: float) -> None:
         """Inject extra uncertainty on one state."""
         self.flush()
-        self.p[index, index] += var
-        self._cache()
+        p = self._pos[index]
+        if p >= 0:
+            self._P[p, p] += var
+            self._blk = None
+        else:
+            self._lazy_v[index] += var
 
-    def add_covariance(self, q: np.ndarray) -> None:
-        """Inject extra process noise (a gap bridged with an unknown acceleration)."""
+    def add_covariance(self, q: FloatArray) -> None:
+        """Inject extra process noise (full :data:`N_STATES` square; a gap bridged with an
+        unknown acceleration). Only the carried states' part may be non-zero off the
+        diagonal."""
         self.flush()
-        p = self.p + q
-        self.p = 0.5 * (p + p.T)
-        self._cache()
+        a = self._act
+        qa = 0.5 * (q + q.T)
+        self._P += qa[np.ix_(a, a)]
+        for i in range(N_STATES):
+            if self._pos[i] < 0:
+                self._lazy_v[i] += float(qa[i, i])
+        self._blk = None
 
     def reset_state(self, index: int, value: float, var: float) -> None:
         """Re-initialise one state: new mean and variance, no correlation with the rest."""
         self.flush()
+        p = self._pos[index]
+        if p < 0:
+            self._lazy_m[index] = value
+            self._lazy_v[index] = var
+            return
         self._sync_in()
-        self.x[index] = value
+        self._x[p] = value
         self._sync_out()
-        self.p[index, :] = 0.0
-        self.p[:, index] = 0.0
-        self.p[index, index] = var
-        self._cache()
+        pm = self._P
+        pm[p, :] = 0.0
+        pm[:, p] = 0.0
+        pm[p, p] = var
+        self._blk = None

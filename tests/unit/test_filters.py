@@ -11,13 +11,14 @@ changes at update points, injected variance and re-initialised states. The same 
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
 import pytest
 from filterpy.kalman import KalmanFilter
 
+from fusion.estimator import Estimator
+from fusion.evaluation import run_default
 from fusion.filters.height import (
     BX_,
     BY_,
@@ -29,6 +30,7 @@ from fusion.filters.height import (
     GE_,
     H_,
     K_,
+    LAZY_STATES,
     N_STATES,
     R_,
     V_,
@@ -36,18 +38,30 @@ from fusion.filters.height import (
     WD_,
     HeightFilter,
     HeightNoise,
+    Row,
     control_matrix,
     height_matrices,
     process_noise,
     transition,
 )
+from fusion.filters.height_dense import DenseHeightFilter
 from fusion.filters.paper import PAPER_ACCEL_STD, PAPER_BARO_STD, PaperFilter, paper_matrices
+from fusion.sim import SCENARIOS
 from fusion.sources.baro.fusion import baro_row
 from fusion.sources.gnss.fusion import gnss_row
 from fusion.sources.reference.fusion import reference_row
 from fusion.sources.zero_velocity.fusion import zupt_row
 
 TOL = 1e-9
+
+# the fast filter (all states carried, or the lazy ones joining on first use) and its
+# dense reference form: each must equal filterpy
+MAKERS = {
+    "fast": HeightFilter,
+    "fast-lazy": lambda noise, x0=None, p0_diag=None: HeightFilter(
+        noise, x0=x0, p0_diag=p0_diag, inactive=LAZY_STATES),
+    "dense": DenseHeightFilter,
+}
 
 
 def _close(a: np.ndarray, b: np.ndarray, what: str) -> None:
@@ -83,7 +97,11 @@ def _random_dt(rng: np.random.Generator) -> float:
 
 
 def _random_p0(rng: np.random.Generator) -> np.ndarray:
-    return 10 ** rng.uniform(-4, 0, N_STATES)
+    p0 = 10 ** rng.uniform(-4, 0, N_STATES)
+    # a scale error of at most ~10 % (σ 1 would let the barometer read −h, and a row at a
+    # kilometre's height then compares two roundings of a near-singular product)
+    p0[K_] = 10 ** rng.uniform(-6, -2)
+    return p0
 
 
 def _kf(x0: np.ndarray, p0: np.ndarray) -> KalmanFilter:
@@ -98,7 +116,7 @@ def _kf_predict(kf: KalmanFilter, dt: float, a: float, noise: HeightNoise) -> No
     kf.predict(u=np.array([[a]]), B=b, F=f, Q=q)
 
 
-def _measurement(rng: np.random.Generator, flt: HeightFilter) -> tuple[np.ndarray, float, float]:
+def _measurement(rng: np.random.Generator, flt: HeightFilter) -> tuple[Row, float, float]:
     """A random row of one of the sources, at the fast filter's state, with its noise."""
     u = rng.uniform()
     age = rng.uniform(0.0, 0.3)
@@ -117,14 +135,14 @@ def _measurement(rng: np.random.Generator, flt: HeightFilter) -> tuple[np.ndarra
     return hvec, pred, r
 
 
-def _run_height_sequence(seed: int, n_steps: int = 1500) -> int:
+def _run_height_sequence(seed: int, kind: str = "fast", n_steps: int = 1500) -> int:
     """Drive HeightFilter and filterpy with one random sequence; returns #updates checked.
     filterpy gets the fast filter's (EKF) row, so both fuse the same linearisation."""
     rng = np.random.default_rng(seed)
     noise = _random_noise(rng)
     x0 = rng.normal(0.0, 0.5, N_STATES)
     p0 = _random_p0(rng)
-    flt = HeightFilter(noise, x0=x0, p0_diag=p0)
+    flt = MAKERS[kind](noise, x0=x0, p0_diag=p0)
     kf = _kf(x0, p0)
     n_upd = 0
     for _ in range(n_steps):
@@ -134,16 +152,21 @@ def _run_height_sequence(seed: int, n_steps: int = 1500) -> int:
         flt.predict(dt, a)
         u = rng.uniform()
         if u < 0.12:
-            hvec, pred, r = _measurement(rng, flt)
+            row, pred, r = _measurement(rng, flt)
+            hvec = row.dense()
             # the fast filter's prediction is the same linear function of the state
             np.testing.assert_allclose(pred, float(hvec @ kf.x.ravel()) + (
                 pred - float(hvec @ flt.state())), rtol=1e-9, atol=1e-9)
             z = pred + rng.normal(0.0, 1.0) * np.sqrt(r) * rng.uniform(0.5, 4.0)
+            # to rounding on the scale of the row's terms (a barometer row at a height of
+            # a kilometre makes H P Hᵀ a difference of large products)
+            scale = float(np.abs(hvec) @ np.abs(kf.P) @ np.abs(hvec)) + r
+            xscale = max(1.0, float(np.abs(hvec) @ np.abs(kf.x.ravel())))
             kf.update(np.array([[z - (pred - float(hvec @ flt.state()))]]),
                       R=np.array([[r]]), H=hvec.reshape(1, N_STATES))
-            inn = flt.innovate(hvec, pred, z, r)
-            assert inn.s == pytest.approx(float(kf.S[0, 0]), rel=1e-9)
-            assert inn.nu == pytest.approx(float(kf.y[0, 0]), rel=1e-9, abs=1e-9)
+            inn = flt.innovate(row, pred, z, r)
+            assert inn.s == pytest.approx(float(kf.S[0, 0]), abs=TOL * scale)
+            assert inn.nu == pytest.approx(float(kf.y[0, 0]), rel=TOL, abs=TOL * xscale)
             assert flt.fuse(inn)
             n_upd += 1
             _close(flt.state(), kf.x.ravel(), f"state after update {n_upd}, seed {seed}")
@@ -160,6 +183,8 @@ def _run_height_sequence(seed: int, n_steps: int = 1500) -> int:
                 kf.P[i, i] += v
             else:
                 m, v = rng.normal(0.0, 2.0), rng.uniform(0.1, 10.0)
+                if i == K_:  # a scale error, not one of metres (see _random_p0)
+                    m, v = 0.01 * m, 1e-4 * v
                 flt.reset_state(i, m, v)
                 kf.x[i, 0] = m
                 kf.P[i, :] = 0.0
@@ -176,21 +201,23 @@ def _run_height_sequence(seed: int, n_steps: int = 1500) -> int:
     return n_upd
 
 
+@pytest.mark.parametrize("kind", list(MAKERS))
 @pytest.mark.parametrize("seed", range(6))
-def test_height_filter_matches_filterpy(seed: int) -> None:
-    n_upd = _run_height_sequence(seed)
+def test_height_filter_matches_filterpy(seed: int, kind: str) -> None:
+    n_upd = _run_height_sequence(seed, kind)
     assert n_upd > 50
 
 
-def test_height_filter_with_a_changing_attitude_matches_filterpy() -> None:
+@pytest.mark.parametrize("kind", list(MAKERS))
+def test_height_filter_with_a_changing_attitude_matches_filterpy(kind: str) -> None:
     """The bias share ρ·b follows the attitude at every IMU step: the lazily accumulated
     attitude integrals give filterpy's per-step product of Φ(ρ_k) exactly (no bias random
     walk here: its small share of Q uses the interval's mean attitude)."""
     rng = np.random.default_rng(21)
-    noise = dataclasses.replace(_random_noise(rng), q_bias=0.0)
+    noise = _random_noise(rng)._replace(q_bias=0.0)
     x0 = rng.normal(0.0, 0.3, N_STATES)
     p0 = _random_p0(rng)
-    flt = HeightFilter(noise, x0=x0, p0_diag=p0)
+    flt = MAKERS[kind](noise, x0=x0, p0_diag=p0)
     kf = _kf(x0, p0)
     for k in range(800):
         dt = _random_dt(rng)
@@ -201,12 +228,13 @@ def test_height_filter_with_a_changing_attitude_matches_filterpy() -> None:
         kf.predict(u=np.array([[a]]), B=b, F=f, Q=q)
         flt.predict(dt, a, row)
         if k % 7 == 0:
-            hvec, pred = baro_row(flt, 0.02)
+            row, pred = baro_row(flt, 0.02)
+            hvec = row.dense()
             off = pred - float(hvec @ flt.state())
             z = pred + rng.normal(0.0, 0.5)
             kf.update(np.array([[z - off]]), R=np.array([[0.25]]),
                       H=hvec.reshape(1, N_STATES))
-            assert flt.fuse(flt.innovate(hvec, pred, z, 0.25))
+            assert flt.fuse(flt.innovate(row, pred, z, 0.25))
             _close(flt.state(), kf.x.ravel(), f"state after update {k}")
             _close(flt.covariance(), kf.P, f"covariance after update {k}")
         else:
@@ -247,11 +275,12 @@ def test_height_filter_long_gap_then_update() -> None:
         flt.predict(dt, 0.1)
     _close(flt.state(), kf.x.ravel(), "state after gap")
     _close(flt.covariance(), kf.P, "covariance after gap")
-    hvec, pred = baro_row(flt, 0.1, 0.05)
+    row, pred = baro_row(flt, 0.1, 0.05)
+    hvec = row.dense()
     z = pred + 1.0
     off = pred - float(hvec @ flt.state())
     kf.update(np.array([[z - off]]), R=np.array([[0.25]]), H=hvec.reshape(1, N_STATES))
-    assert flt.fuse(flt.innovate(hvec, pred, z, 0.25))
+    assert flt.fuse(flt.innovate(row, pred, z, 0.25))
     _close(flt.state(), kf.x.ravel(), "state after update")
     _close(flt.covariance(), kf.P, "covariance after update")
 
@@ -315,8 +344,9 @@ def test_innovation_is_computed_once_and_fused_as_returned() -> None:
     flt = HeightFilter(noise, x0=[0.5, 0.1] + [0.0] * (N_STATES - 2))
     for _ in range(40):
         flt.predict(0.005, 0.2)
-    hvec, pred = baro_row(flt, 0.05)
-    inn = flt.innovate(hvec, pred, 1.0, 0.3)
+    row, pred = baro_row(flt, 0.05)
+    inn = flt.innovate(row, pred, 1.0, 0.3)
+    hvec = row.dense()
     assert inn.hph == pytest.approx(float(hvec @ flt.p @ hvec), rel=1e-14)
     assert inn.nu == pytest.approx(1.0 - pred, rel=1e-14)
     assert inn.test_ratio(5.0) == pytest.approx(inn.nu**2 / (25.0 * inn.s))
@@ -408,3 +438,31 @@ def test_paper_filter_published_defaults() -> None:
     assert flt.r == pytest.approx(1.0)
     _, _, q = paper_matrices(0.01)
     np.testing.assert_allclose(q, 0.008**2 * np.array([[2.5e-9, 5e-7], [5e-7, 1e-4]]))
+
+
+# ---------------------------------------------------------------- fast against dense, whole runs
+class _DenseEstimator(Estimator):
+    filter_class = DenseHeightFilter  # type: ignore[assignment]
+
+
+@pytest.mark.parametrize(("name", "kw"), [
+    ("multicopter", {"duration_s": 90.0}),  # motors, reference, downwash, ground effect
+    ("paper_exp2", {}),  # the staircase: rests, zero-velocity updates, scale learned
+])
+def test_fast_filter_equals_the_dense_form_through_the_estimator(name: str, kw: dict) -> None:
+    """The estimator run on a simulated flight with the fast filter and with the dense
+    reference form: the same heights, σ and final state to 1e-9."""
+    ds = SCENARIOS[name](seed=3, **kw)
+    fast, est_f = run_default(ds)
+    dense, est_d = run_default(ds, estimator_type=_DenseEstimator)
+    assert isinstance(est_d.filter, DenseHeightFilter)
+    assert isinstance(est_f.filter, HeightFilter)
+    ok = np.isfinite(dense.height)
+    assert ok.sum() > 0.9 * ok.size
+    np.testing.assert_array_equal(np.isfinite(fast.height), ok)
+    _close(fast.height[ok], dense.height[ok], "height")
+    assert fast.std is not None and dense.std is not None
+    _close(fast.std[ok], dense.std[ok], "height σ")
+    _close(est_f.filter.state(), est_d.filter.state(), "final state")
+    _close(est_f.filter.covariance(), est_d.filter.covariance(), "final covariance")
+    assert est_f.stats == est_d.stats

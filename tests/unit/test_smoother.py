@@ -12,7 +12,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
@@ -29,10 +28,11 @@ from fusion.filters.height import (
     W_,
     HeightFilter,
     HeightNoise,
+    Row,
     height_matrices,
 )
 from fusion.smoother import EpochRecorder, rts_reference, smooth_track
-from fusion.sources.zero_velocity.fusion import ZUPT_HVEC
+from fusion.sources.zero_velocity.fusion import ZUPT_ROW
 
 N = N_STATES
 P0 = (0.25, 0.09, 0.25, 0.25, 0.04, 1e-4, 1e-3, 1e-4, 2.5e-3, 2.5e-3, 0.04, 1.0, 1.0, 1.0)
@@ -80,7 +80,7 @@ def test_rts_reference_matches_filterpy_without_control() -> None:
             hvec = _baro_h(rng).reshape(1, N)
             kf.update(np.array([[rng.normal(0.0, 0.5)]]), R=np.array([[0.25]]), H=hvec)
         elif k % 7 == 0:
-            kf.update(np.array([[0.0]]), R=np.array([[4e-4]]), H=ZUPT_HVEC.reshape(1, N))
+            kf.update(np.array([[0.0]]), R=np.array([[4e-4]]), H=ZUPT_ROW.dense().reshape(1, N))
         post_x.append(kf.x.ravel().copy())
         post_p.append(kf.P.copy())
         fs.append(f)
@@ -161,7 +161,7 @@ def _drive(seed: int, pattern: str, n: int = 1200):
 
     def _noise_for(k: int) -> HeightNoise:
         n = _noise(k)
-        return dataclasses.replace(n, q_bias=0.0) if tilt else n
+        return n._replace(q_bias=0.0) if tilt else n
 
     noise = _noise_for(0)
     flt = HeightFilter(noise, x0=x0, p0_diag=p0)
@@ -198,14 +198,15 @@ def _drive(seed: int, pattern: str, n: int = 1200):
         if due and kind == "zupt":
             propagate(new_noise)
             z, r = rng.normal(0.0, 0.02), 0.02**2
-            flt.fuse(flt.innovate(ZUPT_HVEC, flt.v, z, r))
-            ref.update(ZUPT_HVEC, z, r)
+            flt.fuse(flt.innovate(ZUPT_ROW, flt.v, z, r))
+            ref.update(ZUPT_ROW.dense(), z, r)
         rec_h.append(flt.h)
         rec_v.append(flt.v)
         rec.sample(flt)
         if due and kind == "baro":
             propagate(new_noise)
             hvec = _baro_h(rng)
+            hrow = Row(tuple(range(N)), tuple(hvec.tolist()))
             z, r = float(np.dot(hvec, ref.x)) + rng.normal(0.0, 0.5), 0.25
             if pattern == "mixed" and rng.uniform() < 0.1:
                 # the estimator's re-initialisation after a gap: a state set afresh
@@ -219,11 +220,11 @@ def _drive(seed: int, pattern: str, n: int = 1200):
                     pp[:, i] = 0.0
                     pp[i, i] = var
                 z += rng.uniform(-3.0, 3.0)
-            flt.fuse(flt.innovate(hvec, float(hvec @ flt.state()), z, r))
+            flt.fuse(flt.innovate(hrow, float(hvec @ flt.state()), z, r))
             ref.update(hvec, z, r)
             if rng.uniform() < 0.3:  # a second barometer sample at the same IMU time
                 z2 = z + rng.normal(0.0, 0.5)
-                flt.fuse(flt.innovate(hvec, float(hvec @ flt.state()), z2, r))
+                flt.fuse(flt.innovate(hrow, float(hvec @ flt.state()), z2, r))
                 ref.update(hvec, z2, r)
     propagate(None)  # what Estimator.smooth() does: close the last interval
     return flt, rec, ref, np.array(rec_h), np.array(rec_v)

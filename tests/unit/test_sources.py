@@ -14,7 +14,7 @@ import pytest
 
 from fusion.atmosphere import hypsometric_scale, isa_temperature_c
 from fusion.config import BaroConfig, GnssConfig, ReferenceConfig, ZeroVelocityConfig
-from fusion.filters.height import N_STATES, Innovation
+from fusion.filters.height import Innovation, Row
 from fusion.sources.baro.control import BaroControl, BaroState, Decision
 from fusion.sources.baro.scale import BaroScale
 from fusion.sources.gate import OffsetDecision
@@ -22,11 +22,12 @@ from fusion.sources.gnss.control import GnssControl
 from fusion.sources.reference.control import ReferenceControl, ReferenceState
 from fusion.sources.zero_velocity.control import ClimbRate, RestDetector, ZuptDecision
 
-H0 = np.zeros(N_STATES)
+ROW0 = Row((), ())
+G0 = np.zeros(0)
 
 
 def _inn(nu: float, s: float = 0.01, r: float = 0.0025) -> Innovation:
-    return Innovation(nu, s, r, H0, H0)
+    return Innovation(nu, s, r, ROW0, G0)
 
 
 # ---------------------------------------------------------------- barometer
@@ -213,7 +214,7 @@ def test_climb_rate_window_and_honest_sigma() -> None:
 
 def _still(det: RestDetector, t0: float, seconds: float, velocity_std: float = 0.01,
            e: float = 0.0) -> list[bool]:
-    return [det.sample(t0 + i * 0.005, e, 0.0, 0.01, velocity_std)
+    return [det.sample(t0 + i * 0.005, e, 0.0, lambda: (0.01, velocity_std))
             for i in range(round(seconds / 0.005))]
 
 

@@ -12,7 +12,7 @@ configures the same effect as ``BARO1_THST_SCALE``, here it is learned; 0 when d
 — for a sample Δ seconds older than the filter's time (``h(t − Δ) ≈ h − vΔ``, and so for d
 and w with their rates). Linearised at the mean (an EKF row)::
 
-    H = [1 + k̂, −(1 + k̂)Δ, 0, 1, −Δ, 1, −Δ, ĥ − v̂Δ, u, 0, 0, 0]
+    H (sparse): h 1 + k̂,  v −(1 + k̂)Δ,  d 1,  ḋ −Δ,  w 1,  ẇ −Δ,  k ĥ − v̂Δ,  c u
 
 The thrust term keeps the downwash of an oscillation (more thrust at the bottom, less at
 the top: the barometer's swing looks smaller than the IMU's) from posing as a scale error.
@@ -26,10 +26,10 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from fusion.atmosphere import paper_height
-from fusion.filters.height import C_, D_, DD_, H_, K_, N_STATES, V_, W_, WD_, HeightFilter
+from fusion.filters.height import C_, D_, DD_, H_, K_, V_, W_, WD_, HeightFilter, Row
+
+_BARO_IDX = (H_, V_, D_, DD_, W_, WD_, K_, C_)
 
 
 def pressure_height(pressure_pa: float, p0_pa: float, scale_m: float, formula: str) -> float:
@@ -39,25 +39,17 @@ def pressure_height(pressure_pa: float, p0_pa: float, scale_m: float, formula: s
     return scale_m * math.log(p0_pa / pressure_pa)
 
 
-def baro_row(flt: HeightFilter, age_s: float, thrust_u: float = 0.0
-             ) -> tuple[np.ndarray, float]:
+def baro_row(flt: HeightFilter, age_s: float, thrust_u: float = 0.0) -> tuple[Row, float]:
     """(H, predicted z) for a barometer sample ``age_s`` older than the (flushed) state,
     ``thrust_u`` the mean vertical acceleration in g (0 with the motors off)."""
     flt.flush()
-    k1 = 1.0 + flt.mean(K_)
+    m = flt.mean
+    k1 = 1.0 + m(K_)
     h_then = flt.h - flt.v * age_s
-    hvec = np.zeros(N_STATES)
-    hvec[H_] = k1
-    hvec[V_] = -k1 * age_s
-    hvec[D_] = 1.0
-    hvec[DD_] = -age_s
-    hvec[W_] = 1.0
-    hvec[WD_] = -age_s
-    hvec[K_] = h_then
-    hvec[C_] = thrust_u
-    d_then = flt.mean(D_) - flt.mean(DD_) * age_s
-    w_then = flt.mean(W_) - flt.mean(WD_) * age_s
-    return hvec, k1 * h_then + d_then + w_then + flt.mean(C_) * thrust_u
+    row = Row(_BARO_IDX, (k1, -k1 * age_s, 1.0, -age_s, 1.0, -age_s, h_then, thrust_u))
+    d_then = m(D_) - m(DD_) * age_s
+    w_then = m(W_) - m(WD_) * age_s
+    return row, k1 * h_then + d_then + w_then + m(C_) * thrust_u
 
 
 def huber_noise(r: float, nis: float, huber_k: float) -> float:

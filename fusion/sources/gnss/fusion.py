@@ -6,7 +6,7 @@ constant, learnt at the first fix), a slow error e (multipath, atmosphere, satel
 geometry: first-order Gauss-Markov, stationary σ from the receiver's vertical accuracy,
 correlation time ``error_tau_s``) and a white part n (learned)::
 
-    z = h(t − Δ) + a + e + n        H = [1, −Δ, 0, 0, 0, 0, 0, 0, 0, 0, 1, 1]
+    z = h(t − Δ) + a + e + n        H (sparse): h 1,  v −Δ,  a 1,  e 1
 
 Against the barometer's ``(1 + k)·h + d + w`` this observes the drift d + w (bounded at
 σ_e however long the flight) and, over climbs, the scale error k.
@@ -14,17 +14,13 @@ Against the barometer's ``(1 + k)·h + d + w`` this observes the drift d + w (bo
 
 from __future__ import annotations
 
-import numpy as np
+from fusion.filters.height import GA_, GE_, H_, V_, HeightFilter, Row
 
-from fusion.filters.height import GA_, GE_, H_, N_STATES, V_, HeightFilter
+_GNSS_IDX = (H_, V_, GA_, GE_)
 
 
-def gnss_row(flt: HeightFilter, age_s: float) -> tuple[np.ndarray, float]:
+def gnss_row(flt: HeightFilter, age_s: float) -> tuple[Row, float]:
     """(H, predicted z) for a GNSS altitude ``age_s`` older than the (flushed) state."""
     flt.flush()
-    hvec = np.zeros(N_STATES)
-    hvec[H_] = 1.0
-    hvec[V_] = -age_s
-    hvec[GA_] = 1.0
-    hvec[GE_] = 1.0
-    return hvec, flt.h - flt.v * age_s + flt.mean(GA_) + flt.mean(GE_)
+    row = Row(_GNSS_IDX, (1.0, -age_s, 1.0, 1.0))
+    return row, flt.h - flt.v * age_s + flt.mean(GA_) + flt.mean(GE_)

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from enum import IntEnum
 
 from fusion.config import ZeroVelocityConfig
@@ -107,7 +108,7 @@ class Creep:
     climb too slow for the windowed climb rate (a few cm/s on a noisy barometer) shows
     here once the rest has lasted long enough to resolve it."""
 
-    __slots__ = ("_n", "_st", "_stt", "_stz", "_sz", "_t0", "_z0", "cfg", "slope", "slope_std")
+    __slots__ = ("_st", "_stt", "_stz", "_sz", "_t0", "_z0", "cfg", "n", "slope", "slope_std")
 
     def __init__(self, cfg: ZeroVelocityConfig) -> None:
         self.cfg = cfg
@@ -116,26 +117,26 @@ class Creep:
     def reset(self) -> None:
         self._t0 = math.nan
         self._z0 = 0.0
-        self._n = 0
+        self.n = 0
         self._st = self._sz = self._stt = self._stz = 0.0
         self.slope = 0.0
         self.slope_std = math.inf
 
     @property
     def duration(self) -> float:
-        return self._st / self._n * 2.0 if self._n else 0.0
+        return self._st / self.n * 2.0 if self.n else 0.0
 
     def add(self, t: float, z: float, noise_std: float) -> bool:
         """One barometer height during the rest; True when the rest is a slow climb."""
-        if self._n == 0:
+        if self.n == 0:
             self._t0, self._z0 = t, z
         x, y = t - self._t0, z - self._z0
-        self._n += 1
+        self.n += 1
         self._st += x
         self._sz += y
         self._stt += x * x
         self._stz += x * y
-        n = self._n
+        n = self.n
         sxx = self._stt - self._st * self._st / n
         if n < 10 or x < self.cfg.creep_min_s or sxx <= 0.0:
             return False
@@ -174,12 +175,14 @@ class RestDetector:
     def release(self) -> None:
         """Motion (or doubt): no rest until the tests pass again for the full duration."""
         self.still_since = math.inf
-        self.creep.reset()
+        if self.creep.n:
+            self.creep.reset()
 
-    def sample(self, t: float, e: float, gyro_norm2: float, bias_std: float,
-               velocity_std: float) -> bool:
+    def sample(self, t: float, e: float, gyro_norm2: float,
+               sigmas: Callable[[], tuple[float, float]]) -> bool:
         """Feed one IMU sample (e: bias-corrected vertical acceleration); True when a
-        zero-velocity update is due now."""
+        zero-velocity update is due now. ``sigmas()`` gives (σ of the bias share, σ of the
+        speed); it is asked only when the cheaper tests have passed."""
         cfg = self.cfg
         dt = t - self._t_prev
         self._t_prev = t
@@ -192,13 +195,15 @@ class RestDetector:
         if self.armed or not cfg.enabled:
             return False
         tol = cfg.accel_tol_mps2
+        if not (gyro_norm2 < cfg.gyro_tol_rps * cfg.gyro_tol_rps
+                and self._var < 0.25 * tol * tol and self.climb.still()):
+            self.release()
+            return False
+        bias_std, velocity_std = sigmas()
         widen = 3.0 * bias_std
         if not (
             -tol - widen < e < tol + widen
-            and gyro_norm2 < cfg.gyro_tol_rps * cfg.gyro_tol_rps
             and abs(self._mean) < 0.3 * tol + widen
-            and self._var < 0.25 * tol * tol
-            and self.climb.still()
             and velocity_std <= cfg.max_velocity_std_mps
         ):
             self.release()
