@@ -250,6 +250,22 @@ class Estimator:
         self._acc_var = self._acc_prior
         self._acc_n = 0
         self._acc_lo2, self._acc_hi2 = a_lo * a_lo, a_hi * a_hi
+        # the process noise's configured parts (HeightNoise's fields q_drift … q_reference)
+        self._tilt_var = fc.tilt_error_std_rad**2
+        self._q_bias = fc.accel_bias_instability_mps2**2
+        self._q_fixed = (
+            fc.baro_drift_m_per_sqrt_s**2, fc.baro_drift_rate_change_mps_per_sqrt_s**2,
+            fc.weather_m_per_sqrt_s**2, fc.weather_rate_change_mps_per_sqrt_s**2,
+            fc.scale_drift_per_sqrt_s**2, fc.thrust_error_drift_m_per_sqrt_s**2,
+            cfg.reference.offset_drift_m_per_sqrt_s**2,
+        )
+        self._gnss_tau = cfg.gnss.error_tau_s
+        # the IMU path's configuration, read at every sample
+        self._clip = fc.clip_accel_mps2
+        self._max_imu_gap = fc.max_imu_gap_s
+        self._max_dr = fc.max_dead_reckoning_s
+        self._learn_acc = fc.learn_accel_noise
+        self._baro_status = self.baro_ctl.status
         self._fh2 = 0.0
         self._alpha = 0.005
         self._imu_dt = 0.005
@@ -346,11 +362,11 @@ class Estimator:
             self.stats.imu_no_attitude += 1
             self.t = t
             return False
-        fc = self.config.filter
-        c = fc.clip_accel_mps2
+        c = self._clip
+        stats = self.stats
         if not (-c < ax < c and -c < ay < c and -c < az < c):
             self._last_clip_t = t
-            self.stats.imu_clipped += 1
+            stats.imu_clipped += 1
         b, k = self._bias, self._gain_inv
         fx, fy, fz = (ax - b[0]) * k[0], (ay - b[1]) * k[1], (az - b[2]) * k[2]
         f_down = row[0] * fx + row[1] * fy + row[2] * fz
@@ -358,13 +374,14 @@ class Estimator:
         self._accel_up = a_up
         self.t = t
         self._last_imu_t = t
-        self.stats.imu_used += 1
+        stats.imu_used += 1
         # the accelerometer's noise: second differences cancel the (smooth) motion
         a1, a2 = self._a_prev, self._a_prev2
         self._a_prev2 = a1
         self._a_prev = a_up
         alpha = self._alpha
-        if a2 == a2 and fc.learn_accel_noise and dt <= fc.max_imu_gap_s:
+        max_gap = self._max_imu_gap
+        if a2 == a2 and dt <= max_gap and self._learn_acc:
             d = a_up - 2.0 * a1 + a2
             x2 = d * d / 6.0
             v = self._acc_var
@@ -378,20 +395,20 @@ class Estimator:
         flt = self.filter
         if flt is None:
             self._imu_dt = min(max(dt, 1e-4), 0.05)
-            self._alpha = min(1.0, self._imu_dt / fc.accel_noise_tau_s)
+            self._alpha = min(1.0, self._imu_dt / self.config.filter.accel_noise_tau_s)
             return True
         rec = self._recorder
         if rec is not None and rec.open:
             rec.posterior(flt)
-        mdr = fc.max_dead_reckoning_s
-        if dt > fc.max_imu_gap_s:
+        mdr = self._max_dr
+        if dt > max_gap:
             self._gap(dt, flt)
             e = a_up - flt.ba
-        elif t > self.baro_ctl.status.time_last_fuse + mdr and t > self._t_init + mdr:
+        elif t > self._baro_status.time_last_fuse + mdr and t > self._t_init + mdr:
             # the IMU alone for this long says nothing about the height any more: hold it
             # (counted as a re-initialisation: the barometer's return sets the height)
             if self._reset_pending is None:
-                self._reinitialise(flt, flt.h, fc.gap_accel_mps2**2)
+                self._reinitialise(flt, flt.h, self.config.filter.gap_accel_mps2**2)
             flt.v = 0.0
             flt.predict(dt, flt.bias_up(row), row)
             e = a_up - flt.ba
@@ -506,23 +523,10 @@ class Estimator:
         return min(max(self._acc_var, self._acc_lo2), self._acc_hi2)
 
     def _noise(self) -> HeightNoise:
-        fc = self.config.filter
-        sa2 = self._accel_var() + fc.tilt_error_std_rad**2 * self._fh2
-        gc = self.config.gnss
+        sa2 = self._accel_var() + self._tilt_var * self._fh2
         lam = self._imu_factor()
-        return HeightNoise(
-            q_accel=sa2 * self._imu_dt * lam,
-            q_bias=fc.accel_bias_instability_mps2**2 * lam,
-            q_drift=fc.baro_drift_m_per_sqrt_s**2,
-            q_drift_rate=fc.baro_drift_rate_change_mps_per_sqrt_s**2,
-            q_weather=fc.weather_m_per_sqrt_s**2,
-            q_weather_rate=fc.weather_rate_change_mps_per_sqrt_s**2,
-            q_scale=fc.scale_drift_per_sqrt_s**2,
-            q_thrust=fc.thrust_error_drift_m_per_sqrt_s**2,
-            q_reference=self.config.reference.offset_drift_m_per_sqrt_s**2,
-            gnss_var=self.gnss_ctl.slow_error_var,
-            gnss_tau=gc.error_tau_s,
-        )
+        return HeightNoise(sa2 * self._imu_dt * lam, self._q_bias * lam, *self._q_fixed,
+                           self.gnss_ctl.slow_error_var, self._gnss_tau)
 
     def _imu_factor(self) -> float:
         """How much worse than modelled the IMU path is, by the barometer: its normalised
@@ -541,11 +545,15 @@ class Estimator:
         noise for the next interval (it may change only at these points)."""
         flt = self.filter
         assert flt is not None
-        tau = flt.pending
-        ints = flt.pending_integrals()
-        flt.flush()
-        if self._recorder is not None and tau > 0.0:
-            self._recorder.prior(flt, tau, ints)
+        rec = self._recorder
+        if rec is None:
+            flt.flush()
+        else:
+            tau = flt.pending
+            ints = flt.pending_integrals()
+            flt.flush()
+            if tau > 0.0:
+                rec.prior(flt, tau, ints)
         flt.noise = self._noise()
         if self.t - self._dr_anchor_t > _REANCHOR_S:
             self._reanchor()

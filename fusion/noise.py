@@ -77,28 +77,27 @@ class SecondDifferences:
     """Feeds a :class:`NoiseEstimate` from a stream of (t, y): the last three samples'
     second difference at each new sample. ``reset`` after a gap or a discontinuity."""
 
-    __slots__ = ("_t", "_y", "est", "max_span_s")
+    __slots__ = ("_n", "_t0", "_t1", "_t2", "_y0", "_y1", "_y2", "est", "max_span_s")
 
     def __init__(self, est: NoiseEstimate, max_span_s: float = math.inf) -> None:
         self.est = est
         self.max_span_s = max_span_s
-        self._t: list[float] = []
-        self._y: list[float] = []
+        self._t0 = self._t1 = self._t2 = self._y0 = self._y1 = self._y2 = 0.0
+        self._n = 0  # samples held (at most three: the oldest is _t0/_y0)
 
     def reset(self) -> None:
-        self._t.clear()
-        self._y.clear()
+        self._n = 0
 
     def add(self, t: float, y: float) -> None:
-        ts, ys = self._t, self._y
-        if ts and (t <= ts[-1] or t - ts[-1] > self.max_span_s):
-            self.reset()
-        ts.append(t)
-        ys.append(y)
-        if len(ts) < 3:
+        n = self._n
+        if n and (t <= self._t2 or t - self._t2 > self.max_span_s):
+            n = 0
+        self._t0, self._y0 = self._t1, self._y1
+        self._t1, self._y1 = self._t2, self._y2
+        self._t2, self._y2 = t, y
+        if n < 2:
+            self._n = n + 1
             return
-        if len(ts) > 3:
-            del ts[0]
-            del ys[0]
-        self.est.add(second_difference(ts[0], ys[0], ts[1], ys[1], ts[2], ys[2]),
-                     ts[2] - ts[1])
+        self._n = 3
+        self.est.add(second_difference(self._t0, self._y0, self._t1, self._y1, t, y),
+                     t - self._t1)

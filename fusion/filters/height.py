@@ -445,16 +445,20 @@ class HeightFilter(MeanPath):
 
     __slots__ = (
         "_F",
+        "_Ff",
+        "_Ft",
         "_P",
         "_Pf",
         "_T",
         "_act",
         "_blk",
+        "_cols",
         "_flushes",
         "_layout",
         "_lazy_m",
         "_lazy_v",
         "_pe",
+        "_phi_idx",
         "_pos",
         "_q_c",
         "_q_e",
@@ -493,7 +497,15 @@ class HeightFilter(MeanPath):
         self._Pf = self._P.reshape(-1)  # a view: P is only ever changed in place
         self._T = np.empty((n, n))
         self._F = np.eye(n)
+        self._Ff = self._F.reshape(-1)  # views of the one Φ buffer
+        self._Ft = self._F.T
         self._pe = pos[GE_]
+        # Φ's entries off the identity, at flat indices: (h, v), (h, b), (v, b), (d, ḋ), (w, ẇ)
+        self._phi_idx = np.array([H_ * n + V_] + [H_ * n + b for b in B_]
+                                 + [V_ * n + b for b in B_] + [D_ * n + DD_, W_ * n + WD_],
+                                 dtype=np.intp)
+        # a row's states → (their columns, True when all are carried), per layout
+        self._cols: dict[tuple[int, ...], tuple[FloatArray, tuple[int, ...] | None]] = {}
         self._blk: Block | None = None
         self._layout += 1
         pairs = [(H_, H_), (H_, V_), (V_, H_), (V_, V_)]
@@ -550,15 +562,7 @@ class HeightFilter(MeanPath):
         x[D_] += x[DD_] * tau
         x[W_] += x[WD_] * tau
         f = self._F
-        f[H_, V_] = tau
-        f[H_, BX_] = -a2x
-        f[H_, BY_] = -a2y
-        f[H_, BZ_] = -a2z
-        f[V_, BX_] = -a1x
-        f[V_, BY_] = -a1y
-        f[V_, BZ_] = -a1z
-        f[D_, DD_] = tau
-        f[W_, WD_] = tau
+        self._Ff[self._phi_idx] = (tau, -a2x, -a2y, -a2z, -a1x, -a1y, -a1z, tau, tau)
         pe = self._pe
         phi = 1.0
         if pe >= 0 or self._lazy_m[GE_] != 0.0 or self._lazy_v[GE_] != 0.0:
@@ -568,7 +572,7 @@ class HeightFilter(MeanPath):
                 x[pe] *= phi
         p = self._P
         np.dot(f, p, out=self._T)
-        np.dot(self._T, f.T, out=p)
+        np.dot(self._T, self._Ft, out=p)
         # Q at its fixed flat indices (the order of _relayout's pairs)
         qa, qb = n.q_accel, n.q_bias
         t2 = tau * tau
@@ -655,26 +659,34 @@ class HeightFilter(MeanPath):
         sparse Jacobian ``row``: ν = z − predicted, S = H P Hᵀ + r. Nothing changes yet
         (but a lazy state with a non-zero coefficient joins the covariance)."""
         self.flush()
-        pos = self._pos
         idx, val = row
-        for i, v in zip(idx, val, strict=True):
-            if pos[i] < 0 and v != 0.0:
-                self._activate(i)
-                pos = self._pos
-        p = self._P
-        if len(idx) == 1:
-            c = pos[idx[0]]
-            v = val[0]
-            g = p[:, c] * v
-            s = float(g[c]) * v + r
-        else:
-            h = np.zeros(len(self._act))
+        cached = self._cols.get(idx)
+        if cached is None or cached[1] is not None:  # a state of the row may not be carried
+            pos = self._pos
             for i, v in zip(idx, val, strict=True):
-                c = pos[i]
-                if c >= 0:
-                    h[c] += v
-            g = np.dot(p, h)
-            s = float(np.dot(g, h)) + r
+                if v != 0.0 and pos[i] < 0:
+                    self._activate(i)
+                    pos = self._pos
+            cached = self._cols.get(idx)
+        if cached is None:
+            on = tuple(j for j, i in enumerate(idx) if pos[i] >= 0)
+            cached = self._cols[idx] = (np.array([pos[idx[j]] for j in on], dtype=np.intp),
+                                        None if len(on) == len(idx) else on)
+        c, keep = cached
+        if keep is not None:  # states not carried: their coefficients are zero
+            val = tuple(val[j] for j in keep)
+        p = self._P
+        if len(val) == 1:
+            v = val[0]
+            k = int(c[0])
+            g = p[:, k] * v
+            s = float(g[k]) * v + r
+        elif val:
+            g = np.dot(p.take(c, axis=1), val)
+            s = float(np.dot(g.take(c), val)) + r
+        else:
+            g = np.zeros(len(self._act))
+            s = r
         return Innovation(z - predicted, s, r, row, g, self._layout)
 
     def fuse(self, inn: Innovation, consider: tuple[int, ...] = ()) -> bool:
@@ -693,8 +705,8 @@ class HeightFilter(MeanPath):
         if inn.layout != self._layout:  # the layout changed since: P Hᵀ again
             g = self.innovate(inn.row, 0.0, 0.0, inn.r).g
         nu = inn.nu
-        self._sync_in()
         x = self._x
+        x[:5] = (self.h, self.v, self.bx, self.by, self.bz)
         x += g * (nu / s)
         p = self._P
         u = g * (1.0 / math.sqrt(s))
@@ -702,12 +714,12 @@ class HeightFilter(MeanPath):
         if consider:
             pos = self._pos
             cs = [pos[i] for i in consider if pos[i] >= 0]
-            gl = g.tolist()
             for a in cs:
-                x[a] -= gl[a] * nu / s
+                ga = float(g[a])
+                x[a] -= ga * nu / s
                 for b in cs:
-                    p[a, b] += gl[a] * gl[b] / s
-        self._sync_out()
+                    p[a, b] += ga * float(g[b]) / s
+        self.h, self.v, self.bx, self.by, self.bz = x[:5].tolist()
         self._blk = None
         return True
 

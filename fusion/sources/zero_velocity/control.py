@@ -151,8 +151,8 @@ class ZuptDecision(IntEnum):
 
 
 class RestDetector:
-    __slots__ = ("_alpha", "_mean", "_t_prev", "_var", "armed", "cfg", "climb", "creep",
-                 "last_zupt_t", "status", "still_since")
+    __slots__ = ("_alpha", "_enabled", "_gyro_tol2", "_k_alpha", "_mean", "_t_prev", "_var",
+                 "armed", "cfg", "climb", "creep", "last_zupt_t", "status", "still_since")
 
     def __init__(self, cfg: ZeroVelocityConfig) -> None:
         self.cfg = cfg
@@ -166,6 +166,9 @@ class RestDetector:
         self._var = 0.0
         self._t_prev = -math.inf
         self._alpha = 0.02
+        self._k_alpha = 2.0 / cfg.min_duration_s
+        self._gyro_tol2 = cfg.gyro_tol_rps * cfg.gyro_tol_rps
+        self._enabled = cfg.enabled
 
     def set_armed(self, armed: bool) -> None:
         self.armed = armed
@@ -183,20 +186,21 @@ class RestDetector:
         """Feed one IMU sample (e: bias-corrected vertical acceleration); True when a
         zero-velocity update is due now. ``sigmas()`` gives (σ of the bias share, σ of the
         speed); it is asked only when the cheaper tests have passed."""
-        cfg = self.cfg
         dt = t - self._t_prev
         self._t_prev = t
         if 0.0 < dt < 0.1:
-            self._alpha = min(1.0, 2.0 * dt / cfg.min_duration_s)
-        a = self._alpha
+            a = self._alpha = min(1.0, dt * self._k_alpha)
+        else:
+            a = self._alpha
         d = e - self._mean
         self._mean += a * d
         self._var += a * (d * d - self._var)
-        if self.armed or not cfg.enabled:
+        if self.armed or not self._enabled:
             return False
+        cfg = self.cfg
         tol = cfg.accel_tol_mps2
-        if not (gyro_norm2 < cfg.gyro_tol_rps * cfg.gyro_tol_rps
-                and self._var < 0.25 * tol * tol and self.climb.still()):
+        if not (gyro_norm2 < self._gyro_tol2 and self._var < 0.25 * tol * tol
+                and self.climb.still()):
             self.release()
             return False
         bias_std, velocity_std = sigmas()
