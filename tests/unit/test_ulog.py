@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
+from logwriters import G, ULogWriter
 
 from companion.io.ulog import ULogError, definitions_problem, monotonic_rows, read_ulog
 from fusion.atmosphere import isa_pressure, pressure_altitude
@@ -24,65 +25,9 @@ from fusion.atmosphere import isa_pressure, pressure_altitude
 pyulog = pytest.importorskip("pyulog")
 
 SHARED = Path(__file__).resolve().parents[2] / ".." / "shared" / "real_logs" / "ulog"
-G = 9.80665
 
 
-# --------------------------------------------------------------------------- a writer
-
-ULOG_TYPES = {"int8_t": "b", "uint8_t": "B", "int16_t": "h", "uint16_t": "H",
-              "int32_t": "i", "uint32_t": "I", "int64_t": "q", "uint64_t": "Q",
-              "float": "f", "double": "d", "bool": "?", "char": "c"}
-
-
-class ULogWriter:
-    """The ULog file format (docs.px4.io, "ULog File Format"), enough for these tests:
-    the 16-byte header (magic, version 1, start time µs), the flag bits message ('B'),
-    formats ('F'), info ('I'), add-logged ('A') and data ('D')."""
-
-    MAGIC = b"ULog\x01\x12\x35"
-
-    def __init__(self, start_us: int = 1_000_000) -> None:
-        self.buf = bytearray(self.MAGIC + bytes([1]) + struct.pack("<Q", start_us))
-        self.message(b"B", bytes(16) + struct.pack("<3Q", 0, 0, 0))
-        self.packers: dict[str, struct.Struct] = {}
-        self.topics: dict[int, str] = {}
-
-    def message(self, kind: bytes, payload: bytes) -> None:
-        self.buf += struct.pack("<HB", len(payload), kind[0]) + payload
-
-    def info(self, key: str, value: str) -> None:
-        k = f"char[{len(value)}] {key}".encode()
-        self.message(b"I", bytes([len(k)]) + k + value.encode())
-
-    def format(self, name: str, fields: list[tuple[str, str]]) -> None:
-        """``fields``: (type, name), the type as in PX4's msg files ("float[3]"). Like
-        PX4's logger, data messages leave out the trailing ``_padding`` fields."""
-        self.message(b"F", (name + ":" + "".join(f"{t} {n};" for t, n in fields)).encode())
-        while fields and fields[-1][1].startswith("_padding"):
-            fields = fields[:-1]
-        codes = ""
-        for t, _ in fields:
-            base, _, count = t.partition("[")
-            codes += (count[:-1] if count else "") + ULOG_TYPES[base]
-        self.packers[name] = struct.Struct("<" + codes)
-
-    def add_logged(self, name: str, multi_id: int = 0) -> int:
-        msg_id = len(self.topics)
-        self.topics[msg_id] = name
-        self.message(b"A", struct.pack("<BH", multi_id, msg_id) + name.encode())
-        return msg_id
-
-    def data(self, msg_id: int, *values: object) -> None:
-        flat: list[object] = []
-        for v in values:
-            flat.extend(v if isinstance(v, list | tuple) else [v])
-        packer = self.packers[self.topics[msg_id]]
-        count = len(struct.unpack(packer.format, bytes(packer.size)))
-        self.message(b"D", struct.pack("<H", msg_id) + packer.pack(*flat[:count]))
-
-    def bytes(self) -> bytes:
-        return bytes(self.buf)
-
+# --------------------------------------------------------------------------- a log
 
 def height_at(t: float) -> float:
     """The written flight: on the ground, a 5 m climb from 4 s to 8 s, then level."""
@@ -534,3 +479,45 @@ def test_shared_px4_samples(name: str) -> None:
     assert np.max(np.abs((b - b[0]) - (ekf.h - ekf.h[0]))) < 3.0
     assert np.all(np.diff([e[1] for e in d.events()]) >= 0)
     assert d.stats.streams["imu"].kept == d.stats.streams["imu"].rows
+
+
+# --------------------------------------------------------------------------- zero runs
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(st.tuples(st.binary(min_size=0, max_size=300),
+                          st.sampled_from([0, 5, 70_000, 200_000])), min_size=1, max_size=5))
+def test_trimmed_view_is_the_file_with_long_zero_runs_cut(parts: list) -> None:
+    import mmap as _mmap
+
+    from companion.io.files import zero_runs
+    from companion.io.ulog import ZERO_RUN_KEEP, TrimmedView
+
+    data = b"".join(chunk + bytes(n) for chunk, n in parts) + b"\x01"
+    with _mmap.mmap(-1, len(data)) as mm:
+        mm[:] = data
+        runs = zero_runs(mm, ZERO_RUN_KEEP + 1)
+        view = TrimmedView(mm, runs)
+        expect = bytearray()
+        pos = 0
+        for start, end in runs:
+            expect += data[pos:start + ZERO_RUN_KEEP]
+            pos = end
+        expect += data[pos:]
+        assert len(view) == len(expect) and view.read_at(0, len(view) + 10) == bytes(expect)
+        for i in (0, len(view) // 2, len(view) - 1):
+            assert view[i] == expect[i]
+        r = view.reader()
+        r.seek(len(view) // 3)
+        assert r.read(1000) == bytes(expect[len(view) // 3:len(view) // 3 + 1000])
+        assert all(data[s:e] == bytes(e - s) and e - s > ZERO_RUN_KEEP for s, e in runs)
+
+
+def test_zero_filled_tail_is_cut_before_pyulog(tmp_path: Path) -> None:
+    """An SD card's preallocated zeros after the log (pyulog steps over them one byte at a
+    time): cut short, the log read as without them, the cut noted."""
+    base = px4_log("new", seconds=2.0)
+    clean = read_ulog(_write(tmp_path, base, "a.ulg"))
+    tail = read_ulog(_write(tmp_path, base + bytes(64 << 20), "b.ulg"))
+    assert clean.imu is not None and tail.imu is not None
+    assert np.array_equal(clean.imu["t"], tail.imu["t"])
+    assert any("runs of zero bytes" in n for n in tail.stats.notes)
