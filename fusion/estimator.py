@@ -127,6 +127,7 @@ _ACC_LIMIT = 2000.0  # m/s²: beyond any MEMS range; also rejects NaN/inf by com
 _GYRO_LIMIT = 100.0  # rad/s
 _UNKNOWN_VAR = 1.0e4  # m²: a state re-learnt from the next sample (σ 100 m)
 _RESET_FLAG_S = 5.0  # BARO_RESET shows this long after a height reset
+_BRIDGE_SIGMAS = 3.0  # a bridged gap holds if the barometer then agrees within this many σ_b
 _REST_RECENT_S = 2.0  # a zero-velocity update this recent: the vehicle is at rest
 _CLIP_WINDOW_S = 3.0  # clipping this recent makes the IMU suspect
 _REANCHOR_S = 60.0  # the IMU's dead-reckoned height is re-anchored this often
@@ -286,6 +287,7 @@ class Estimator:
         self._accel_up = 0.0
         self._converged_latch = False
         self._reset_pending: float | None = None  # height before a re-initialisation
+        self._bridged_gap_s = 0.0  # a bridged IMU gap the next barometer sample checks
         self._ref_k_t = -math.inf  # last time a reference air temperature observed k
         self._nis = 1.0  # the barometer's low-passed normalised innovation squared
         self._nis_t = -math.inf
@@ -466,6 +468,7 @@ class Estimator:
             q[V_, V_] = (sa * dt) ** 2
             self._modify(lambda f: f.add_covariance(q))
             self._reanchor()
+            self._bridged_gap_s = dt
             return
         self._reinitialise(flt, h_before, min(fc.gap_accel_mps2 * dt, 5.0) ** 2)
 
@@ -474,6 +477,7 @@ class Estimator:
         until the next barometer sample sets it (with its σ), the speed zero with
         ``v_var``. Counted and exposed."""
         self._reset_pending = h
+        self._bridged_gap_s = 0.0
 
         def reset(f: HeightFilter) -> None:
             f.reset_state(V_, 0.0, v_var)
@@ -586,6 +590,8 @@ class Estimator:
         u = self._thrust_u()
         row, pred = baro_row(flt, age, u)
         inn = flt.innovate(row, pred, z, r)
+        if self._bridged_gap_s > 0.0:
+            inn = self._check_bridge(flt, inn, z, r, age, u)
         was_fault = ctl.state == BaroState.FAULT
         self._track_nis(t, inn)
         decision, inn = ctl.decide(t, z, inn, gate, self._imu_suspect(t))
@@ -637,6 +643,23 @@ class Estimator:
             self._reset_pending = None
             self._reanchor()
         return True
+
+    def _check_bridge(self, flt: HeightFilter, inn: Innovation, z: float, r: float,
+                      age: float, u: float) -> Innovation:
+        """The first barometer sample after a bridged IMU gap: the bridge held if it agrees
+        within ``_BRIDGE_SIGMAS`` of the barometer's own noise. Otherwise the vehicle did
+        what the bridge's constant unknown acceleration does not describe (moved and
+        stopped, or worse than ``gap_accel_mps2``): its height and speed say less than the
+        barometer alone, and fusing the sample through the bridge's h–v correlation would
+        turn the height error into a speed error of 2ν/τ. Height and speed are re-initialised
+        instead (counted), the height from this sample."""
+        dt = self._bridged_gap_s
+        self._bridged_gap_s = 0.0
+        if inn.nu * inn.nu <= _BRIDGE_SIGMAS * _BRIDGE_SIGMAS * r:
+            return inn
+        self._reinitialise(flt, flt.h, min(self.config.filter.gap_accel_mps2 * dt, 5.0) ** 2)
+        row, pred = baro_row(flt, age, u)
+        return flt.innovate(row, pred, z, r)
 
     def _scale_consider(self, t: float) -> tuple[int, ...]:
         """The scale error is learned over excursions only with the motors off (hand-held,

@@ -399,6 +399,56 @@ def test_imu_gap_during_acceleration_reopens_velocity() -> None:
     assert np.max(np.abs(errs)) < 0.5
 
 
+def test_bridged_gap_the_barometer_contradicts_reinitialises() -> None:
+    """A 1.9 s IMU and barometer dropout (bridged: shorter than ``max_gap_s``) during which
+    the vehicle dropped 20 m and stopped. The bridge's constant unknown acceleration does
+    not describe that: the first barometer sample after it disagrees by far more than the
+    barometer's noise, so height and speed start again from the barometer (one counted
+    reset) — not a speed of 2ν/τ through the bridge's h–v correlation, a barometer fault
+    and a string of rejections."""
+    a = np.concatenate([rest(10.0), rest(2.0), rest(10.0)])
+    tr = track(a)
+    h_true = np.where(tr.t < 10.0, 0.0, -20.0)
+    est = Estimator()
+    rng = np.random.default_rng(5)
+    est.attitude(0.0, 0.0, 0.0)
+    errs, vs = [], []
+    for i in range(len(tr.t)):
+        t = float(tr.t[i])
+        if 10.0 < t <= 11.9:
+            continue  # nothing arrives; the vehicle drops 20 m and stops
+        est.imu(t, 0.0, 0.0, float(-G0 + rng.normal(0.0, 0.02)))
+        if i % BARO_EVERY == 0:
+            est.baro(t, isothermal_pressure(float(h_true[i]) + rng.normal(0, 0.1), P0_PA,
+                                            TEMP_C))
+        if t > 12.5:
+            errs.append(est.height - h_true[i])
+            vs.append(est.vz)
+    assert est.stats.imu_gaps == 1
+    assert est.height_resets == 1 and est.stats.baro_resets == 0
+    assert est.stats.baro_rejected == 0 and est.stats.baro_faults == 0
+    assert est.last_reset_m == pytest.approx(-20.0, abs=0.5)
+    assert np.max(np.abs(errs)) < 0.5
+    assert np.max(np.abs(vs)) < 0.5
+
+
+def test_bridged_gap_the_barometer_confirms_is_kept() -> None:
+    """The same dropout while the vehicle stays put: the bridge holds, nothing resets."""
+    tr = track(rest(22.0))
+    est = Estimator()
+    rng = np.random.default_rng(6)
+    est.attitude(0.0, 0.0, 0.0)
+    for i in range(len(tr.t)):
+        t = float(tr.t[i])
+        if 10.0 < t <= 11.9:
+            continue
+        est.imu(t, 0.0, 0.0, float(-G0 + rng.normal(0.0, 0.02)))
+        if i % BARO_EVERY == 0:
+            est.baro(t, isothermal_pressure(rng.normal(0, 0.1), P0_PA, TEMP_C))
+    assert est.stats.imu_gaps == 1 and est.height_resets == 0
+    assert abs(est.height) < 0.3
+
+
 # ---------------------------------------------------------------- motion never clamped
 def _feed_motion(est: Estimator, t: np.ndarray, h: np.ndarray, a: np.ndarray, *,
                  seed: int, accel_noise: float, baro_noise: float, baro_every: int = 4,
