@@ -294,6 +294,26 @@ class MeanPath:
         self._i1x = self._i1y = self._i1z = 0.0
         self._i2x = self._i2y = self._i2z = 0.0
 
+    def _store_fast(self, x: FloatArray) -> None:
+        """h, v and the bias (plain floats between updates) into the mean vector ``x``."""
+        x[:5] = (self.h, self.v, self.bx, self.by, self.bz)
+
+    def _load_fast(self, x: FloatArray) -> None:
+        """h, v and the bias back from the mean vector ``x``."""
+        self.h, self.v, self.bx, self.by, self.bz = x[:5].tolist()
+
+    def _now(self, x: FloatArray) -> FloatArray:
+        """The full mean ``x`` as of the last flush (all :data:`N_STATES`), brought to now:
+        h, v and the bias from the hot path, the slow states over the pending interval."""
+        x[H_], x[V_] = self.h, self.v
+        x[BX_], x[BY_], x[BZ_] = self.bx, self.by, self.bz
+        tau = self._tau
+        if tau > 0.0:
+            x[D_] += x[DD_] * tau
+            x[W_] += x[WD_] * tau
+            x[GE_] *= math.exp(-tau / self.noise.gnss_tau)
+        return x
+
     def block(self) -> Block:  # pragma: no cover - provided by each form
         raise NotImplementedError
 
@@ -483,7 +503,7 @@ class HeightFilter(MeanPath):
         self._flushes = 0
         self._layout = 0
         self._relayout()
-        self._sync_out()
+        self._load_fast(self._x)
 
     # ---------------------------------------------------------------- layout
     def _relayout(self) -> None:
@@ -524,7 +544,7 @@ class HeightFilter(MeanPath):
     def _activate(self, i: int) -> None:
         """Bring lazy state ``i`` into the covariance (flushed first), uncorrelated."""
         self.flush()
-        self._sync_in()
+        self._store_fast(self._x)
         n = len(self._act)
         p = np.zeros((n + 1, n + 1))
         p[:n, :n] = self._P
@@ -637,14 +657,7 @@ class HeightFilter(MeanPath):
         """The mean now, as an array in the order of :data:`STATE_NAMES`."""
         x = np.array(self._lazy_m, dtype=float)
         x[self._act] = self._x
-        x[H_], x[V_] = self.h, self.v
-        x[BX_], x[BY_], x[BZ_] = self.bx, self.by, self.bz
-        tau = self._tau
-        if tau > 0.0:
-            x[D_] += x[DD_] * tau
-            x[W_] += x[WD_] * tau
-            x[GE_] *= math.exp(-tau / self.noise.gnss_tau)
-        return x
+        return self._now(x)
 
     def mean(self, index: int) -> float:
         """One state's mean as of the last flush (h, v, the bias: now)."""
@@ -706,7 +719,7 @@ class HeightFilter(MeanPath):
             g = self.innovate(inn.row, 0.0, 0.0, inn.r).g
         nu = inn.nu
         x = self._x
-        x[:5] = (self.h, self.v, self.bx, self.by, self.bz)
+        self._store_fast(x)
         x += g * (nu / s)
         p = self._P
         u = g * (1.0 / math.sqrt(s))
@@ -719,15 +732,9 @@ class HeightFilter(MeanPath):
                 x[a] -= ga * nu / s
                 for b in cs:
                     p[a, b] += ga * float(g[b]) / s
-        self.h, self.v, self.bx, self.by, self.bz = x[:5].tolist()
+        self._load_fast(x)
         self._blk = None
         return True
-
-    def _sync_in(self) -> None:
-        self._x[:5] = (self.h, self.v, self.bx, self.by, self.bz)
-
-    def _sync_out(self) -> None:
-        self.h, self.v, self.bx, self.by, self.bz = self._x[:5].tolist()
 
     # ---------------------------------------------------------------- control hooks
     def add_variance(self, index: int, var: float) -> None:
@@ -761,9 +768,9 @@ class HeightFilter(MeanPath):
             self._lazy_m[index] = value
             self._lazy_v[index] = var
             return
-        self._sync_in()
+        self._store_fast(self._x)
         self._x[p] = value
-        self._sync_out()
+        self._load_fast(self._x)
         pm = self._P
         pm[p, :] = 0.0
         pm[:, p] = 0.0

@@ -17,15 +17,11 @@ import math
 import numpy as np
 
 from fusion.filters.height import (
-    BX_,
-    BY_,
     BZ_,
     D_,
     DD_,
     GE_,
-    H_,
     N_STATES,
-    V_,
     W_,
     WD_,
     Block,
@@ -52,7 +48,7 @@ class DenseHeightFilter(MeanPath):
         d = np.full(N_STATES, 1.0) if p0_diag is None else np.array(p0_diag, dtype=float)
         self.p = np.diag(d)
         self._blk: Block | None = None
-        self._sync_out()
+        self._load_fast(self.x)
 
     def block(self) -> Block:
         if self._blk is None:
@@ -67,7 +63,7 @@ class DenseHeightFilter(MeanPath):
         if self._tau <= 0.0:
             return
         tau, i1, i2 = self._take_pending()
-        self._sync_in()
+        self._store_fast(self.x)
         x = self.x
         x[D_] += x[DD_] * tau
         x[W_] += x[WD_] * tau
@@ -84,15 +80,7 @@ class DenseHeightFilter(MeanPath):
         return propagate_full(self.p, self.noise, tau, i1, i2)
 
     def state(self) -> FloatArray:
-        x = self.x.copy()
-        x[H_], x[V_] = self.h, self.v
-        x[BX_], x[BY_], x[BZ_] = self.bx, self.by, self.bz
-        tau = self._tau
-        if tau > 0.0:
-            x[D_] += x[DD_] * tau
-            x[W_] += x[WD_] * tau
-            x[GE_] *= math.exp(-tau / self.noise.gnss_tau)
-        return x
+        return self._now(self.x.copy())
 
     def mean(self, index: int) -> float:
         return float(self.state()[index]) if index <= BZ_ else float(self.x[index])
@@ -111,20 +99,14 @@ class DenseHeightFilter(MeanPath):
         k = inn.g / s
         for i in consider:
             k[i] = 0.0
-        self._sync_in()
+        self._store_fast(self.x)
         self.x = self.x + k * inn.nu
-        self._sync_out()
+        self._load_fast(self.x)
         a = np.eye(N_STATES) - np.outer(k, inn.row.dense())
         p = a @ self.p @ a.T + inn.r * np.outer(k, k)
         self.p = 0.5 * (p + p.T)
         self._blk = None
         return True
-
-    def _sync_in(self) -> None:
-        self.x[:5] = (self.h, self.v, self.bx, self.by, self.bz)
-
-    def _sync_out(self) -> None:
-        self.h, self.v, self.bx, self.by, self.bz = self.x[:5].tolist()
 
     def add_variance(self, index: int, var: float) -> None:
         self.flush()
@@ -139,9 +121,9 @@ class DenseHeightFilter(MeanPath):
 
     def reset_state(self, index: int, value: float, var: float) -> None:
         self.flush()
-        self._sync_in()
+        self._store_fast(self.x)
         self.x[index] = value
-        self._sync_out()
+        self._load_fast(self.x)
         self.p[index, :] = 0.0
         self.p[:, index] = 0.0
         self.p[index, index] = var
