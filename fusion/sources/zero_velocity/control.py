@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from enum import IntEnum
 
 from fusion.config import ZeroVelocityConfig
@@ -107,7 +108,7 @@ class Creep:
     climb too slow for the windowed climb rate (a few cm/s on a noisy barometer) shows
     here once the rest has lasted long enough to resolve it."""
 
-    __slots__ = ("_n", "_st", "_stt", "_stz", "_sz", "_t0", "_z0", "cfg", "slope", "slope_std")
+    __slots__ = ("_st", "_stt", "_stz", "_sz", "_t0", "_z0", "cfg", "n", "slope", "slope_std")
 
     def __init__(self, cfg: ZeroVelocityConfig) -> None:
         self.cfg = cfg
@@ -116,26 +117,26 @@ class Creep:
     def reset(self) -> None:
         self._t0 = math.nan
         self._z0 = 0.0
-        self._n = 0
+        self.n = 0
         self._st = self._sz = self._stt = self._stz = 0.0
         self.slope = 0.0
         self.slope_std = math.inf
 
     @property
     def duration(self) -> float:
-        return self._st / self._n * 2.0 if self._n else 0.0
+        return self._st / self.n * 2.0 if self.n else 0.0
 
     def add(self, t: float, z: float, noise_std: float) -> bool:
         """One barometer height during the rest; True when the rest is a slow climb."""
-        if self._n == 0:
+        if self.n == 0:
             self._t0, self._z0 = t, z
         x, y = t - self._t0, z - self._z0
-        self._n += 1
+        self.n += 1
         self._st += x
         self._sz += y
         self._stt += x * x
         self._stz += x * y
-        n = self._n
+        n = self.n
         sxx = self._stt - self._st * self._st / n
         if n < 10 or x < self.cfg.creep_min_s or sxx <= 0.0:
             return False
@@ -150,8 +151,8 @@ class ZuptDecision(IntEnum):
 
 
 class RestDetector:
-    __slots__ = ("_alpha", "_mean", "_t_prev", "_var", "armed", "cfg", "climb", "creep",
-                 "last_zupt_t", "status", "still_since")
+    __slots__ = ("_alpha", "_enabled", "_gyro_tol2", "_k_alpha", "_mean", "_t_prev", "_var",
+                 "armed", "cfg", "climb", "creep", "last_zupt_t", "status", "still_since")
 
     def __init__(self, cfg: ZeroVelocityConfig) -> None:
         self.cfg = cfg
@@ -165,6 +166,9 @@ class RestDetector:
         self._var = 0.0
         self._t_prev = -math.inf
         self._alpha = 0.02
+        self._k_alpha = 2.0 / cfg.min_duration_s
+        self._gyro_tol2 = cfg.gyro_tol_rps * cfg.gyro_tol_rps
+        self._enabled = cfg.enabled
 
     def set_armed(self, armed: bool) -> None:
         self.armed = armed
@@ -174,31 +178,36 @@ class RestDetector:
     def release(self) -> None:
         """Motion (or doubt): no rest until the tests pass again for the full duration."""
         self.still_since = math.inf
-        self.creep.reset()
+        if self.creep.n:
+            self.creep.reset()
 
-    def sample(self, t: float, e: float, gyro_norm2: float, bias_std: float,
-               velocity_std: float) -> bool:
+    def sample(self, t: float, e: float, gyro_norm2: float,
+               sigmas: Callable[[], tuple[float, float]]) -> bool:
         """Feed one IMU sample (e: bias-corrected vertical acceleration); True when a
-        zero-velocity update is due now."""
-        cfg = self.cfg
+        zero-velocity update is due now. ``sigmas()`` gives (σ of the bias share, σ of the
+        speed); it is asked only when the cheaper tests have passed."""
         dt = t - self._t_prev
         self._t_prev = t
         if 0.0 < dt < 0.1:
-            self._alpha = min(1.0, 2.0 * dt / cfg.min_duration_s)
-        a = self._alpha
+            a = self._alpha = min(1.0, dt * self._k_alpha)
+        else:
+            a = self._alpha
         d = e - self._mean
         self._mean += a * d
         self._var += a * (d * d - self._var)
-        if self.armed or not cfg.enabled:
+        if self.armed or not self._enabled:
             return False
+        cfg = self.cfg
         tol = cfg.accel_tol_mps2
+        if not (gyro_norm2 < self._gyro_tol2 and self._var < 0.25 * tol * tol
+                and self.climb.still()):
+            self.release()
+            return False
+        bias_std, velocity_std = sigmas()
         widen = 3.0 * bias_std
         if not (
             -tol - widen < e < tol + widen
-            and gyro_norm2 < cfg.gyro_tol_rps * cfg.gyro_tol_rps
             and abs(self._mean) < 0.3 * tol + widen
-            and self._var < 0.25 * tol * tol
-            and self.climb.still()
             and velocity_std <= cfg.max_velocity_std_mps
         ):
             self.release()
