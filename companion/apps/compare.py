@@ -30,6 +30,7 @@ import json
 import logging
 import math
 import sys
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -344,39 +345,37 @@ def _print_sitl(logs: list[Path], smooth: bool, config: list[str] | None) -> Non
               f"{row['duration_s']:.0f} | {row['wall_s']:.2f} |")
 
 
-def _print_fixtures(fixtures: list[Path], config: list[str] | None) -> None:
-    print("| fixture | ours (m) | simulated autopilot (m) | IMU | baro | reference | "
-          "rows | CRC errors | reboots | replay s |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
-    for f in fixtures:
-        r = compare_fixture(f, config_files=config)
-        print(f"| {r['log']} | {r['ours']:.3f} | {r['peer']:.3f} | {r['imu']} | "
-              f"{r['baro']} | {r['reference']} | {r['rows']} | {r['crc_errors']} | "
-              f"{r['epochs']} | {r['wall_s']:.2f} |")
+Column = tuple[str, str, str]  # (header, row key, format spec)
+
+FIXTURE_COLUMNS: tuple[Column, ...] = (
+    ("fixture", "log", ""), ("ours (m)", "ours", ".3f"),
+    ("simulated autopilot (m)", "peer", ".3f"), ("IMU", "imu", ""), ("baro", "baro", ""),
+    ("reference", "reference", ""), ("rows", "rows", ""), ("CRC errors", "crc_errors", ""),
+    ("reboots", "epochs", ""), ("replay s", "wall_s", ".2f"),
+)
+ULOG_COLUMNS: tuple[Column, ...] = (
+    ("PX4 ULog", "log", ""), ("ours vs GPS (m)", "ours_vs_gps", ".3f"),
+    ("EKF2 vs GPS (m)", "ekf_vs_gps", ".3f"),
+    ("ours vs GPS, centred (m)", "ours_vs_gps_centred", ".3f"),
+    ("EKF2 vs GPS, centred (m)", "ekf_vs_gps_centred", ".3f"),
+    ("ours vs EKF2 (m)", "ours_vs_ekf", ".3f"), ("max from EKF2 (m)", "max_vs_ekf", ".3f"),
+    ("max from baro (m)", "max_vs_baro", ".3f"), ("flight s", "duration_s", ".0f"),
+    ("replay s", "wall_s", ".2f"),
+)
+DATAFLASH_COLUMNS: tuple[Column, ...] = (
+    ("real log", "log", ""), ("ours vs EKF (m)", "ours_vs_ekf", ".3f"),
+    ("ours vs GPS (m)", "ours_vs_gps", ".3f"), ("EKF vs GPS (m)", "ekf_vs_gps", ".3f"),
+    ("ours vs EKF incl. ACRO (m)", "ours_vs_ekf_all", ".3f"), ("compared s", "until_s", ".0f"),
+    ("replay s", "wall_s", ".2f"),
+)
 
 
-def _print_ulogs(ulogs: list[Path], config: list[str] | None) -> None:
-    print("| PX4 ULog | ours vs GPS (m) | EKF2 vs GPS (m) | ours vs GPS, centred (m) | "
-          "EKF2 vs GPS, centred (m) | ours vs EKF2 (m) | max from EKF2 (m) | "
-          "max from baro (m) | flight s | replay s |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
-    for u in ulogs:
-        r = compare_ulog(u, config_files=config)
-        print(f"| {r['log']} | {r['ours_vs_gps']:.3f} | {r['ekf_vs_gps']:.3f} | "
-              f"{r['ours_vs_gps_centred']:.3f} | {r['ekf_vs_gps_centred']:.3f} | "
-              f"{r['ours_vs_ekf']:.3f} | {r['max_vs_ekf']:.3f} | {r['max_vs_baro']:.3f} | "
-              f"{r['duration_s']:.0f} | {r['wall_s']:.2f} |")
-
-
-def _print_dataflash(logs: list[Path], config: list[str] | None) -> None:
-    print("| real log | ours vs EKF (m) | ours vs GPS (m) | EKF vs GPS (m) | "
-          "ours vs EKF incl. ACRO (m) | compared s | replay s |")
-    print("|---|---|---|---|---|---|---|")
-    for p in logs:
-        r = compare_dataflash(p, config_files=config)
-        print(f"| {r['log']} | {r['ours_vs_ekf']:.3f} | {r['ours_vs_gps']:.3f} | "
-              f"{r['ekf_vs_gps']:.3f} | {r['ours_vs_ekf_all']:.3f} | {r['until_s']:.0f} | "
-              f"{r['wall_s']:.2f} |")
+def _print_table(columns: tuple[Column, ...], rows: Iterable[dict[str, Any]]) -> None:
+    """A markdown table, one row per result as it comes."""
+    print("| " + " | ".join(c[0] for c in columns) + " |")
+    print("|" + "---|" * len(columns))
+    for r in rows:
+        print("| " + " | ".join(format(r[key], spec) for _, key, spec in columns) + " |")
 
 
 def _tables(args: argparse.Namespace) -> list[tuple[str, list[Path]]]:
@@ -422,11 +421,14 @@ def main(argv: list[str] | None = None) -> int:
             if kind == TLOG:
                 _print_sitl(logs, args.smooth, args.config)
             elif kind == ULOG:
-                _print_ulogs(logs, args.config)
+                _print_table(ULOG_COLUMNS, (compare_ulog(p, config_files=args.config)
+                                            for p in logs))
             elif kind == DATAFLASH:
-                _print_dataflash(logs, args.config)
+                _print_table(DATAFLASH_COLUMNS, (compare_dataflash(p, config_files=args.config)
+                                                 for p in logs))
             else:
-                _print_fixtures(logs, args.config)
+                _print_table(FIXTURE_COLUMNS, (compare_fixture(p, config_files=args.config)
+                                               for p in logs))
     except UsageError as e:
         print(f"heightfuse bench compare: {e}", file=sys.stderr)
         return 2
