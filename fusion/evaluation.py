@@ -27,6 +27,7 @@ from fusion.estimator import Estimator
 from fusion.filters.height import D_, H_, N_STATES, V_, HeightFilter, HeightNoise, Row
 from fusion.filters.paper import PaperFilter
 from fusion.imu_model import AccelCalibration
+from fusion.sim.dataset import Dataset
 from fusion.sources.zero_velocity.fusion import ZUPT_ROW
 
 REF_WINDOW_S = 5.0
@@ -50,7 +51,7 @@ class Metrics:
 
 
 # ------------------------------------------------------------------ configuration
-def static_calibration(ds, seed: int = 0, bias_err_mps2: float = 1e-3,
+def static_calibration(ds: Dataset, seed: int = 0, bias_err_mps2: float = 1e-3,
                        gain_err: float = 2e-4) -> AccelCalibration:
     """What a static multi-orientation calibration before the run leaves (the paper's
     procedure): the bias at the start and the gains, each with a small residual error, and
@@ -66,7 +67,7 @@ def static_calibration(ds, seed: int = 0, bias_err_mps2: float = 1e-3,
     )
 
 
-def default_config(ds, calibration: AccelCalibration | None = None) -> EstimatorConfig:
+def default_config(ds: Dataset, calibration: AccelCalibration | None = None) -> EstimatorConfig:
     """The estimator configuration a user would write for this dataset's sensors, from
     their data sheets: barometer noise and resolution, accelerometer white noise and bias
     instability, AHRS accuracy; indoors (no motors, no heating) the barometer's own drift
@@ -90,7 +91,7 @@ def default_config(ds, calibration: AccelCalibration | None = None) -> Estimator
 
 
 # ------------------------------------------------------------------ runners
-def _events(ds, with_reference: bool,
+def _events(ds: Dataset, with_reference: bool,
             with_gnss: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Merged (time, kind, index) of all streams, in arrival order; at equal times the
     attitude comes before the IMU sample, the IMU before the barometers (kinds: 0 attitude,
@@ -108,7 +109,7 @@ def _events(ds, with_reference: bool,
     return t[order], kind[order], idx[order]
 
 
-def run_default(ds, config: EstimatorConfig | None = None, with_reference: bool = True,
+def run_default(ds: Dataset, config: EstimatorConfig | None = None, with_reference: bool = True,
                 use_armed: bool | None = None, estimator_type: type[Estimator] = Estimator,
                 ) -> tuple[Track, Estimator]:
     """Run the default estimator over a dataset; one output per IMU sample. Arming is fed
@@ -157,7 +158,8 @@ def run_default(ds, config: EstimatorConfig | None = None, with_reference: bool 
     return Track(ds.imu[:, 0].copy(), h, s), est
 
 
-def _accel_up_series(ds, calibration: AccelCalibration | None, gravity: float) -> np.ndarray:
+def _accel_up_series(ds: Dataset, calibration: AccelCalibration | None,
+                     gravity: float) -> np.ndarray:
     """Vertical acceleration at the IMU samples from the AHRS attitude (held) and the
     (calibrated) accelerometer — eq. 1, the vectorised form of
     :func:`fusion.frames.down_row_from_euler` and :func:`fusion.frames.vertical_accel_up`."""
@@ -171,7 +173,8 @@ def _accel_up_series(ds, calibration: AccelCalibration | None, gravity: float) -
     rows = np.stack(
         [-np.sin(pitch), np.sin(roll) * np.cos(pitch), np.cos(roll) * np.cos(pitch)], axis=1
     )
-    return -(np.einsum("ij,ij->i", rows, f) + gravity)
+    out: np.ndarray = -(np.einsum("ij,ij->i", rows, f) + gravity)
+    return out
 
 
 def _run_two_state(t: np.ndarray, acc: np.ndarray, tb: np.ndarray, zb: np.ndarray,
@@ -198,7 +201,7 @@ def _run_two_state(t: np.ndarray, acc: np.ndarray, tb: np.ndarray, zb: np.ndarra
     return Track(t.copy(), h, s)
 
 
-def true_rest_mask(ds, settle_s: float = 0.5) -> np.ndarray:
+def true_rest_mask(ds: Dataset, settle_s: float = 0.5) -> np.ndarray:
     """IMU samples inside a true rest interval, ``settle_s`` after its start."""
     t = ds.t
     m = np.zeros(t.size, dtype=bool)
@@ -207,7 +210,7 @@ def true_rest_mask(ds, settle_s: float = 0.5) -> np.ndarray:
     return m
 
 
-def run_paper(ds, calibration: AccelCalibration | None = None,
+def run_paper(ds: Dataset, calibration: AccelCalibration | None = None,
               with_reference: bool = True) -> Track:
     """PaperFilter as published: σ_a 0.008, σ_b 1 m, eq. 5, reference subtracted."""
     g = calibration.gravity if calibration is not None else G0
@@ -221,7 +224,7 @@ def run_paper(ds, calibration: AccelCalibration | None = None,
     return _run_two_state(ds.imu[:, 0], acc, tb, zb, 0.008, 1.0)
 
 
-def run_oracle(ds) -> Track:
+def run_oracle(ds: Dataset) -> Track:
     """The noise limit: :class:`HeightFilter` knowing the true acceleration (bias 0, no
     instability), the weather-free barometer, the true noise σs, and where the vehicle
     truly rests (zero-velocity updates). Like any real filter it does not know the noise
@@ -266,7 +269,7 @@ def run_oracle(ds) -> Track:
 
 
 # ------------------------------------------------------------------ metrics
-def reference_window(ds, window_s: float = REF_WINDOW_S) -> tuple[float, float]:
+def reference_window(ds: Dataset, window_s: float = REF_WINDOW_S) -> tuple[float, float]:
     """The last ``window_s`` of the first rest."""
     rests = ds.rest_intervals
     if not rests:
@@ -275,7 +278,8 @@ def reference_window(ds, window_s: float = REF_WINDOW_S) -> tuple[float, float]:
     return max(a, b - window_s), b
 
 
-def relative_error(ds, track: Track, window: tuple[float, float] | None = None) -> np.ndarray:
+def relative_error(ds: Dataset, track: Track,
+                   window: tuple[float, float] | None = None) -> np.ndarray:
     """Track minus truth, each referred to its mean over the reference window; NaN where
     the track has no estimate yet."""
     a, b = window or reference_window(ds)
@@ -284,12 +288,12 @@ def relative_error(ds, track: Track, window: tuple[float, float] | None = None) 
     m = (t >= a) & (t <= b) & np.isfinite(track.height)
     if not m.any():
         return np.full(t.size, np.nan)
-    err = (track.height - track.height[m].mean()) - (truth - truth[m].mean())
+    err: np.ndarray = (track.height - track.height[m].mean()) - (truth - truth[m].mean())
     err[t < a] = np.nan
     return err
 
 
-def metrics(ds, track: Track, window: tuple[float, float] | None = None) -> Metrics:
+def metrics(ds: Dataset, track: Track, window: tuple[float, float] | None = None) -> Metrics:
     """RMS, max, p95 and NEES (mean (error/σ)²) of the relative error (referred to
     ``window``, default :func:`reference_window`). The default filter's σ is that of the
     height change since its datum (the start), which is what the relative error measures."""
@@ -309,7 +313,7 @@ def metrics(ds, track: Track, window: tuple[float, float] | None = None) -> Metr
                    float(np.percentile(ae, 95)), nees)
 
 
-def plateau_heights(ds, track: Track) -> list[float]:
+def plateau_heights(ds: Dataset, track: Track) -> list[float]:
     """Mean relative height of the track over each rest interval after the first."""
     a, b = reference_window(ds)
     t = ds.t

@@ -201,7 +201,8 @@ def control_matrix(tau: float) -> FloatArray:
 def process_noise(tau: float, noise: HeightNoise,
                   row: tuple[float, float, float] = LEVEL) -> FloatArray:
     """Q(τ), the exact discrete process noise for a constant attitude ``row``."""
-    return process_noise_batch(np.array([tau]), [noise], np.array([row], dtype=float))[0]
+    q: FloatArray = process_noise_batch(np.array([tau]), [noise], np.array([row], dtype=float))[0]
+    return q
 
 
 def height_matrices(tau: float, noise: HeightNoise, row: tuple[float, float, float] = LEVEL
