@@ -211,6 +211,7 @@ def run_attack(name: str, duration_s: float = 30.0, attack_at_s: float = 10.0,
     if name in ("signed_spoof", "signing_wrong_key"):
         key_file = Path(keydir.name) / "key"
         key_file.write_text(KEY.hex() + "\n")
+        key_file.chmod(0o600)  # as a key file should be (the companion warns otherwise)
         overrides["link.signing_key_file"] = str(key_file)
     # floods first: their process forks before any thread of ours runs
     flood = None
