@@ -32,7 +32,7 @@ from __future__ import annotations
 import binascii
 import operator
 import struct
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Generator, Iterator, Mapping
 from dataclasses import asdict, dataclass
 from typing import TYPE_CHECKING, Any, Protocol
 
@@ -315,7 +315,8 @@ def iter_frames(
     arrival: float = 0.0,
     progress: Callable[[int], None] | None = None,
     policy: SignaturePolicy | None = None,
-) -> Iterator[_RecordBase]:
+    stop: int | None = None,
+) -> Generator[_RecordBase, None, tuple[int, bool]]:
     """The records of the frames in ``buf`` (bytes or a memory map), in order.
 
     ``ts_len`` 8: tlog records (an 8-byte big-endian µs receive time before each frame,
@@ -325,6 +326,12 @@ def iter_frames(
     checked and counted. ``wanted`` and ``headers`` are read as the iteration goes (a
     reader may change them between records). ``policy``: the signing policy (None: no key,
     signatures are skipped unverified). Counters go to ``stats``.
+
+    ``stop``: ``buf`` is a window of a longer buffer that goes on behind it (see
+    :func:`iter_windows`; it must reach :data:`WINDOW_OVERLAP` bytes beyond ``stop``): no
+    record starting at or after ``stop`` is read, and the generator returns (where the
+    next record starts, whether the search for a magic byte must go on from the window's
+    end first). Without it the buffer is all there is: ``(len(buf), False)``.
     """
     st = stats
     n = len(buf)
@@ -338,7 +345,10 @@ def iter_frames(
     frames = decoded = v1 = v2 = signed = 0
     tail_start = -1  # start of a record that ran past the end (if nothing good follows)
     bad_at_tail = 0
+    searching = False  # (windows) the magic byte search goes on behind the window
     while True:
+        if stop is not None and pos >= stop:
+            break
         m = pos + ts_len
         if m >= n:
             if pos < n:
@@ -472,17 +482,73 @@ def iter_frames(
             j = min(j1, j2)
         st.resyncs += 1
         if j < 0:
+            if stop is not None:  # no magic byte up to the window's end: search on behind it
+                nxt = max(pos, n - ts_len)
+                st.bad_bytes += nxt - pos
+                pos = nxt
+                searching = True
+                break
             st.bad_bytes += n - pos
+            pos = n
             break
         st.bad_bytes += j - ts_len - pos
         pos = j - ts_len
-    if tail_start >= 0:  # nothing good after an incomplete record: a truncated tail
-        st.bad_bytes = bad_at_tail
-        st.truncated_tail = n - tail_start
     st.frames += frames
     st.decoded += decoded
     st.v1_frames += v1
     st.v2_frames += v2
     st.signed_frames += signed
+    if stop is not None:
+        return pos, searching
+    if tail_start >= 0:  # nothing good after an incomplete record: a truncated tail
+        st.bad_bytes = bad_at_tail
+        st.truncated_tail = n - tail_start
     if progress is not None:
         progress(n)
+    return n, False
+
+
+WINDOW = 1 << 20  # bytes of a memory-mapped log copied and parsed at a time ...
+WINDOW_OVERLAP = 4096  # ... and read beyond it (more than the longest record: 301 bytes)
+
+
+def iter_windows(
+    buf: Any,
+    stats: ReadStats,
+    wanted: Mapping[int, MessageSpec],
+    headers: Mapping[int, type],
+    extras: Mapping[int, bytes],
+    *,
+    ts_len: int = TS_LEN,
+    progress: Callable[[int], None] | None = None,
+    window: int = WINDOW,
+) -> Iterator[_RecordBase]:
+    """:func:`iter_frames` over a memory map a ``window`` of bytes at a time, each copied
+    out as ``bytes`` (parsing bytes is about twice as fast as parsing the map): the same
+    records and counters as one pass over the whole buffer (the reference, tested
+    against it), with only a window of the log in memory. ``progress(bytes done)`` after
+    each window."""
+    n = len(buf)
+    base = 0
+    while base + window + WINDOW_OVERLAP < n:
+        nxt, searching = yield from iter_frames(
+            buf[base:base + window + WINDOW_OVERLAP], stats, wanted, headers, extras,
+            ts_len=ts_len, stop=window)
+        base += nxt
+        if searching:  # the window's end was searched for a magic byte: go on from there
+            j1 = buf.find(b"\xfd", base + ts_len)
+            j2 = buf.find(b"\xfe", base + ts_len)
+            j = j2 if j1 < 0 else j1 if j2 < 0 else min(j1, j2)
+            if j < 0:
+                stats.bad_bytes += n - base
+                if progress is not None:
+                    progress(n)
+                return
+            stats.bad_bytes += j - ts_len - base
+            base = j - ts_len
+        if progress is not None:
+            progress(base)
+    last = base
+    yield from iter_frames(buf[last:n], stats, wanted, headers, extras, ts_len=ts_len,
+                           progress=None if progress is None
+                           else (lambda pos: progress(last + pos)))

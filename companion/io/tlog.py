@@ -33,6 +33,7 @@ from companion.io.frames import (
     crc_mcrf4xx_slow,
     header_record_class,
     iter_frames,
+    iter_windows,
     spec_for,
 )
 from companion.mavlink import dialect
@@ -130,8 +131,12 @@ class TlogReader:
 
     def _scan(self, buf: Buffer) -> Iterator[_RecordBase]:
         self.stats.bytes_total = len(buf)
-        yield from iter_frames(buf, self.stats, self.wanted, self.headers_only, self.extras,
-                               ts_len=TS_LEN, progress=self.progress)
+        if isinstance(buf, mmap.mmap):  # a window at a time, as bytes: faster to parse
+            yield from iter_windows(buf, self.stats, self.wanted, self.headers_only,
+                                    self.extras, ts_len=TS_LEN, progress=self.progress)
+        else:
+            yield from iter_frames(buf, self.stats, self.wanted, self.headers_only,
+                                   self.extras, ts_len=TS_LEN, progress=self.progress)
 
 
 def read_tlog(source: str | Path | bytes, types: Iterable[str] | None = None

@@ -294,3 +294,55 @@ def test_equal_to_pymavlink_on_fixtures(path: Path | None) -> None:
         b = ours[(a.get_type(), a.get_srcSystem(), a.get_seq(), a._timestamp)]
         for f in a.get_fieldnames():
             assert _same(getattr(a, f), getattr(b, f)), (a.get_type(), f)
+
+
+# ------------------------------------------------------------------ windows
+
+def _whole_and_windowed(data: bytes, window: int) -> tuple[tuple, tuple]:
+    """(records, counters) of one pass over ``data`` (the reference) and of the
+    window-at-a-time pass over the same bytes."""
+    wanted = {frames.spec_for(n).msgid: frames.spec_for(n) for n in ("SCALED_PRESSURE",)}
+    headers = {frames.spec_for("HEARTBEAT").msgid: frames.header_record_class("HEARTBEAT")}
+    extras = frames.crc_extra_bytes()
+    out = []
+    for run in (lambda st: frames.iter_frames(data, st, wanted, headers, extras),
+                lambda st: frames.iter_windows(data, st, wanted, headers, extras,
+                                               window=window)):
+        st = frames.ReadStats()
+        recs = [(type(r).__name__, tuple(r)) for r in run(st)]
+        out.append((recs, st.as_dict()))
+    return out[0], out[1]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_windows_agree_with_one_pass_on_damaged_bytes(seed: int) -> None:
+    """Random damage, garbage runs longer than a window and a truncated tail: the windowed
+    pass yields the same records and counts the same as one pass over the whole."""
+    rng = random.Random(seed)
+    hb = _record(_frame("HEARTBEAT", type=2, autopilot=3, base_mode=0, custom_mode=0,
+                        system_status=4))
+    data = bytearray()
+    for i, r in enumerate(_clean_records(400)):
+        data += r
+        if i % 7 == 0:
+            data += hb
+        if i in (50, 200):  # no magic byte for longer than a window and its overlap
+            data += bytes(rng.choice((0, 1, 0x41)) for _ in range(9000))
+    for _ in range(40):
+        data[rng.randrange(len(data))] = rng.randrange(256)
+    data = bytes(data[: len(data) - rng.randrange(40)])
+    for window in (700, 1500, 5000, 1 << 20):
+        whole, windowed = _whole_and_windowed(data, window)
+        assert windowed == whole, window
+
+
+def test_windows_agree_with_one_pass_on_a_fixture() -> None:
+    paths = fixture_tlogs()
+    if not paths:
+        pytest.skip("sitl_fixtures not recorded yet")
+    data = paths[0].read_bytes()
+    whole, windowed = _whole_and_windowed(data, 4096)
+    assert whole[0] and windowed == whole
+    mapped = list(tlog.TlogReader(paths[0], TYPES))  # a path is mapped: windows
+    assert [tuple(m) for m in mapped] == [tuple(m) for m in
+                                          tlog.TlogReader(data, TYPES)]
