@@ -130,15 +130,7 @@ def _feed_tlog(buf: Any, origin: int, pipe: Pipeline, recorder: TrackRecorder | 
 
     reader = TlogReader(buf, types=pipe.wanted_types(), progress=progress)
     pipe.plan_hook = reader.set_plan  # skip the payloads of the streams not used
-    feed = pipe.feed
-    if recorder is not None:
-        for msg in reader:
-            t = msg[-1]  # the record's receive time (tuple-based records)
-            recorder.recv_t = t
-            feed(t, msg)
-    else:
-        for msg in reader:
-            feed(msg[-1], msg)
+    pipe.feed_records(reader, recorder)  # each record's receive time to the recorder too
     return reader.stats.as_dict()
 
 

@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -200,6 +200,34 @@ class Pipeline:
             self.counters.undecodable += 1
             return False
 
+    def feed_records(self, records: Iterable[Any], stamp: Any = None) -> None:
+        """Records of the project's reader (:mod:`companion.io.frames`: tuples with the
+        receive time last), in order: what ``feed(rec[-1], rec)`` does for each — the
+        reference, tested equal — with the dispatch's per-message work taken out of the
+        loop (a replay's hot path). ``stamp``: an object whose ``recv_t`` is set to each
+        record's receive time before it is fed (the track recorder), or None."""
+        handlers = self._handlers
+        counters = self.counters
+        for rec in records:
+            t = rec[-1]
+            if stamp is not None:
+                stamp.recv_t = t
+            name = rec._NAME
+            handler = handlers.get(name)
+            if handler is None:
+                self.ignored_types += 1
+                continue
+            if self.first_recv is None:
+                self.first_recv = t
+            self.last_recv = t
+            if self._window.open:
+                self._hold(t, rec, name)
+                continue
+            try:
+                handler(t, rec)
+            except (AttributeError, TypeError, ValueError, OverflowError):
+                counters.undecodable += 1
+
     def feed_reference_link(self, recv_t: float, msg: Message, name: str | None = None
                             ) -> bool:
         """A message from a link that carries only the reference barometer (``--reference
@@ -331,8 +359,11 @@ class Pipeline:
         key = (name, msg.get_srcSystem(), msg.get_srcComponent())
         stream = self._stream(key, recv_t)
         if key != self.imu.current:
-            is_vehicle = self.identity.imu(key[1], key[2])
-            self.counters.reference_revoked = self.identity.revoked
+            ident = self.identity
+            v = ident.vehicle  # its own component's: what Identity.imu would only say
+            is_vehicle = (v is not None and v[0] == key[1] and v[1] == key[2]) \
+                or ident.imu(key[1], key[2])
+            self.counters.reference_revoked = ident.revoked
             if not is_vehicle:
                 self.counters.other_system_imu += 1
                 return False

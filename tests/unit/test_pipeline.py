@@ -3,10 +3,16 @@
 
 from __future__ import annotations
 
+import json
+
+import numpy as np
 import pytest
+from conftest import fixture_tlogs
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
+from companion.io.tlog import TlogReader
 from companion.mavlink import message
+from companion.output.track import TrackRecorder
 from companion.pipeline import Pipeline
 from companion.pipeline.authority import Identity, RoleLimits
 
@@ -169,3 +175,35 @@ def test_another_autopilot_is_no_reference() -> None:
     pipe = Pipeline()
     flight(pipe, extra=stranger + [_ref(i, 0, p=1000.0 + 0.0001 * i) for i in range(62, 300, 10)])
     assert pipe.sel.reference == ("SCALED_PRESSURE", 2, 1)
+
+
+# ------------------------------------------------------------------ the replay's batch entry
+
+def _replayed(path: object, batch: bool) -> tuple[dict, str]:
+    """(the recorded track, the summary as JSON) of a tlog fed one message at a time
+    through :meth:`Pipeline.feed` (the reference) or in one :meth:`Pipeline.feed_records`."""
+    rec = TrackRecorder(keep=True)
+    pipe = Pipeline(on_imu=rec)
+    reader = TlogReader(path, Pipeline.wanted_types())  # type: ignore[arg-type]
+    pipe.plan_hook = reader.set_plan
+    if batch:
+        pipe.feed_records(reader, rec)
+    else:
+        for m in reader:
+            rec.recv_t = m[-1]
+            pipe.feed(m[-1], m)
+    pipe.end_of_input()
+    return rec.columns(), json.dumps(pipe.summary(), default=str, sort_keys=True)
+
+
+@pytest.mark.parametrize("name", ["faults.tlog", "ardupilot_ref.tlog", "px4_noref.tlog"])
+def test_feed_records_is_feed_per_message(name: str) -> None:
+    path = next((p for p in fixture_tlogs() if p.name == name), None)
+    if path is None:
+        pytest.skip("sitl_fixtures not recorded yet")
+    cols_ref, summary_ref = _replayed(path, batch=False)
+    cols, summary = _replayed(path, batch=True)
+    assert summary == summary_ref
+    assert cols.keys() == cols_ref.keys() and len(cols["time_s"]) > 0
+    for k in cols:
+        np.testing.assert_array_equal(cols[k], cols_ref[k], err_msg=k)
