@@ -62,6 +62,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -78,6 +79,7 @@ from fusion.filters.height import (
     GE_,
     H_,
     K_,
+    LAZY_STATES,
     LEVEL,
     N_STATES,
     R_,
@@ -87,6 +89,7 @@ from fusion.filters.height import (
     HeightFilter,
     HeightNoise,
     Innovation,
+    Row,
 )
 from fusion.frames import down_row_from_euler, down_row_from_quaternion
 from fusion.samples import Estimate, Health
@@ -124,6 +127,7 @@ _ACC_LIMIT = 2000.0  # m/s²: beyond any MEMS range; also rejects NaN/inf by com
 _GYRO_LIMIT = 100.0  # rad/s
 _UNKNOWN_VAR = 1.0e4  # m²: a state re-learnt from the next sample (σ 100 m)
 _RESET_FLAG_S = 5.0  # BARO_RESET shows this long after a height reset
+_BRIDGE_SIGMAS = 3.0  # a bridged gap holds if the barometer then agrees within this many σ_b
 _REST_RECENT_S = 2.0  # a zero-velocity update this recent: the vehicle is at rest
 _CLIP_WINDOW_S = 3.0  # clipping this recent makes the IMU suspect
 _REANCHOR_S = 60.0  # the IMU's dead-reckoned height is re-anchored this often
@@ -131,6 +135,7 @@ _ACC_PRIOR_WEIGHT = 10.0  # the configured accel noise counts as this many sampl
 _ACC_CLIP = 25.0  # one second difference counts at most this many times the estimate
 _NIS_TAU_S = 10.0  # the barometer's normalised innovations, low-passed over this
 _MAX_IMU_FACTOR = 100.0
+_SCALE_ROW = Row((K_,), (1.0,))  # a known air temperature observes the scale error
 
 SOURCES = ("baro", "reference", "gnss", "zero_velocity")
 _STATUS_COLUMNS = ("innovation", "innovation_variance", "test_ratio", "innovation_rejected",
@@ -196,6 +201,10 @@ class TemperatureInfo:
 class Estimator:
     """The default height estimator (see the module docstring)."""
 
+    filter_class: ClassVar[type[HeightFilter]] = HeightFilter
+    """The filter's implementation (the tests run the dense reference form through the
+    whole estimator and hold the two equal)."""
+
     def __init__(self, config: EstimatorConfig | None = None, record: bool = False) -> None:
         self.config = cfg = config or EstimatorConfig()
         cal = cfg.calibration
@@ -242,6 +251,22 @@ class Estimator:
         self._acc_var = self._acc_prior
         self._acc_n = 0
         self._acc_lo2, self._acc_hi2 = a_lo * a_lo, a_hi * a_hi
+        # the process noise's configured parts (HeightNoise's fields q_drift … q_reference)
+        self._tilt_var = fc.tilt_error_std_rad**2
+        self._q_bias = fc.accel_bias_instability_mps2**2
+        self._q_fixed = (
+            fc.baro_drift_m_per_sqrt_s**2, fc.baro_drift_rate_change_mps_per_sqrt_s**2,
+            fc.weather_m_per_sqrt_s**2, fc.weather_rate_change_mps_per_sqrt_s**2,
+            fc.scale_drift_per_sqrt_s**2, fc.thrust_error_drift_m_per_sqrt_s**2,
+            cfg.reference.offset_drift_m_per_sqrt_s**2,
+        )
+        self._gnss_tau = cfg.gnss.error_tau_s
+        # the IMU path's configuration, read at every sample
+        self._clip = fc.clip_accel_mps2
+        self._max_imu_gap = fc.max_imu_gap_s
+        self._max_dr = fc.max_dead_reckoning_s
+        self._learn_acc = fc.learn_accel_noise
+        self._baro_status = self.baro_ctl.status
         self._fh2 = 0.0
         self._alpha = 0.005
         self._imu_dt = 0.005
@@ -262,6 +287,7 @@ class Estimator:
         self._accel_up = 0.0
         self._converged_latch = False
         self._reset_pending: float | None = None  # height before a re-initialisation
+        self._bridged_gap_s = 0.0  # a bridged IMU gap the next barometer sample checks
         self._ref_k_t = -math.inf  # last time a reference air temperature observed k
         self._nis = 1.0  # the barometer's low-passed normalised innovation squared
         self._nis_t = -math.inf
@@ -338,11 +364,11 @@ class Estimator:
             self.stats.imu_no_attitude += 1
             self.t = t
             return False
-        fc = self.config.filter
-        c = fc.clip_accel_mps2
+        c = self._clip
+        stats = self.stats
         if not (-c < ax < c and -c < ay < c and -c < az < c):
             self._last_clip_t = t
-            self.stats.imu_clipped += 1
+            stats.imu_clipped += 1
         b, k = self._bias, self._gain_inv
         fx, fy, fz = (ax - b[0]) * k[0], (ay - b[1]) * k[1], (az - b[2]) * k[2]
         f_down = row[0] * fx + row[1] * fy + row[2] * fz
@@ -350,13 +376,14 @@ class Estimator:
         self._accel_up = a_up
         self.t = t
         self._last_imu_t = t
-        self.stats.imu_used += 1
+        stats.imu_used += 1
         # the accelerometer's noise: second differences cancel the (smooth) motion
         a1, a2 = self._a_prev, self._a_prev2
         self._a_prev2 = a1
         self._a_prev = a_up
         alpha = self._alpha
-        if a2 == a2 and fc.learn_accel_noise and dt <= fc.max_imu_gap_s:
+        max_gap = self._max_imu_gap
+        if a2 == a2 and dt <= max_gap and self._learn_acc:
             d = a_up - 2.0 * a1 + a2
             x2 = d * d / 6.0
             v = self._acc_var
@@ -370,34 +397,32 @@ class Estimator:
         flt = self.filter
         if flt is None:
             self._imu_dt = min(max(dt, 1e-4), 0.05)
-            self._alpha = min(1.0, self._imu_dt / fc.accel_noise_tau_s)
+            self._alpha = min(1.0, self._imu_dt / self.config.filter.accel_noise_tau_s)
             return True
         rec = self._recorder
         if rec is not None and rec.open:
             rec.posterior(flt)
-        if dt > fc.max_imu_gap_s:
+        mdr = self._max_dr
+        if dt > max_gap:
             self._gap(dt, flt)
-        elif t - self.baro_ctl.status.time_last_fuse > fc.max_dead_reckoning_s \
-                and t - self._t_init > fc.max_dead_reckoning_s:
+            e = a_up - flt.ba
+        elif t > self._baro_status.time_last_fuse + mdr and t > self._t_init + mdr:
             # the IMU alone for this long says nothing about the height any more: hold it
             # (counted as a re-initialisation: the barometer's return sets the height)
             if self._reset_pending is None:
-                self._reinitialise(flt, flt.h, fc.gap_accel_mps2**2)
+                self._reinitialise(flt, flt.h, self.config.filter.gap_accel_mps2**2)
             flt.v = 0.0
             flt.predict(dt, flt.bias_up(row), row)
+            e = a_up - flt.ba
         else:
             self._imu_dt += 0.01 * (dt - self._imu_dt)
-            flt.predict(dt, a_up, row)
-            e = a_up - flt.ba
+            e = flt.predict(dt, a_up, row)
             self._dr_h += (self._dr_v + 0.5 * e * dt) * dt
             self._dr_v += e * dt
             self._u_sum += e
             self._u_n += 1
         # rest detection
-        rest = self.rest
-        if rest.sample(t, a_up - flt.ba, gx * gx + gy * gy + gz * gz,
-                       math.sqrt(max(flt.bias_up_var(), 0.0)),
-                       math.sqrt(max(flt.velocity_var(), 0.0))):
+        if self.rest.sample(t, e, gx * gx + gy * gy + gz * gz, self._rest_sigmas):
             self._zero_velocity(t, flt)
         if rec is not None:
             self._rec_t.append(t)
@@ -406,10 +431,17 @@ class Estimator:
             rec.sample(flt)
         return True
 
+    def _rest_sigmas(self) -> tuple[float, float]:
+        """(σ of the bias share, σ of the speed) for the rest detector."""
+        flt = self.filter
+        assert flt is not None
+        return (math.sqrt(max(flt.bias_up_var(), 0.0)),
+                math.sqrt(max(flt.velocity_var(), 0.0)))
+
     def _zero_velocity(self, t: float, flt: HeightFilter) -> None:
         self._propagate_noise()
-        hvec, pred = zupt_row(flt)
-        inn = flt.innovate(hvec, pred, 0.0, zupt_noise(self.config.zero_velocity.noise_mps))
+        row, pred = zupt_row(flt)
+        inn = flt.innovate(row, pred, 0.0, zupt_noise(self.config.zero_velocity.noise_mps))
         if self.rest.decide(t, inn) == ZuptDecision.REJECT:
             self.stats.zupt_rejected += 1
             return
@@ -436,6 +468,7 @@ class Estimator:
             q[V_, V_] = (sa * dt) ** 2
             self._modify(lambda f: f.add_covariance(q))
             self._reanchor()
+            self._bridged_gap_s = dt
             return
         self._reinitialise(flt, h_before, min(fc.gap_accel_mps2 * dt, 5.0) ** 2)
 
@@ -444,6 +477,7 @@ class Estimator:
         until the next barometer sample sets it (with its σ), the speed zero with
         ``v_var``. Counted and exposed."""
         self._reset_pending = h
+        self._bridged_gap_s = 0.0
 
         def reset(f: HeightFilter) -> None:
             f.reset_state(V_, 0.0, v_var)
@@ -493,23 +527,10 @@ class Estimator:
         return min(max(self._acc_var, self._acc_lo2), self._acc_hi2)
 
     def _noise(self) -> HeightNoise:
-        fc = self.config.filter
-        sa2 = self._accel_var() + fc.tilt_error_std_rad**2 * self._fh2
-        gc = self.config.gnss
+        sa2 = self._accel_var() + self._tilt_var * self._fh2
         lam = self._imu_factor()
-        return HeightNoise(
-            q_accel=sa2 * self._imu_dt * lam,
-            q_bias=fc.accel_bias_instability_mps2**2 * lam,
-            q_drift=fc.baro_drift_m_per_sqrt_s**2,
-            q_drift_rate=fc.baro_drift_rate_change_mps_per_sqrt_s**2,
-            q_weather=fc.weather_m_per_sqrt_s**2,
-            q_weather_rate=fc.weather_rate_change_mps_per_sqrt_s**2,
-            q_scale=fc.scale_drift_per_sqrt_s**2,
-            q_thrust=fc.thrust_error_drift_m_per_sqrt_s**2,
-            q_reference=self.config.reference.offset_drift_m_per_sqrt_s**2,
-            gnss_var=self.gnss_ctl.slow_error_var,
-            gnss_tau=gc.error_tau_s,
-        )
+        return HeightNoise(sa2 * self._imu_dt * lam, self._q_bias * lam, *self._q_fixed,
+                           self.gnss_ctl.slow_error_var, self._gnss_tau)
 
     def _imu_factor(self) -> float:
         """How much worse than modelled the IMU path is, by the barometer: its normalised
@@ -528,11 +549,15 @@ class Estimator:
         noise for the next interval (it may change only at these points)."""
         flt = self.filter
         assert flt is not None
-        tau = flt.pending
-        ints = flt.pending_integrals()
-        flt.flush()
-        if self._recorder is not None and tau > 0.0:
-            self._recorder.prior(flt, tau, ints)
+        rec = self._recorder
+        if rec is None:
+            flt.flush()
+        else:
+            tau = flt.pending
+            ints = flt.pending_integrals()
+            flt.flush()
+            if tau > 0.0:
+                rec.prior(flt, tau, ints)
         flt.noise = self._noise()
         if self.t - self._dr_anchor_t > _REANCHOR_S:
             self._reanchor()
@@ -563,8 +588,10 @@ class Estimator:
         in_ge = self._in_ground_effect(flt)
         r, gate = ctl.noise_and_gate(in_ge)
         u = self._thrust_u()
-        hvec, pred = baro_row(flt, age, u)
-        inn = flt.innovate(hvec, pred, z, r)
+        row, pred = baro_row(flt, age, u)
+        inn = flt.innovate(row, pred, z, r)
+        if self._bridged_gap_s > 0.0:
+            inn = self._check_bridge(flt, inn, z, r, age, u)
         was_fault = ctl.state == BaroState.FAULT
         self._track_nis(t, inn)
         decision, inn = ctl.decide(t, z, inn, gate, self._imu_suspect(t))
@@ -591,8 +618,8 @@ class Estimator:
             self._modify(reset)
             self._count_reset(t)
             self.rest.release()
-            hvec, pred = baro_row(flt, age, u)
-            inn = flt.innovate(hvec, pred, z, r)
+            row, pred = baro_row(flt, age, u)
+            inn = flt.innovate(row, pred, z, r)
             ctl.reset_learning()
             self.rest.climb.reset()
         elif ctl.downweighted:
@@ -616,6 +643,23 @@ class Estimator:
             self._reset_pending = None
             self._reanchor()
         return True
+
+    def _check_bridge(self, flt: HeightFilter, inn: Innovation, z: float, r: float,
+                      age: float, u: float) -> Innovation:
+        """The first barometer sample after a bridged IMU gap: the bridge held if it agrees
+        within ``_BRIDGE_SIGMAS`` of the barometer's own noise. Otherwise the vehicle did
+        what the bridge's constant unknown acceleration does not describe (moved and
+        stopped, or worse than ``gap_accel_mps2``): its height and speed say less than the
+        barometer alone, and fusing the sample through the bridge's h–v correlation would
+        turn the height error into a speed error of 2ν/τ. Height and speed are re-initialised
+        instead (counted), the height from this sample."""
+        dt = self._bridged_gap_s
+        self._bridged_gap_s = 0.0
+        if inn.nu * inn.nu <= _BRIDGE_SIGMAS * _BRIDGE_SIGMAS * r:
+            return inn
+        self._reinitialise(flt, flt.h, min(self.config.filter.gap_accel_mps2 * dt, 5.0) ** 2)
+        row, pred = baro_row(flt, age, u)
+        return flt.innovate(row, pred, z, r)
 
     def _scale_consider(self, t: float) -> tuple[int, ...]:
         """The scale error is learned over excursions only with the motors off (hand-held,
@@ -685,7 +729,7 @@ class Estimator:
         p0[WD_] = fc.init_weather_rate_std_mps**2
         p0[K_] = self.scale.prior_std**2
         p0[C_] = fc.thrust_error_std_m**2
-        self.filter = HeightFilter(self._noise(), p0_diag=p0)
+        self.filter = self.filter_class(self._noise(), p0_diag=p0, inactive=LAZY_STATES)
         self._t_init = t
         self.baro_ctl.last_sample_t = t
         self._reanchor()
@@ -741,22 +785,22 @@ class Estimator:
 
     def _fuse_offset_source(
         self, ctl: ReferenceControl | GnssControl, t: float, z: float, r: float,
-        row: Callable[[], tuple[np.ndarray, float]], relearn: Callable[[], None],
+        row: Callable[[], tuple[Row, float]], relearn: Callable[[], None],
     ) -> OffsetDecision:
         """Gate and fuse a sample of a source with an offset of its own (reference, GNSS):
         its control decides, a lasting step re-learns the offset first; the control's
         status record says whether it was fused."""
         flt = self.filter
         assert flt is not None
-        hvec, pred = row()
-        inn = flt.innovate(hvec, pred, z, r)
+        hrow, pred = row()
+        inn = flt.innovate(hrow, pred, z, r)
         decision = ctl.decide(t, z, inn)
         if decision == OffsetDecision.REJECT:
             return decision
         if decision == OffsetDecision.RELEARN:
             relearn()
-            hvec, pred = row()
-            inn = flt.innovate(hvec, pred, z, r)
+            hrow, pred = row()
+            inn = flt.innovate(hrow, pred, z, r)
         if flt.fuse(inn, self._scale_consider(t)):
             ctl.fused(t)
         return decision
@@ -769,9 +813,7 @@ class Estimator:
         """A known air temperature observes the scale error directly: z = k."""
         flt = self.filter
         assert flt is not None
-        hvec = np.zeros(N_STATES)
-        hvec[K_] = 1.0
-        flt.fuse(flt.innovate(hvec, flt.mean(K_), k, var))
+        flt.fuse(flt.innovate(_SCALE_ROW, flt.mean(K_), k, var))
 
     # ---------------------------------------------------------------- GNSS
     def gnss(self, t: float, alt_amsl_m: float, vacc_m: float | None = None) -> bool:
