@@ -67,10 +67,23 @@ def fast_parse_only(path: str | Path) -> int:
     return n
 
 
+def _peak_rss_mb() -> float:
+    """This process's peak resident set, MB: Linux's VmHWM (of this program image; the
+    rusage maximum would carry the forking parent's over exec), else the rusage one."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except (OSError, ValueError, IndexError):
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # kB on Linux
+
+
 def _replay_peak_mb(path: str, out: str) -> float:
     """Replay one log; the process's peak resident set, MB (run in a fresh process)."""
     replay_file(path, out)
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: kB
+    return _peak_rss_mb()
 
 
 def replay_peak_mb(path: Path, out: Path) -> float:
