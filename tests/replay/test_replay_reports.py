@@ -19,18 +19,23 @@ from companion.output import plots
 from companion.pipeline.select import StreamInfo
 
 
+def _arrive(s: StreamInfo, t: float) -> None:
+    """The bookkeeping Pipeline._stream does per arrival (gaps over 1 s)."""
+    if s.count == 0:
+        s.first_recv = t
+    s.count += 1
+    if t - s.last_recv > 1.0:
+        s.silence(t, t - s.last_recv)
+    s.last_recv = t
+
+
 def test_rate_over_the_spans_present() -> None:
     """A 25 Hz stream with a 200 s silence: 25 Hz where present (not 2.6 Hz averaged
     over the span), the silence listed as its gap."""
     s = StreamInfo()
     times = [i / 25.0 for i in range(500)] + [220.0 + i / 25.0 for i in range(500)]
-    for t in times:  # the bookkeeping Pipeline._stream does per arrival
-        if s.count == 0:
-            s.first_recv = t
-        s.count += 1
-        if t - s.last_recv > 1.0:
-            s.silence(t, t - s.last_recv)
-        s.last_recv = t
+    for t in times:
+        _arrive(s, t)
     assert s.rate_hz() == pytest.approx(25.0, rel=1e-6)
     assert s.gaps == 1 and s.largest_gaps[0] == pytest.approx((19.96, 200.04))
 
@@ -40,12 +45,7 @@ def test_slow_and_irregular_streams_have_no_false_gaps() -> None:
     rng = np.random.default_rng(3)
     t = 0.0
     for _ in range(200):  # a heartbeat at about 1 Hz, jittery
-        if s.count == 0:
-            s.first_recv = t
-        s.count += 1
-        if t - s.last_recv > 1.0:
-            s.silence(t, t - s.last_recv)
-        s.last_recv = t
+        _arrive(s, t)
         t += float(rng.uniform(0.6, 1.6))
     assert s.gaps == 0 and 0.8 < s.rate_hz() < 1.1
 
