@@ -973,10 +973,16 @@ class Estimator:
 
     def health_at(self, t: float) -> Health:
         """Health flags as of vehicle time t (t later than the newest sample shows
-        time-outs). Built as a plain int and wrapped once: IntFlag arithmetic is slow."""
-        flt = self.filter
-        if flt is None:
+        time-outs)."""
+        if self.filter is None:
             return Health.NONE
+        return Health(self._health_bits(t, self.height_std))
+
+    def _health_bits(self, t: float, height_std: float) -> int:
+        """:meth:`health_at` as a plain int (IntFlag arithmetic is slow), with σ_h now
+        given (it is read twice)."""
+        flt = self.filter
+        assert flt is not None
         h = _INITIALISED
         fc = self.config.filter
         if t - self._last_imu_t > fc.imu_timeout_s:
@@ -988,7 +994,7 @@ class Estimator:
             h |= _BARO_REJECTING
             if ctl.state == BaroState.FAULT:
                 h |= _BARO_FAULT
-            if ctl.rejected_too_long(t, self.height_std):
+            if ctl.rejected_too_long(t, height_std):
                 h |= _BARO_REJECTED_TOO_LONG
         state = self.ref_ctl.state(t)
         if state == ReferenceState.ACTIVE:
@@ -1003,22 +1009,43 @@ class Estimator:
             h |= _GROUND_EFFECT
         if t < self._reset_flag_until:
             h |= _BARO_RESET
-        if self._converged(t):
+        if self._converged(t, height_std):
             h |= _CONVERGED
-        return Health(h)
+        return h
 
-    def _converged(self, t: float) -> bool:
-        """Converged once σ fell below ``converged_height_std_m`` after the minimum time;
-        latched, so that the slow, honest growth of σ without a reference does not silence
-        the output — lost only when σ exceeds ``converged_lost_std_m`` (divergence)."""
+    def _converged(self, t: float, std: float) -> bool:
+        """Converged once σ (``std``, σ_h now) fell below ``converged_height_std_m`` after
+        the minimum time; latched, so that the slow, honest growth of σ without a reference
+        does not silence the output — lost only when σ exceeds ``converged_lost_std_m``
+        (divergence)."""
         fc = self.config.filter
-        std = self.height_std
         if self._converged_latch:
             if std > fc.converged_lost_std_m:
                 self._converged_latch = False
         elif t - self._t_init >= fc.converged_min_time_s and std < fc.converged_height_std_m:
             self._converged_latch = True
         return self._converged_latch
+
+    def track_row(self) -> tuple[float, ...]:
+        """What the replayed track records at every IMU sample, in one pass:
+        (t, height, vz, Var(h), baro_height, reference_correction, accel_bias, baro_bias,
+        health as an int, innovation) — exactly the properties' values (:attr:`height`,
+        :attr:`vz`, ``filter.height_var()``, ... :attr:`health`), without building the
+        full state vector or reading σ_h twice. Only once the filter runs."""
+        flt = self.filter
+        assert flt is not None
+        var = flt.height_var()
+        # the barometer's drift and the weather now, as ``filter.state()`` brings them
+        d, w = flt.mean(D_), flt.mean(W_)
+        tau = flt.pending
+        if tau > 0.0:
+            d += flt.mean(DD_) * tau
+            w += flt.mean(WD_) * tau
+        v = self.baro_ctl.status.innovation
+        t = self.t
+        return (t, flt.h + self._datum, flt.v, var, self._baro_h + self._datum, -w, flt.ba,
+                d + w, self._health_bits(t, math.sqrt(max(var, 0.0))),
+                v if math.isfinite(v) else 0.0)
 
     def estimate(self) -> Estimate:
         return Estimate(

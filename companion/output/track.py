@@ -81,10 +81,9 @@ class TrackRecorder:
             self.before_init += 1
             return
         rows = self._rows
-        rows.append((est.t, est.height, est.vz,
-                     flt.height_var(),  # a variance: the square root is taken a chunk at once
-                     est.baro_height, est.reference_correction, est.accel_bias, est.baro_bias,
-                     int(est.health), est.innovation, self.recv_t, est.height_resets))
+        # one pass over the estimator (:func:`reference_row`, the same from its properties);
+        # the variance's square root is taken a chunk at once
+        rows.append((*est.track_row(), self.recv_t, est.height_resets))
         if len(rows) >= self.chunk:
             self.flush()
 
@@ -114,6 +113,18 @@ class TrackRecorder:
             self._chunks = [{k: np.concatenate([c[k] for c in self._chunks])
                              for k in self._chunks[0]}]
         return dict(self._chunks[0])
+
+
+def reference_row(pipe: Pipeline, recv_t: float) -> tuple[float, ...]:
+    """The row :class:`TrackRecorder` records, read from the estimator's properties one by
+    one: the reference its one-pass :meth:`~fusion.estimator.Estimator.track_row` is held
+    to (the filter must run)."""
+    est = pipe.est
+    flt = est.filter
+    assert flt is not None
+    return (est.t, est.height, est.vz, flt.height_var(), est.baro_height,
+            est.reference_correction, est.accel_bias, est.baro_bias, int(est.health),
+            est.innovation, recv_t, est.height_resets)
 
 
 _RECORD = ("time_s", "height_m", "vz_mps", "height_var", "baro_height_m",

@@ -9,10 +9,22 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pytest
+from conftest import fixture_tlogs
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.output.track import CSV_COLUMNS, HELD_BITS, csv_columns, held_values, write_csv
+from companion.io.tlog import TlogReader
+from companion.output.track import (
+    CSV_COLUMNS,
+    HELD_BITS,
+    TrackRecorder,
+    csv_columns,
+    held_values,
+    reference_row,
+    write_csv,
+)
+from companion.pipeline import Pipeline
 from fusion.samples import Health
 
 CONVERGED = int(Health.INITIALISED | Health.CONVERGED)
@@ -130,3 +142,36 @@ def test_a_failed_write_leaves_no_half_csv(tmp_path: Path) -> None:
     w.write(_cols(10))
     w.close(ok=False)
     assert list(tmp_path.iterdir()) == []
+
+
+class _BothRows(TrackRecorder):
+    """Records each row twice: the one-pass way and from the properties one by one."""
+
+    def __init__(self) -> None:
+        super().__init__(keep=False)
+        self.fast: list[tuple[float, ...]] = []
+        self.slow: list[tuple[float, ...]] = []
+
+    def __call__(self, pipe: Pipeline) -> None:
+        n = len(self._rows)
+        super().__call__(pipe)
+        if len(self._rows) > n:
+            self.fast.append(self._rows[-1])
+            self.slow.append(reference_row(pipe, self.recv_t))
+
+
+@pytest.mark.parametrize("path", fixture_tlogs(), ids=lambda p: p.name)
+def test_recorded_rows_are_the_properties_exactly(path: Path) -> None:
+    """A whole fixture replay: every row the recorder takes from the estimator's one-pass
+    ``track_row`` equals, bit for bit, the row read from its properties."""
+    rec = _BothRows()
+    pipe = Pipeline(on_imu=rec)
+    reader = TlogReader(path, Pipeline.wanted_types())
+    pipe.plan_hook = reader.set_plan
+    pipe.feed_records(reader, rec)
+    pipe.end_of_input()
+    assert len(rec.fast) > 1000
+    fast, slow = np.array(rec.fast), np.array(rec.slow)
+    assert fast.shape == slow.shape == (len(rec.fast), 12)
+    assert np.array_equal(fast, slow, equal_nan=True)
+    assert [type(r[8]) for r in rec.fast] == [int] * len(rec.fast)  # health, as an int
