@@ -43,7 +43,7 @@ from collections.abc import Callable
 from types import FrameType
 from typing import Any, TextIO
 
-from companion.config import AppConfig, load_config
+from companion.config import AppConfig, LinkConfig, load_config
 from companion.errors import UsageError
 from companion.io.connect import BACKENDS, is_can_url, make_backend
 from companion.io.signing import signing_state
@@ -430,7 +430,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         comp = Companion(cfg, backend_name=args.backend)
         comp.open()
     except (OSError, ValueError) as exc:
-        raise UsageError(str(exc)) from exc
+        hint = ("" if getattr(args, "connect", None) else
+                f" (the URL is [link] connect of the configuration; give --connect URL, "
+                f"e.g. {LinkConfig().connect} for PX4 SITL)")
+        raise UsageError(f"{exc}{hint}") from exc
 
     def _stop(signum: int, _frame: FrameType | None) -> None:
         log.info("signal %d: shutting down", signum)

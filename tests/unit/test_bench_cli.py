@@ -47,3 +47,12 @@ def test_bench_live_measures_both_decoders_in_one_call(capsys) -> None:
     out = capsys.readouterr().out
     assert "fast decoder:" in out and "pymavlink decoder:" in out
     assert "fast decoder vs pymavlink: CPU" in out
+
+
+def test_run_on_a_port_from_the_configuration_says_how_to_give_another(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    cfg = tmp_path / "board.toml"
+    cfg.write_text('[link]\nconnect = "/dev/heightfuse-no-such-port,921600"\n')
+    assert main(["run", "--config", str(cfg), "--duration", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no-such-port" in err[0] and "--connect" in err[0]
