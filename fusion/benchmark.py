@@ -11,15 +11,24 @@ Per member (:func:`run_member`):
   a ``gnss`` method);
 * **no reference** — the same with the reference barometer ignored (members with one);
 * **PaperFilter** — :func:`fusion.evaluation.run_paper` with the same calibration;
-* **oracle** — :func:`fusion.sim.oracle.run_oracle`, the bound.
+* **oracle** — :func:`fusion.sim.oracle.run_oracle` told the weather, the bound; and beside
+  it the same oracle with the weather left in its barometer when no sensor of the member
+  observes it (no reference, no GNSS: in motion nothing tells the weather from a climb) —
+  a tighter comparison on those members but not a strict bound (its offset is a random
+  walk, the weather a trend and a front: a filter with a weather-rate state can beat it).
 
 Metrics: RMS of the relative height error of each (track and truth referred to their means
 over a window at the start: the last 5 s of the first rest when the record starts at rest,
 else its first 5 s — a start in motion is measured from its first seconds); NEES of the
-default filter (mean (error/σ)² over the same rows); after a logging gap, the largest
-|height − barometric height| over the rows after it, the barometric height being the
-vehicle barometer through the true scale, averaged over ±1 s, with the weather removed
-when the run has a reference (a reference-corrected barometer) and left in when not.
+default filter and of the oracle (mean (error/σ)² over the same rows: NEES is one draw per
+member of errors dominated by a few slow constants — scale, bias, weather — so even the
+oracle, the true model's Kalman filter, is outside [0.5, 2] on a share of the members, which
+the report prints beside ours); after a logging gap, the largest |height − barometric
+height| over the rows after it that carry a height (rows the filter marks as not knowing
+it, σ ≥ ``UNKNOWN_STD_M`` — the IMU back before the barometer — are counted apart), the
+barometric height being the vehicle barometer through the true scale, averaged over ±1 s,
+with the weather removed when the run observes it (a reference or GNSS) and left in when
+not.
 
 The RMS of the default filter and of the oracle is also measured against the barometer's
 frame (true height + the offsets no sensor observes: thermal drift, prop wash, ground
@@ -56,7 +65,7 @@ from fusion import evaluation as ev
 from fusion.config import EstimatorConfig
 from fusion.imu_model import AccelCalibration
 from fusion.sim.dataset import Dataset
-from fusion.sim.oracle import oracle_baro_height, run_oracle
+from fusion.sim.oracle import oracle_baro_height, run_oracle, weather_observed
 from fusion.sim.population import FAMILIES, MemberParams, draw, member, parse_member, population
 
 try:  # tqdm is a dependency of the package, not of fusion/: without it, no bar
@@ -65,6 +74,7 @@ except ImportError:  # pragma: no cover
     tqdm = None
 
 WINDOW_S = 5.0
+UNKNOWN_STD_M = 50.0  # a row with σ at or beyond this says "height unknown"
 AFTER_GAP_BARO_MEAN_S = 1.0
 NEES_RANGE = (0.5, 2.0)
 GOALS = {"median_ratio": 1.1, "worst_ratio": 1.5, "after_gap_m": 3.0}
@@ -86,11 +96,14 @@ class MemberResult:
     rms_noref: float = math.nan
     rms_paper: float = math.nan
     rms_oracle: float = math.nan
+    rms_oracle_untold: float = math.nan  # the weather left in an unobserved barometer
     # the same against the barometer's frame: truth + the offsets no sensor observes
     rms_default_baro_frame: float = math.nan
     rms_oracle_baro_frame: float = math.nan
     nees: float = math.nan
+    nees_oracle: float = math.nan
     after_gap_m: float = math.nan
+    after_gap_unknown_rows: int = 0  # rows after a gap with σ ≥ UNKNOWN_STD_M
     nonfinite_rows: int = 0  # rows where the default filter's height or σ is not finite
     seconds: float = 0.0
     error: str = ""
@@ -98,6 +111,11 @@ class MemberResult:
     @property
     def ratio(self) -> float:
         return self.rms_default / self.rms_oracle if self.rms_oracle > 0 else math.nan
+
+    @property
+    def ratio_untold(self) -> float:
+        o = self.rms_oracle_untold
+        return self.rms_default / o if o > 0 else math.nan
 
     @property
     def worse_than_paper(self) -> bool:
@@ -143,37 +161,45 @@ def _centred_mean(t: np.ndarray, x: np.ndarray, half_s: float) -> np.ndarray:
 
 def barometric_height(ds: Dataset, with_reference: bool) -> np.ndarray:
     """The barometer's height at its sample times in the truth's frame (module docstring),
-    averaged over ±``AFTER_GAP_BARO_MEAN_S``."""
-    z = oracle_baro_height(ds)
-    if not (with_reference and ds.reference is not None):
-        z = z + ds.extras["baro_weather_m"]
+    averaged over ±``AFTER_GAP_BARO_MEAN_S``: the weather removed when the run observes it
+    (its reference, when ``with_reference``, or GNSS)."""
+    observed = ds.gnss is not None or (with_reference and ds.reference is not None)
+    z = oracle_baro_height(ds, remove_weather=observed)
     return _centred_mean(ds.baro[:, 0], z, AFTER_GAP_BARO_MEAN_S)
 
 
 def after_gap_error(ds: Dataset, track: ev.Track, window: tuple[float, float],
-                    with_reference: bool = True) -> float:
-    """The largest |height − barometric height| over the rows after each logging gap
-    (NaN without a gap)."""
+                    with_reference: bool = True) -> tuple[float, int]:
+    """The largest |height − barometric height| over the rows after each logging gap that
+    carry a height (NaN without a gap), and the number of rows after a gap that do not
+    (σ ≥ ``UNKNOWN_STD_M``)."""
     gaps = ds.meta.get("gaps", [])
     if not gaps:
-        return math.nan
+        return math.nan, 0
     t = ds.t
     ok = np.isfinite(track.height)
     m = (t >= window[0]) & (t <= window[1]) & ok
     if not m.any():
-        return math.inf
+        return math.inf, 0
     offset = float(track.height[m].mean() - ds.truth[m, 1].mean())
     zb = barometric_height(ds, with_reference)
+    std = track.std if track.std is not None else np.zeros_like(track.height)
+    known = std < UNKNOWN_STD_M
     worst = 0.0
+    unknown = 0
     for _, g1 in gaps:
         rows = t >= g1
         if not rows.any():
             continue
         if not ok[rows].all():
-            return math.inf
+            return math.inf, unknown
+        unknown += int((rows & ~known).sum())
+        rows &= known
+        if not rows.any():
+            continue
         d = track.height[rows] - offset - np.interp(t[rows], ds.baro[:, 0], zb)
         worst = max(worst, float(np.abs(d).max()))
-    return worst
+    return worst, unknown
 
 
 def barometer_frame(ds: Dataset) -> Dataset:
@@ -213,14 +239,21 @@ def evaluate_member(ds: Dataset, params: MemberParams) -> MemberResult:
         res.nonfinite_rows = int(bad.sum())
     else:
         res.nonfinite_rows = len(track.height)
-    res.after_gap_m = after_gap_error(ds, track, window, with_reference=True)
+    res.after_gap_m, res.after_gap_unknown_rows = after_gap_error(ds, track, window,
+                                                                  with_reference=True)
     if ds.reference is not None:
         noref, _ = ev.run_default(ds, member_config(ds, cal), with_reference=False)
         res.rms_noref = ev.metrics(ds, noref, window).rms
     res.rms_paper = ev.metrics(ds, ev.run_paper(ds, cal), window).rms
-    h, s = run_oracle(ds, window)
+    h, s = run_oracle(ds, window, told_weather=True)
     oracle = ev.Track(ds.t.copy(), h, s)
-    res.rms_oracle = ev.metrics(ds, oracle, window).rms
+    mo = ev.metrics(ds, oracle, window)
+    res.rms_oracle, res.nees_oracle = mo.rms, mo.nees
+    if weather_observed(ds):
+        res.rms_oracle_untold = res.rms_oracle
+    else:
+        hu, su = run_oracle(ds, window, told_weather=False)
+        res.rms_oracle_untold = ev.metrics(ds, ev.Track(ds.t.copy(), hu, su), window).rms
     framed = barometer_frame(ds)
     res.rms_default_baro_frame = ev.metrics(framed, track, window).rms
     res.rms_oracle_baro_frame = ev.metrics(framed, oracle, window).rms
@@ -285,21 +318,26 @@ def _names(rs: list[MemberResult], limit: int = 40) -> str:
 def family_row(label: str, rs: list[MemberResult]) -> str:
     ok = [r for r in rs if not r.error]
     ratios = np.array([r.ratio for r in ok if math.isfinite(r.ratio)])
+    told = np.array([r.ratio_untold for r in ok if math.isfinite(r.ratio_untold)])
     framed = np.array([r.ratio_baro_frame for r in ok if math.isfinite(r.ratio_baro_frame)])
     nees = np.array([r.nees for r in ok if math.isfinite(r.nees)])
     lo, hi = NEES_RANGE
     outside = [r for r in ok if not (lo <= r.nees <= hi)]
+    outside_oracle = [r for r in ok if not (lo <= r.nees_oracle <= hi)]
+    unknown = sum(r.after_gap_unknown_rows for r in ok)
     gaps = [r.after_gap_m for r in ok if not math.isnan(r.after_gap_m)]
     goal = GOALS["after_gap_m"]
-    gap_text = (f"{_fmt(max(gaps))} ({sum(g > goal for g in gaps)}/{len(gaps)} > {goal:g} m)"
-                if gaps else "–")
+    gap_text = (f"{_fmt(max(gaps))} ({sum(g > goal for g in gaps)}/{len(gaps)} > {goal:g} m;"
+                f" {unknown} rows σ ≥ {UNKNOWN_STD_M:g} m)" if gaps else "–")
     nees_text = f"{_fmt(nees.min())} – {_fmt(nees.max())}" if nees.size else "–"
     return (
         f"| {label} | {len(rs)} | {_fmt(np.median(ratios)) if ratios.size else '–'} | "
         f"{_fmt(ratios.max()) if ratios.size else '–'} | "
+        f"{_fmt(np.median(told)) if told.size else '–'} / "
+        f"{_fmt(told.max()) if told.size else '–'} | "
         f"{_share([r.worse_than_paper for r in ok])} | "
         f"{_share([r.worse_with_reference for r in ok if r.has_reference])} | "
-        f"{nees_text} | {len(outside)} | {gap_text} | "
+        f"{nees_text} | {len(outside)} ({len(outside_oracle)}) | {gap_text} | "
         f"{sum(r.beats_oracle for r in ok)} / {sum(r.beats_oracle_baro_frame for r in ok)} | "
         f"{_fmt(np.median(framed)) if framed.size else '–'} / "
         f"{_fmt(framed.max()) if framed.size else '–'} | {len(rs) - len(ok)} |"
@@ -319,16 +357,23 @@ def report(results: list[MemberResult], worst: int = 10, seconds: float | None =
         f"median ≤ {GOALS['median_ratio']}×, worst ≤ {GOALS['worst_ratio']}×, none worse than "
         f"PaperFilter, none worse with the reference, NEES in [{NEES_RANGE[0]}, "
         f"{NEES_RANGE[1]}] everywhere, after a gap no row more than "
-        f"{GOALS['after_gap_m']:g} m from the barometer. \"Baro frame\": the same errors "
+        f"{GOALS['after_gap_m']:g} m from the barometer. The oracle is told the weather; "
+        "beside, the ratio to the same oracle with the weather left in its barometer where "
+        "no reference or GNSS observes it, as it is in ours (tighter there, not a strict "
+        "bound: its offset is a random walk, the weather a trend). \"NEES "
+        "outside\" in brackets: the oracle's own count — one member's NEES is one draw of "
+        "a few slow errors, so the true model's filter misses [0.5, 2] on a share too. "
+        "\"Baro frame\": the same errors "
         "against the true height plus the barometer offsets no sensor observes (thermal "
         "drift, prop wash, ground effect), where the oracle is a bound on every member; "
         "against the true height a filter whose own errors (a wrong scale, the weather) "
         "happen to cancel those offsets can come out below it (see fusion/sim/oracle.py).",
         "",
-        "| family | members | median RMS/oracle | worst RMS/oracle | worse than PaperFilter | "
-        "worse with reference | NEES range | NEES outside | after-gap worst (m) | "
+        "| family | members | median RMS/oracle | worst RMS/oracle | "
+        "median / worst ÷ oracle, weather unobserved left in | worse than PaperFilter | "
+        "worse with reference | NEES range | NEES outside (oracle's) | after-gap worst (m) | "
         "beats oracle (truth / baro frame) | baro frame median / worst ratio | failed |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for f in fams:
         lines.append(family_row(f, [r for r in results if r.family == f]))
@@ -378,7 +423,10 @@ def member_report(r: MemberResult) -> str:
         f"PaperFilter {_fmt(r.rms_paper, 4)} m, oracle {_fmt(r.rms_oracle, 4)} m, "
         f"ratio {_fmt(r.ratio, 3)}; barometer frame: default "
         f"{_fmt(r.rms_default_baro_frame, 4)} m, oracle {_fmt(r.rms_oracle_baro_frame, 4)} m",
-        f"  NEES {_fmt(r.nees, 3)}, after gap {_fmt(r.after_gap_m, 3)} m, "
+        f"  oracle with an unobserved weather left in {_fmt(r.rms_oracle_untold, 4)} m, "
+        f"ratio {_fmt(r.ratio_untold, 3)}; NEES {_fmt(r.nees, 3)} "
+        f"(oracle {_fmt(r.nees_oracle, 3)}), "
+        f"after gap {_fmt(r.after_gap_m, 3)} m ({r.after_gap_unknown_rows} rows unknown), "
         f"non-finite rows {r.nonfinite_rows}" + (f"\n  ERROR {r.error}" if r.error else ""),
     ])
 

@@ -7,11 +7,17 @@ What it is told (the simulation's truth):
 * the vertical acceleration from the same raw accelerometer samples with the **true** bias
   b(t) (its random walk included), gain, local g(h) and attitude —
   ``Dataset.oracle_accel_up`` = truth + the projected white noise and vibration;
-* the vehicle barometer with the **true** scale ``H = R_d·T_air/g₀`` and the **weather
-  removed**: ``z_j = H·ln(P_start/P_j) − w(t_j)``, ``w = H·ln(P_start/P₀(t))`` the height
-  error of the start-level pressure change. What is left is ``h + noise + quantisation +
-  thermal drift + prop wash + ground effect``: offsets that no sensor of the vehicle can
-  observe stay in its barometer, as they stay in every filter's;
+* the vehicle barometer with the **true** scale ``H = R_d·T_air/g₀`` and, when the member
+  has a sensor that observes the weather (a reference barometer or GNSS altitude), the
+  **weather removed**: ``z_j = H·ln(P_start/P_j) − w(t_j)``, ``w = H·ln(P_start/P₀(t))`` the
+  height error of the start-level pressure change. What is left is ``h + noise +
+  quantisation + thermal drift + prop wash + ground effect``: offsets that no sensor of the
+  vehicle can observe stay in its barometer, as they stay in every filter's. Without a
+  reference or GNSS the weather is such an offset too (in motion nothing tells it from a
+  climb; at rest the barometer alone shows it): it stays in the oracle's barometer and
+  its local power joins the offset's (below) — with ``told_weather=False``; the benchmark's
+  bound is told the weather on every member (``told_weather=True``), and reports the other
+  beside it;
 * where the vehicle truly rests (``Dataset.rest_intervals``): there v ≡ 0 and h is
   constant;
 * its true speed at the start (a record that starts moving) and after a logging gap — but
@@ -44,7 +50,8 @@ integration sees: with ``E(t)`` the velocity error accumulated by the trapezoid 
 gives σ²Δ/2 (the PSD of the trapezoid input); motor vibration, a sum of tones whose
 integral stays bounded, gives little; at low rates the motion the samples miss shows.
 ``q_d,k`` is the local power (m²/s) of the change of the offsets d_true = thermal drift +
-prop wash + ground effect at the time scale T = 5 s: ``(d(t + T/2) − d(t − T/2))²/T``
+prop wash + ground effect (+ the weather when it is not told) at the time scale T = 5 s:
+``(d(t + T/2) − d(t − T/2))²/T``
 averaged over ±T (0 for a hand-held sensor). ``d₀ = 0``, ``P_dd = 0``: the offset at the
 start is part of the datum, which the relative error removes.
 
@@ -92,11 +99,20 @@ Q_SCALE_S = 1.0
 Q_WINDOW_S = 2.0
 
 
-def oracle_baro_height(ds: Dataset) -> np.ndarray:
-    """The vehicle barometer through the true scale, weather removed (module docstring)."""
+def weather_observed(ds: Dataset) -> bool:
+    """Whether the member has a sensor that observes the weather: a reference barometer
+    or GNSS altitude."""
+    return ds.reference is not None or ds.gnss is not None
+
+
+def oracle_baro_height(ds: Dataset, remove_weather: bool = True) -> np.ndarray:
+    """The vehicle barometer through the true scale, the weather removed unless
+    ``remove_weather`` is false (module docstring)."""
     scale = float(ds.meta["scale_height_m"])
     p_start = float(ds.meta["p_start_pa"])
-    out: np.ndarray = scale * np.log(p_start / ds.baro[:, 1]) - ds.extras["baro_weather_m"]
+    out: np.ndarray = scale * np.log(p_start / ds.baro[:, 1])
+    if remove_weather:
+        out = out - ds.extras["baro_weather_m"]
     return out
 
 
@@ -251,25 +267,32 @@ class OracleFilter:
         return nu
 
 
-def baro_offset_power(ds: Dataset) -> np.ndarray:
+def baro_offset_power(ds: Dataset, with_weather: bool = False) -> np.ndarray:
     """q_d (m²/s) at each IMU sample: the local power of the change of the barometer's
-    offsets (thermal drift + prop wash + ground effect) at the time scale
-    T = ``OFFSET_SCALE_S``: ``(d(t + T/2) − d(t − T/2))²/T``, averaged over ±T."""
+    offsets (thermal drift + prop wash + ground effect, and the weather when
+    ``with_weather``) at the time scale T = ``OFFSET_SCALE_S``:
+    ``(d(t + T/2) − d(t − T/2))²/T``, averaged over ±T."""
     x = ds.extras
     tb = ds.baro[:, 0]
     t = ds.t
     if tb.size < 2:
         return np.zeros(t.size)
     d = x["baro_thermal_m"] + x["baro_prop_wash_m"] + x["baro_ground_effect_m"]
+    if with_weather:
+        d = d + x["baro_weather_m"]
     out: np.ndarray = np.interp(t, tb, _increment_power(tb, d, OFFSET_SCALE_S, OFFSET_SCALE_S))
     return out
 
 
-def run_oracle(ds: Dataset,
-               window: tuple[float, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
+def run_oracle(ds: Dataset, window: tuple[float, float] | None = None,
+               told_weather: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Height and its σ at every IMU sample of ``ds`` (module docstring). With the
     benchmark's datum ``window``, the rows after it are the best estimate of the height
-    change since the window (module docstring, "Datum")."""
+    change since the window (module docstring, "Datum"). ``told_weather``: whether the
+    weather is removed from its barometer (default: when the member observes it,
+    :func:`weather_observed`)."""
+    if told_weather is None:
+        told_weather = weather_observed(ds)
     t = ds.t
     n = t.size
     h_out = np.full(n, np.nan)
@@ -277,11 +300,11 @@ def run_oracle(ds: Dataset,
     if n == 0 or len(ds.baro) == 0:
         return h_out, s_out
     r = max(baro_variance(ds), 1e-12)
-    zb = oracle_baro_height(ds).tolist()
+    zb = oracle_baro_height(ds, told_weather).tolist()
     tb = ds.baro[:, 0].tolist()
     rest = ds.rest_mask().tolist()
     q = accel_error_power(ds).tolist()
-    qd = baro_offset_power(ds).tolist()
+    qd = baro_offset_power(ds, not told_weather).tolist()
     vz = ds.truth[:, 2].tolist()
     acc = ds.oracle_accel_up.tolist()
     tl = t.tolist()
@@ -355,4 +378,4 @@ def run_oracle(ds: Dataset,
 
 
 __all__ = ["OracleFilter", "accel_error_power", "baro_offset_power", "baro_variance",
-           "oracle_baro_height", "run_oracle"]
+           "oracle_baro_height", "run_oracle", "weather_observed"]

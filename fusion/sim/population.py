@@ -318,16 +318,26 @@ class _Script:
 
 
 def _gap(b: MotionBuilder, rng: np.random.Generator, gap_s: float, dh: float,
-         move_max_s: float) -> tuple[float, float]:
-    """The vehicle moves by ``dh`` early in the gap, then holds until the data resume."""
+         move_max_s: float, peak_speed_mps: float) -> tuple[float, float]:
+    """The vehicle moves by ``dh`` early in the gap, then holds until the data resume.
+    The move takes at least what ``peak_speed_mps`` allows (a rest-to-rest move of
+    duration T peaks at 35/16·dh/T): a short gap does not make the vehicle jump — the
+    move goes on after the data resume instead."""
     t0 = b.t
-    move_s = min(gap_s, move_max_s)
+    move_s = max(min(gap_s, move_max_s), _SEPTIC_PEAK * abs(dh) / peak_speed_mps)
     if abs(dh) > 1e-6:
         b.move(move_s, up=b.value("up") + dh)
     else:
         b.hold(move_s)
-    b.hold(gap_s - move_s)
-    return t0, b.t
+    if gap_s > move_s:
+        b.hold(gap_s - move_s)
+    return t0, t0 + gap_s
+
+
+_SEPTIC_PEAK = 35.0 / 16.0  # peak speed × duration / distance of a septic rest-to-rest move
+GAP_PEAK_SPEED_MPS = {"table": 1.0, "staircase": 0.6, "multicopter": 4.0}
+"""The fastest vertical move in a logging gap: hands, a walker on stairs, a multicopter's
+usual descent and climb limits."""
 
 
 def _up_and_down(b: MotionBuilder, rng: np.random.Generator, speed: float,
@@ -362,7 +372,8 @@ def _table(p: MemberParams, rng: np.random.Generator) -> _Script:
         b.move(float(rng.uniform(1.0, 2.0)), **{axis: 0.0})
     gap = None
     if p.case == "gap":
-        gap = _gap(b, rng, p.special["gap_s"], float(rng.uniform(-0.8, 0.8)), 4.0)
+        gap = _gap(b, rng, p.special["gap_s"], float(rng.uniform(-0.8, 0.8)), 4.0,
+                   GAP_PEAK_SPEED_MPS["table"])
     b.move(float(rng.uniform(2.0, 4.0)), up=-float(rng.uniform(0.7, 0.95)) * TABLE_HEIGHT_M,
            north=float(rng.uniform(0.2, 0.6)))
     b.move(float(rng.uniform(3.0, 5.0)), up=float(rng.uniform(0.5, 1.0)),
@@ -431,7 +442,8 @@ def _staircase(p: MemberParams, rng: np.random.Generator) -> _Script:
     gap = None
     if p.case == "gap":  # in the gap the walker goes to another floor, or stays
         floors = int(rng.integers(-1, 2))
-        gap = _gap(b, rng, p.special["gap_s"], floors * rise * per_flight, 10.0)
+        gap = _gap(b, rng, p.special["gap_s"], floors * rise * per_flight, 10.0,
+                   GAP_PEAK_SPEED_MPS["staircase"])
     walk2 = b.t
     b.move(1.5, yaw=b.value("yaw") + math.pi)
     _walk_stairs(b, rng, 0.0, rise, per_flight, rate, 0.5 * lean)
@@ -495,7 +507,7 @@ def _multicopter(p: MemberParams, rng: np.random.Generator) -> _Script:
     gap = None
     if p.case == "gap":
         gap = _gap(b, rng, p.special["gap_s"], float(rng.uniform(2.0, 20.0)) - b.value("up"),
-                   20.0)
+                   20.0, GAP_PEAK_SPEED_MPS["multicopter"])
     b, k = _blocks(b, order, k, b.t + 0.5 * flight_s, rest_end)
     if b.value("up") > 1.0:
         b.move(max(3.0, 2.1875 * (b.value("up") - 1.0) / 1.5), up=1.0)
@@ -554,10 +566,14 @@ def grade(p: MemberParams) -> SensorGrade:
     )
 
 
+def build_script(p: MemberParams) -> _Script:
+    """Member ``p``'s motion and what its recording does to it (deterministic)."""
+    return _MOTIONS[p.family](p, _rng(p.family, p.seed, 1))
+
+
 def build(p: MemberParams) -> Dataset:
     """Simulate member ``p``: its motion, its sensors, then what the recording loses."""
-    rng = _rng(p.family, p.seed, 1)
-    script = _MOTIONS[p.family](p, rng)
+    script = build_script(p)
     dur = script.traj.duration
     site = Site(latitude_deg=p.latitude_deg, altitude_m=p.altitude_m,
                 air_temperature_c=p.air_temperature_c,

@@ -277,7 +277,39 @@ def test_after_gap_error_is_zero_for_the_barometer_itself() -> None:
     a, b = bm.member_window(ds)
     w = (ds.t >= a) & (ds.t <= b)
     datum = abs(float(np.mean(track.height[w] - ds.truth[w, 1])))  # the track's datum error
-    assert bm.after_gap_error(ds, track, (a, b)) == pytest.approx(datum, abs=1e-9)
+    worst, unknown = bm.after_gap_error(ds, track, (a, b))
+    assert worst == pytest.approx(datum, abs=1e-9) and unknown == 0
+
+
+def test_after_gap_rows_that_say_unknown_are_counted_not_measured() -> None:
+    ds = pop.build(next(p for p in DRAW if p.case == "gap"))
+    zb = bm.barometric_height(ds, with_reference=True)
+    h = np.interp(ds.t, ds.baro[:, 0], zb)
+    std = np.full_like(h, 0.1)
+    after = np.nonzero(ds.t >= ds.meta["gaps"][0][1])[0][:3]
+    h[after] += 40.0  # the IMU back before the barometer: the height is not known ...
+    std[after] = 100.0  # ... and the row says so
+    a, b = bm.member_window(ds)
+    w = (ds.t >= a) & (ds.t <= b)
+    datum = abs(float(np.mean(h[w] - ds.truth[w, 1])))
+    worst, unknown = bm.after_gap_error(ds, ev.Track(ds.t, h, std), (a, b))
+    assert worst == pytest.approx(datum, abs=1e-9) and unknown == 3
+    std[after] = 1.0  # a row that claims a height is measured
+    worst, _ = bm.after_gap_error(ds, ev.Track(ds.t, h, std), (a, b))
+    assert worst > 39.0
+
+
+def test_gap_moves_are_physically_possible() -> None:
+    for fam in pop.FAMILIES:
+        peak = pop.GAP_PEAK_SPEED_MPS[fam]
+        for p in DRAW:
+            if p.family != fam or p.case != "gap":
+                continue
+            ds = pop.build(p)
+            g0, g1 = ds.meta["gaps"][0]
+            script = pop.build_script(p)
+            vz = script.traj.kinematics(np.linspace(g0, g1, 2000)).vz_up
+            assert np.abs(vz).max() <= peak * 1.01, p.name
 
 
 def test_cli_member(capsys: pytest.CaptureFixture[str]) -> None:
