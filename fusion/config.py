@@ -36,6 +36,7 @@ class FilterConfig:
     scale_std_standard_atmosphere: float = 0.05  # prior 1σ of the scale error, ISA (±15 K)
     scale_std_air_known: float = 0.005  # the same with a known air temperature
     scale_drift_per_sqrt_s: float = 1e-5  # random walk of the scale error
+    scale_limit_sigmas: float = 3.0  # the learned scale error kept within this × its prior
     learn_scale_armed: bool = False  # learn it from the IMU with the motors running too
     thrust_error_std_m: float = 0.2  # prior 1σ of the downwash error, m per g (armed)
     thrust_error_drift_m_per_sqrt_s: float = 1e-3  # its random walk

@@ -184,6 +184,7 @@ class EstimatorStats:
     zupt_updates: int = 0
     zupt_rejected: int = 0
     zupt_creeps: int = 0  # rests released as slow climbs
+    scale_clamped: int = 0  # the learned scale error held at its physical limit
 
     def as_dict(self) -> dict[str, int]:
         return asdict(self)
@@ -291,6 +292,7 @@ class Estimator:
         self._ref_k_t = -math.inf  # last time a reference air temperature observed k
         self._nis = 1.0  # the barometer's low-passed normalised innovation squared
         self._nis_t = -math.inf
+        self._scale_limit = math.inf
         self.height_resets = 0
         self.last_reset_m = 0.0
         self.last_reset_t = -math.inf
@@ -446,6 +448,7 @@ class Estimator:
             self.stats.zupt_rejected += 1
             return
         if flt.fuse(inn, self._scale_consider(t)):
+            self._constrain_scale(flt)
             self.rest.fused(t)
             self.stats.zupt_updates += 1
 
@@ -636,6 +639,7 @@ class Estimator:
         if not flt.fuse(inn, self._scale_consider(t)):
             self.stats.baro_rejected += 1
             return False
+        self._constrain_scale(flt)
         ctl.fused(t)
         self.stats.baro_used += 1
         if self._reset_pending is not None:
@@ -672,6 +676,14 @@ class Estimator:
         if self._armed and not self.config.filter.learn_scale_armed:
             return (K_,)
         return ()
+
+    def _constrain_scale(self, flt: HeightFilter) -> None:
+        """The scale error stays within ``scale_limit_sigmas`` × its prior σ: beyond, the
+        air would be tens of kelvin off the atmosphere assumed (±15 % is ±45 K), and what
+        drove it there is something else — weather or a climb in a noisy barometer —
+        that the scale must not absorb (counted)."""
+        if flt.clamp_mean(K_, self._scale_limit):
+            self.stats.scale_clamped += 1
 
     def _track_nis(self, t: float, inn: Innovation) -> None:
         dt = t - self._nis_t
@@ -714,6 +726,7 @@ class Estimator:
         fc = self.config.filter
         self.scale.choose(pressure_pa, self.config.site.air_temperature_c,
                           fc.scale_std_standard_atmosphere, fc.scale_std_air_known)
+        self._scale_limit = fc.scale_limit_sigmas * self.scale.prior_std
         self._p0 = pressure_pa
         self._baro_h = 0.0
         r0 = self.baro_ctl.noise_var
@@ -802,6 +815,7 @@ class Estimator:
             hrow, pred = row()
             inn = flt.innovate(hrow, pred, z, r)
         if flt.fuse(inn, self._scale_consider(t)):
+            self._constrain_scale(flt)
             ctl.fused(t)
         return decision
 
@@ -814,6 +828,7 @@ class Estimator:
         flt = self.filter
         assert flt is not None
         flt.fuse(flt.innovate(_SCALE_ROW, flt.mean(K_), k, var))
+        self._constrain_scale(flt)
 
     # ---------------------------------------------------------------- GNSS
     def gnss(self, t: float, alt_amsl_m: float, vacc_m: float | None = None) -> bool:

@@ -761,6 +761,20 @@ class HeightFilter(MeanPath):
                 self._lazy_v[i] += float(qa[i, i])
         self._blk = None
 
+    def clamp_mean(self, index: int, bound: float) -> bool:
+        """Keep one of the states after the bias (d … e) within ±``bound``, its covariance
+        untouched (a physical limit, as ArduPilot's EKF3 ``ConstrainStates`` keeps its
+        states); True when it was outside."""
+        p = self._pos[index]
+        m = float(self._x[p]) if p >= 0 else self._lazy_m[index]
+        if -bound <= m <= bound:
+            return False
+        if p >= 0:
+            self._x[p] = math.copysign(bound, m)
+        else:
+            self._lazy_m[index] = math.copysign(bound, m)
+        return True
+
     def reset_state(self, index: int, value: float, var: float) -> None:
         """Re-initialise one state: new mean and variance, no correlation with the rest."""
         self.flush()

@@ -119,6 +119,15 @@ class DenseHeightFilter(MeanPath):
         self.p = 0.5 * (p + p.T)
         self._blk = None
 
+    def clamp_mean(self, index: int, bound: float) -> bool:
+        m = float(self.x[index])
+        if -bound <= m <= bound:
+            return False
+        self._store_fast(self.x)
+        self.x[index] = math.copysign(bound, m)
+        self._load_fast(self.x)
+        return True
+
     def reset_state(self, index: int, value: float, var: float) -> None:
         self.flush()
         self._store_fast(self.x)

@@ -355,6 +355,21 @@ def test_innovation_is_computed_once_and_fused_as_returned() -> None:
     assert flt.fuse(inn)
 
 
+@pytest.mark.parametrize("kind", list(MAKERS))
+def test_clamp_keeps_a_state_within_its_limit_and_the_covariance(kind: str) -> None:
+    noise = HeightNoise(q_accel=1e-3, q_bias=1e-6, q_drift=1e-3)
+    x0 = [0.0] * N_STATES
+    x0[K_] = -0.26  # the scale error k: 26 %, far beyond any air
+    flt = MAKERS[kind](noise, x0=x0)
+    flt.flush()
+    p_before = flt.covariance().copy()
+    assert flt.clamp_mean(K_, 0.15)
+    assert flt.mean(K_) == pytest.approx(-0.15, abs=1e-15)
+    np.testing.assert_array_equal(flt.covariance(), p_before)
+    assert not flt.clamp_mean(K_, 0.15)  # within: nothing changes
+    assert flt.mean(K_) == pytest.approx(-0.15, abs=1e-15)
+
+
 def test_update_keeps_the_covariance_positive_and_symmetric() -> None:
     """Joseph form: a precise measurement of a state re-initialised with a huge variance
     (the first sample after a gap) leaves P symmetric and positive semi-definite to the
