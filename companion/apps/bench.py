@@ -15,6 +15,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import math
 import sys
 import time
@@ -24,7 +25,6 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.apps import bench_attack, bench_live, bench_replay, compare
 from fusion import evaluation as ev
 from fusion.benchmark import population_report, write_section
 from fusion.calibration import SIX_FACES, assess, simulate_static_session
@@ -286,10 +286,12 @@ def _calibration_cmd(args: argparse.Namespace) -> int:
     return 0
 
 
-def _delegate(main: Callable[[list[str] | None], int]) -> Callable[[argparse.Namespace], int]:
-    """A bench with a command line of its own: the rest of the arguments go to it."""
+def _delegate(module: str) -> Callable[[argparse.Namespace], int]:
+    """A bench with a command line of its own (``main(argv)`` of ``module``, imported when
+    it runs: each loads what it measures): the rest of the arguments go to it."""
 
     def run(args: argparse.Namespace) -> int:
+        main: Callable[[list[str] | None], int] = importlib.import_module(module).main
         return int(main(args.rest) or 0)
 
     return run
@@ -319,12 +321,12 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     c.add_argument("--seeds", type=int, default=20)
     c.add_argument("--write", metavar="FILE")
     c.set_defaults(func=_calibration_cmd)
-    for name, main, text in (
-        ("replay", bench_replay.main, "replay speed against pymavlink"),
-        ("live", bench_live.main, "live companion CPU share and latency"),
-        ("attack", bench_attack.main, "the companion attacked on its link, per attack"),
-        ("compare", compare.main, "recorded flights replayed against their truth"),
+    for name, module, text in (
+        ("replay", "companion.apps.bench_replay", "replay speed against pymavlink"),
+        ("live", "companion.apps.bench_live", "live companion CPU share and latency"),
+        ("attack", "companion.apps.bench_attack", "the companion attacked on its link, per attack"),
+        ("compare", "companion.apps.compare", "recorded flights replayed against their truth"),
     ):
         d = bsub.add_parser(name, help=text, add_help=False)
         d.add_argument("rest", nargs=argparse.REMAINDER)
-        d.set_defaults(func=_delegate(main), pass_through=True)
+        d.set_defaults(func=_delegate(module), pass_through=True)
