@@ -47,6 +47,18 @@ def test_baro_validity_stuck_and_delay_window() -> None:
     assert ctl.timed_out(3.1 + 1.5) and not ctl.timed_out(3.5)
 
 
+def test_same_baro_value_across_a_logging_gap_is_not_stuck() -> None:
+    """A quantised barometer can read the same before and after a pause of the log: only
+    consecutive samples count towards "stuck"."""
+    ctl = BaroControl(BaroConfig())
+    for i in range(10):
+        assert not ctl.check_stuck(i * 0.1, 101325.0)
+    assert not ctl.check_stuck(0.9 + 74.0, 101325.0)  # the first sample after the gap
+    for i in range(1, 30):  # and a reading that then really does not change is stuck
+        stuck = ctl.check_stuck(74.9 + i * 0.1, 101325.0)
+    assert stuck
+
+
 def test_baro_gate_huber_and_status_record() -> None:
     ctl = BaroControl(BaroConfig())
     d, inn = ctl.decide(1.0, 2.0, _inn(0.05), 5.0, False)

@@ -88,7 +88,12 @@ class BaroControl:
         return c.min_pressure_pa < pressure_pa < c.max_pressure_pa and -1e12 < t < 1e12
 
     def check_stuck(self, t: float, pressure_pa: float) -> bool:
-        """True while the reading has not changed for ``stuck_after_s``."""
+        """True while the reading has not changed for ``stuck_after_s`` of consecutive
+        samples: a pause of the stream longer than that starts the count again — the same
+        value before and after a logging gap is not a stuck sensor."""
+        if t - self.last_sample_t > self.cfg.stuck_after_s:
+            self._last_change_t = t
+            self.stuck = False
         if pressure_pa != self._last_value:
             self._last_value = pressure_pa
             self._last_change_t = t
