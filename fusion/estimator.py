@@ -848,6 +848,11 @@ class Estimator:
         if not gc.with_reference and self.ref_ctl.state(self.t) == ReferenceState.ACTIVE:
             st.gnss_skipped += 1
             return False
+        if self._reset_pending is not None:
+            # height and speed were re-initialised: the barometer sets the height again
+            # (GNSS's datum and slow error would set it metres off); GNSS waits for it
+            st.gnss_early += 1
+            return False
         age = ctl.age(self.t, t)
         if age is None:
             st.gnss_early += 1

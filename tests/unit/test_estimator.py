@@ -215,6 +215,33 @@ def test_gap_reinitialises_from_the_barometer() -> None:
     assert est.stats.imu_gaps == 0
 
 
+def test_after_a_reinitialisation_the_barometer_sets_the_height_not_gnss() -> None:
+    """After a long gap the height is unknown until the barometer sets it: a GNSS fix
+    that arrives first (its datum and slow error metres off) waits, counted."""
+    est = Estimator()
+    rng = np.random.default_rng(5)
+    est.attitude(0.0, 0.0, 0.0)
+    t = 0.0
+    for i in range(1, 4001):
+        t = i * DT
+        est.imu(t, 0.0, 0.0, -G0 + rng.normal(0.0, 0.02))
+        if i % 4 == 0:
+            est.baro(t, isothermal_pressure(0.0, P0_PA, TEMP_C) + rng.normal(0, 0.5))
+        if i % 40 == 0:
+            est.gnss(t, 300.0 + rng.normal(0.0, 0.3), 1.0)
+    t += 60.0
+    est.imu(t, 0.0, 0.0, -G0)  # the IMU is back: re-initialised, the height unknown
+    assert est.height_resets == 1 and est.height_std > 50.0
+    early = est.stats.gnss_early
+    assert not est.gnss(t + 0.01, 303.0, 1.0)  # GNSS says +3 m: it does not set the height
+    assert est.stats.gnss_early == early + 1 and est.height_std > 50.0
+    est.imu(t + 0.02, 0.0, 0.0, -G0)
+    assert est.baro(t + 0.02, isothermal_pressure(0.0, P0_PA, TEMP_C))
+    assert abs(est.height) < 1.0 and est.height_std < 1.0
+    est.imu(t + 0.2, 0.0, 0.0, -G0)
+    assert est.gnss(t + 0.2, 300.0, 1.0)  # once the barometer set it, GNSS is fused again
+
+
 def test_short_pause_is_bridged_and_estimate_at_grows_sigma() -> None:
     est = Estimator()
     out = run(est, track(rest(5.0)), seed=2)
