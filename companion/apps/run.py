@@ -119,7 +119,6 @@ class Companion:
         self.sending = False
         self.reason = "starting"
         self._stop = False
-        self._new_imu = False
         self._next_out = -math.inf
         self._last_status = -math.inf
         self._baro_fault = False
@@ -225,8 +224,7 @@ class Companion:
             self._last_ref_rx = rx.t
         if self.pipeline.feed(rx.t, rx.msg):
             self.gate.imu_used(rx.t)
-            self._new_imu = True
-            self._maybe_send(self.clock())
+            self._maybe_send(self.clock(), fresh=True)
 
     def _on_reference_link(self, rx: Arrival) -> None:
         ref = self.ref_link
@@ -285,15 +283,18 @@ class Companion:
             else:
                 self.say("baro fault cleared", MAV_SEVERITY_NOTICE)
 
-    def _maybe_send(self, now: float) -> None:
-        """At the output rate: right after a new IMU sample, or — when none came within
-        :data:`BRIDGE_LATE_FRACTION` of a period past the due time — the gate's prediction
-        (an input pause bridged)."""
+    def _maybe_send(self, now: float, fresh: bool = False) -> None:
+        """At the output rate: right after a new IMU sample (``fresh``: called as it has
+        been used), or — when none came within :data:`BRIDGE_LATE_FRACTION` of a period
+        past the due time — the newest estimate, predicted when it is old (an input pause
+        bridged). A sample that arrived before the due time is not sent when another
+        message wakes the loop after it: the next sample (one IMU period later) goes out
+        instead, so what is sent is never a period old on arrival."""
         if now < self._next_out:
             return
         period = 1.0 / self.cfg.output.rate_hz if self.cfg.output.rate_hz > 0 else 0.0
-        if not self._new_imu and (self.gate.last_imu_rx is None
-                                  or now < self._next_out + BRIDGE_LATE_FRACTION * period):
+        if not fresh and (self.gate.last_imu_rx is None
+                          or now < self._next_out + BRIDGE_LATE_FRACTION * period):
             return
         self._track_health(now)
         # never two back to back after a late turn: the next one at least half a period on
@@ -325,7 +326,6 @@ class Companion:
             if self.sending or out != self.reason:
                 self._set_silent(out)
             return
-        self._new_imu = False
         enc = out.encoded
         if enc.clamped:
             self.clamped += 1

@@ -114,3 +114,29 @@ def test_the_schedule_never_sends_two_back_to_back_after_a_late_turn() -> None:
     assert len(stamps) > 50
     gaps = [b - a for a, b in itertools.pairwise(stamps)]
     assert min(gaps) >= MIN_INTERVAL_S["px4"] * 1e6 - 1
+
+
+def test_a_sample_older_than_the_due_time_waits_for_the_next_one() -> None:
+    """Live traffic: each tick's ATTITUDE/SCALED_PRESSURE arrive a little before its IMU
+    sample, each waking the loop. When the due time falls between an IMU sample and the
+    next tick's other messages, the next IMU sample goes out (right as it is used), not the
+    previous one woken up a period later: on the companion's (simulated) clock every
+    message leaves at its sample's arrival, and the rate is kept."""
+    now = [0.0]
+    cfg = load_config([], {"output.status_period_s": 3600.0})
+    cfg.link.connect = "udpin:127.0.0.1:0"
+    comp = Companion(cfg, status_stream=None, clock=lambda: now[0])
+    comp.record_latency = True
+    out: list[dict[str, Any]] = []
+    comp.backend.send = lambda name, **f: out.append(f) if name == "ODOMETRY" else None  # type: ignore[method-assign]
+    for r, msg in stream(14.0, offset=OFFSET):
+        t = r if msg.get_type() == "HIGHRES_IMU" else r - 0.0003  # before the tick's IMU
+        now[0] = t
+        comp._on_rx(Received(t, msg))
+        comp._maybe_send(t)  # a turn of the loop
+    comp.close()
+    assert comp.sent > 100 and len(comp.latencies) == comp.sent
+    assert max(comp.latencies) == 0.0
+    stamps = [f["time_usec"] for f in out]
+    span = (stamps[-1] - stamps[0]) * 1e-6
+    assert abs((len(stamps) - 1) / span - cfg.output.rate_hz) < 0.5
