@@ -508,6 +508,63 @@ def iter_frames(
     return n, False
 
 
+NOT_ONE_FRAME: Any = object()  # one_frame(): not the common case, ask iter_frames
+
+
+def one_frame(
+    buf: bytes,
+    stats: ReadStats,
+    wanted: Mapping[int, MessageSpec],
+    extras: Mapping[int, bytes],
+    arrival: float,
+    policy: SignaturePolicy | None = None,
+) -> Any:
+    """The fast path of ``iter_frames(buf, stats, wanted, {}, extras, ts_len=0,
+    arrival=arrival, policy=policy)`` for the common datagram: exactly one MAVLink 2 frame
+    of a known id with a good checksum. Returns its record, or None when it yields none
+    (a type not wanted, a frame the policy refused), the counters moved as the generator
+    moves them; :data:`NOT_ONE_FRAME` (nothing counted) for anything else — MAVLink 1,
+    several frames, an unknown id, a bad checksum, garbage — which the caller gives to
+    :func:`iter_frames`, the reference this is tested equal to."""
+    n = len(buf)
+    if n < 12 or buf[0] != MAGIC_V2:
+        return NOT_ONE_FRAME
+    plen = buf[1]
+    iflags = buf[2]
+    if iflags & ~IFLAG_SIGNED:
+        return NOT_ONE_FRAME
+    body_end = 10 + plen
+    signed = iflags == IFLAG_SIGNED
+    if body_end + (2 + SIGNATURE_LEN if signed else 2) != n:
+        return NOT_ONE_FRAME
+    msgid = buf[7] | (buf[8] << 8) | (buf[9] << 16)
+    extra = extras.get(msgid)
+    if extra is None:
+        return NOT_ONE_FRAME
+    crcf = crc_fn()
+    if crcf(extra, crcf(buf[1:body_end], 0xFFFF)) != _CRC.unpack_from(buf, body_end)[0]:
+        return NOT_ONE_FRAME
+    stats.frames += 1
+    stats.v2_frames += 1
+    if signed:
+        stats.signed_frames += 1
+    if policy is not None and not policy.accept(buf, 0, n, signed, buf[5], buf[6]):
+        stats.refused += 1
+        return None
+    spec = wanted.get(msgid)
+    if spec is None:
+        return None
+    if plen < spec.size:
+        values = spec.unpacker.unpack(buf[10:body_end] + bytes(spec.size - plen))
+    else:
+        values = spec.unpacker.unpack_from(buf, 10)
+    ro = spec.reorder
+    if ro is not None:
+        values = ro(values)
+    stats.decoded += 1
+    return tuple.__new__(spec.record, (*values, buf[5], buf[6], buf[4], arrival))
+
+
 WINDOW = 1 << 20  # bytes of a memory-mapped log copied and parsed at a time ...
 WINDOW_OVERLAP = 4096  # ... and read beyond it (more than the longest record: 301 bytes)
 

@@ -37,7 +37,14 @@ from collections.abc import Sequence
 from typing import Any
 
 from companion.errors import ConfigError
-from companion.io.frames import ReadStats, crc_extra_bytes, iter_frames, spec_for
+from companion.io.frames import (
+    NOT_ONE_FRAME,
+    ReadStats,
+    crc_extra_bytes,
+    iter_frames,
+    one_frame,
+    spec_for,
+)
 from companion.io.signing import SigningState
 from companion.io.transport import Arrival, Backend, Received
 from companion.mavlink import (
@@ -223,6 +230,13 @@ class DatagramBackend(Backend):
         """Append the messages of one datagram that arrived at ``t`` from ``addr``."""
         if self.decoder != "fast":
             self._parse_pymavlink(data, t, addr, out)
+            return
+        rec = one_frame(data, self.stats, self._wanted, self._extras, t, self._policy)
+        if rec is not NOT_ONE_FRAME:  # the common datagram: one frame
+            if rec is not None:
+                out.append(rec)
+                if rec._MSGID in _PEER_IDS:
+                    self._system_at(rec[rec._NF], rec[rec._NF + 1], addr)
             return
         start = len(out)
         out.extend(iter_frames(data, self.stats, self._wanted, {}, self._extras, ts_len=0,

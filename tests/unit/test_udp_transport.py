@@ -12,7 +12,9 @@ from typing import Any
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from pymavlink.dialects.v10 import ardupilotmega as v1
 
+from companion.io import frames
 from companion.io.signing import SigningState, Verifier, now_timestamp, parse_key
 from companion.io.udp_transport import LIVE_TYPES, MAX_PEERS, DatagramBackend
 from companion.mavlink import dialect
@@ -63,8 +65,6 @@ def test_decoders_agree_on_every_live_type() -> None:
 def test_several_frames_per_datagram_and_mavlink1() -> None:
     rng = random.Random(8)
     mav = hostile.encoder(3, 1)
-    from pymavlink.dialects.v10 import ardupilotmega as v1
-
     mav1 = v1.MAVLink(None, srcSystem=4, srcComponent=2)
     data = b"".join(hostile.frame(mav, n, **hostile.random_fields(rng, n))
                     for n in ("HIGHRES_IMU", "ATTITUDE", "SCALED_PRESSURE", "HEARTBEAT"))
@@ -106,6 +106,65 @@ def test_property_mutated_bytes_never_invent_messages(seed: int, flips: int) -> 
         o = keys.get((r.get_type(), r.get_seq()))
         assert o is not None
         assert all(_same(getattr(o, f), getattr(r, f)) for f in r.get_fieldnames())
+
+
+def _datagrams(rng: random.Random, signed: bool) -> list[bytes]:
+    """A run of datagrams as a link carries them: mostly one frame of a live type, some of
+    a type the live companion does not decode, several frames, MAVLink 1, damaged bytes;
+    signed with the right key, a wrong one or none (``signed``)."""
+    ts = now_timestamp()
+    good = hostile.encoder(1, 1, KEY if signed else None, link_id=2, timestamp=ts)
+    wrong = hostile.encoder(1, 1, bytes(32), link_id=2, timestamp=ts + 10**6)
+    mav1 = v1.MAVLink(None, srcSystem=4, srcComponent=2)
+    out = []
+    for _ in range(12):
+        kind = rng.random()
+        names = [rng.choice((*LIVE_TYPES, "SYS_STATUS", "GPS_RAW_INT"))
+                 for _ in range(1 if kind < 0.8 else 2)]
+        mav = wrong if signed and rng.random() < 0.1 else good
+        data = bytearray(b"".join(hostile.frame(mav, n, **hostile.random_fields(rng, n))
+                                  for n in names))
+        if 0.9 <= kind < 0.95:
+            data = bytearray(mav1.heartbeat_encode(2, 12, 0, 0, 4, 3).pack(mav1))
+        for _ in range(rng.choice((0, 0, 0, 1, 2))):
+            i = rng.randrange(len(data))
+            if rng.random() < 0.2:
+                del data[i]
+            else:
+                data[i] = rng.randrange(256)
+        out.append(bytes(data))
+    return out
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**32 - 1), signed=st.booleans())
+def test_property_the_one_frame_path_agrees_with_the_parser(seed: int, signed: bool) -> None:
+    """The live decoder's fast path for a datagram of one frame (and the parser for what
+    it declines) against the parser alone: the same records field by field, the same
+    counters, and with a signing key the verifier decides the same."""
+    wanted = {frames.spec_for(n).msgid: frames.spec_for(n) for n in LIVE_TYPES}
+    extras = frames.crc_extra_bytes()
+    data = _datagrams(random.Random(seed), signed)
+    runs = []
+    for fast in (True, False):
+        state = SigningState(KEY, 1, None) if signed else None
+        policy = state.verifier if state is not None else None
+        stats = frames.ReadStats()
+        recs: list[Any] = []
+        for d in data:
+            rec = frames.one_frame(d, stats, wanted, extras, 5.0, policy) if fast \
+                else frames.NOT_ONE_FRAME
+            if rec is frames.NOT_ONE_FRAME:
+                recs.extend(frames.iter_frames(d, stats, wanted, {}, extras, ts_len=0,
+                                               arrival=5.0, policy=policy))
+            elif rec is not None:
+                recs.append(rec)
+        runs.append(([type(r).__name__ for r in recs], [list(r) for r in recs],
+                     stats.as_dict(),
+                     policy.stats.as_dict() if policy is not None else None))
+    (names_f, recs_f, st_f, sig_f), (names_r, recs_r, st_r, sig_r) = runs
+    assert names_f == names_r and _same(recs_f, recs_r)
+    assert st_f == st_r and sig_f == sig_r
 
 
 # ------------------------------------------------------------------ peers
