@@ -12,7 +12,8 @@ Receiving: every datagram ready is read in one :meth:`~DatagramBackend.recv` (wi
 budget of :data:`MAX_DATAGRAMS` datagrams and :data:`MAX_TURN_S` seconds per call; what
 is left waits for the next turn, and the turns that hit the budget are counted), stamped
 with its own arrival time, and decoded with :func:`companion.io.frames.iter_frames` — the
-parser of the tlog reader — into records that are their own
+parser of the tlog reader; a datagram of one MAVLink 2 frame, the usual case, by its fast
+path :func:`~companion.io.frames.one_frame` — into records that are their own
 :class:`~companion.io.transport.Arrival`: nothing else is allocated per message. Only the
 types the companion reads are decoded (:data:`LIVE_TYPES`); the others are checked and
 counted. With a signing key (:mod:`companion.io.signing`) every frame must carry a valid
