@@ -187,18 +187,28 @@ def test_lasting_baro_step_with_the_imu_clipping_is_taken() -> None:
     assert est.estimate().height_resets == 1
 
 
+def _at_rest(est: Estimator, rng: np.random.Generator, n: int,
+             gnss_every: int = 0) -> float:
+    """``n`` IMU samples level and still at height 0 (barometer at 50 Hz, σ 0.5 m; GNSS
+    at 300 m AMSL every ``gnss_every`` samples); returns the last time."""
+    est.attitude(0.0, 0.0, 0.0)
+    t = 0.0
+    for i in range(1, n + 1):
+        t = i * DT
+        est.imu(t, 0.0, 0.0, -G0 + rng.normal(0.0, 0.02))
+        if i % 4 == 0:
+            est.baro(t, isothermal_pressure(0.0, P0_PA, TEMP_C) + rng.normal(0, 0.5))
+        if gnss_every and i % gnss_every == 0:
+            est.gnss(t, 300.0 + rng.normal(0.0, 0.3), 1.0)
+    return t
+
+
 def test_gap_reinitialises_from_the_barometer() -> None:
     """A 30 s logging gap while the vehicle climbed 10 m: no dead-reckoned velocity, the
     height continues from the barometer with its σ, and the reset is counted."""
     est = Estimator()
     rng = np.random.default_rng(3)
-    est.attitude(0.0, 0.0, 0.0)
-    t = 0.0
-    for i in range(1, 2001):
-        t = i * DT
-        est.imu(t, 0.0, 0.0, -G0 + rng.normal(0.0, 0.02))
-        if i % 4 == 0:
-            est.baro(t, isothermal_pressure(0.0, P0_PA, TEMP_C) + rng.normal(0, 0.5))
+    t = _at_rest(est, rng, 2000)
     est.filter.v = 0.8  # the last velocity (a climb) must not be dead-reckoned
     t += 30.0
     heights = []
@@ -219,17 +229,7 @@ def test_after_a_reinitialisation_the_barometer_sets_the_height_not_gnss() -> No
     """After a long gap the height is unknown until the barometer sets it: a GNSS fix
     that arrives first (its datum and slow error metres off) waits, counted."""
     est = Estimator()
-    rng = np.random.default_rng(5)
-    est.attitude(0.0, 0.0, 0.0)
-    t = 0.0
-    for i in range(1, 4001):
-        t = i * DT
-        est.imu(t, 0.0, 0.0, -G0 + rng.normal(0.0, 0.02))
-        if i % 4 == 0:
-            est.baro(t, isothermal_pressure(0.0, P0_PA, TEMP_C) + rng.normal(0, 0.5))
-        if i % 40 == 0:
-            est.gnss(t, 300.0 + rng.normal(0.0, 0.3), 1.0)
-    t += 60.0
+    t = _at_rest(est, np.random.default_rng(5), 4000, gnss_every=40) + 60.0
     est.imu(t, 0.0, 0.0, -G0)  # the IMU is back: re-initialised, the height unknown
     assert est.height_resets == 1 and est.height_std > 50.0
     early = est.stats.gnss_early
