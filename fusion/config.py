@@ -26,7 +26,9 @@ class FilterConfig:
     tilt_error_std_rad: float = 0.0175  # AHRS inclination error (1σ), 1°
     accel_bias_init_std_mps2: float = 0.5  # prior 1σ of the accel bias (uncalibrated)
     accel_bias_calibrated_std_mps2: float = 0.01  # the same after a static calibration
-    accel_bias_instability_mps2: float = 0.002  # bias random walk, σ per √s (IMU class)
+    accel_bias_instability_mps2: float = 0.002  # bias random walk, σ per √s, at most ...
+    accel_bias_instability_min_mps2: float = 0.0005  # ... and at least; between, sized
+    accel_bias_instability_per_noise: float = 0.17  # for the IMU class: this × its noise
     baro_drift_m_per_sqrt_s: float = 0.02  # the vehicle baro's own drift (thermal, wash)
     baro_drift_rate_change_mps_per_sqrt_s: float = 1e-4  # random walk of the drift's rate
     init_baro_drift_rate_std_mps: float = 0.002  # prior 1σ of the drift's rate

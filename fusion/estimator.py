@@ -254,7 +254,10 @@ class Estimator:
         self._acc_lo2, self._acc_hi2 = a_lo * a_lo, a_hi * a_hi
         # the process noise's configured parts (HeightNoise's fields q_drift … q_reference)
         self._tilt_var = fc.tilt_error_std_rad**2
-        self._q_bias = fc.accel_bias_instability_mps2**2
+        # a data sheet's smaller instability, configured as the bound, lowers both bounds
+        self._q_bias_hi = fc.accel_bias_instability_mps2**2
+        self._q_bias_lo = min(fc.accel_bias_instability_min_mps2**2, self._q_bias_hi)
+        self._q_bias_per_var = fc.accel_bias_instability_per_noise**2
         self._q_fixed = (
             fc.baro_drift_m_per_sqrt_s**2, fc.baro_drift_rate_change_mps_per_sqrt_s**2,
             fc.weather_m_per_sqrt_s**2, fc.weather_rate_change_mps_per_sqrt_s**2,
@@ -532,8 +535,18 @@ class Estimator:
     def _noise(self) -> HeightNoise:
         sa2 = self._accel_var() + self._tilt_var * self._fh2
         lam = self._imu_factor()
-        return HeightNoise(sa2 * self._imu_dt * lam, self._q_bias * lam, *self._q_fixed,
+        return HeightNoise(sa2 * self._imu_dt * lam, self._bias_walk() * lam, *self._q_fixed,
                            self.gnss_ctl.slow_error_var, self._gnss_tau)
+
+    def _bias_walk(self) -> float:
+        """The accelerometer bias's random walk (m²/s⁵), sized for the IMU's class: an
+        IMU's bias instability goes with its noise (a quiet sensor's bias is steady too), so
+        ``accel_bias_instability_per_noise`` × the learned per-sample noise, kept within
+        ``accel_bias_instability_min_mps2`` … ``accel_bias_instability_mps2`` (a configured
+        bound below the minimum is taken as it is: a data sheet's figure). Until the noise
+        is learned (its prior is a multicopter's) it is the upper bound."""
+        return min(max(self._q_bias_per_var * self._accel_var(), self._q_bias_lo),
+                   self._q_bias_hi)
 
     def _imu_factor(self) -> float:
         """How much worse than modelled the IMU path is, by the barometer: its normalised

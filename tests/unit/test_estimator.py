@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from fusion.atmosphere import G0, P0_PA, hypsometric_height, isothermal_pressure
+from fusion.config import EstimatorConfig
 from fusion.estimator import Estimator
 from fusion.samples import Health
 
@@ -188,14 +189,15 @@ def test_lasting_baro_step_with_the_imu_clipping_is_taken() -> None:
 
 
 def _at_rest(est: Estimator, rng: np.random.Generator, n: int,
-             gnss_every: int = 0) -> float:
-    """``n`` IMU samples level and still at height 0 (barometer at 50 Hz, σ 0.5 m; GNSS
-    at 300 m AMSL every ``gnss_every`` samples); returns the last time."""
+             gnss_every: int = 0, accel_noise: float = 0.02) -> float:
+    """``n`` IMU samples level and still at height 0 (accelerometer noise
+    ``accel_noise``; barometer at 50 Hz, σ 0.5 m; GNSS at 300 m AMSL every
+    ``gnss_every`` samples); returns the last time."""
     est.attitude(0.0, 0.0, 0.0)
     t = 0.0
     for i in range(1, n + 1):
         t = i * DT
-        est.imu(t, 0.0, 0.0, -G0 + rng.normal(0.0, 0.02))
+        est.imu(t, 0.0, 0.0, -G0 + rng.normal(0.0, accel_noise))
         if i % 4 == 0:
             est.baro(t, isothermal_pressure(0.0, P0_PA, TEMP_C) + rng.normal(0, 0.5))
         if gnss_every and i % gnss_every == 0:
@@ -589,3 +591,16 @@ def test_a_reference_as_noisy_as_the_vehicle_barometer_does_not_make_it_worse() 
         ok = np.isfinite(out_h) & (t > 10.0)
         rms[name] = float(np.sqrt(np.mean((out_h[ok] - h[ok]) ** 2)))
     assert rms["with"] <= 1.05 * rms["without"]
+
+
+@pytest.mark.parametrize(("noise", "walk"), [(0.0005, 0.0005), (0.006, 0.17 * 0.006),
+                                              (0.05, 0.002)])
+def test_bias_random_walk_is_sized_for_the_imu_class(noise: float, walk: float) -> None:
+    """A quiet accelerometer's bias is steady too: the random walk follows the learned
+    noise (0.17 × σ per √s) within its bounds (0.0005 … 0.002 m/s²/√s)."""
+    cfg = EstimatorConfig()
+    cfg.filter.adapt_imu_noise = False
+    est = Estimator(cfg)
+    _at_rest(est, np.random.default_rng(11), 6000, accel_noise=noise)
+    assert est.filter is not None
+    assert math.sqrt(est.filter.noise.q_bias) == pytest.approx(walk, rel=0.15)
