@@ -861,9 +861,10 @@ class Estimator:
         if not gc.with_reference and self.ref_ctl.state(self.t) == ReferenceState.ACTIVE:
             st.gnss_skipped += 1
             return False
-        if self._reset_pending is not None:
+        if self._reset_pending is not None and t - self.last_reset_t < self.config.baro.timeout_s:
             # height and speed were re-initialised: the barometer sets the height again
-            # (GNSS's datum and slow error would set it metres off); GNSS waits for it
+            # (GNSS's datum and slow error would set it metres off); GNSS waits for it as
+            # long as a live barometer can take to speak, then may set it itself
             st.gnss_early += 1
             return False
         age = ctl.age(self.t, t)

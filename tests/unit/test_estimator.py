@@ -244,6 +244,20 @@ def test_after_a_reinitialisation_the_barometer_sets_the_height_not_gnss() -> No
     assert est.gnss(t + 0.2, 300.0, 1.0)  # once the barometer set it, GNSS is fused again
 
 
+def test_after_a_reinitialisation_without_a_barometer_gnss_sets_the_height() -> None:
+    """A barometer that does not come back within its time-out does not keep the height
+    unknown: GNSS may then set it."""
+    est = Estimator()
+    t = _at_rest(est, np.random.default_rng(6), 4000, gnss_every=40) + 60.0
+    est.imu(t, 0.0, 0.0, -G0)
+    assert est.height_resets == 1 and est.height_std > 50.0
+    for i in range(1, 301):  # 1.5 s of IMU, GNSS at 10 Hz, no barometer
+        est.imu(t + i * DT, 0.0, 0.0, -G0)
+        if i % 20 == 0:
+            est.gnss(t + i * DT, 300.0, 1.0)
+    assert est.stats.gnss_early >= 1 and est.height_std < 5.0
+
+
 def test_short_pause_is_bridged_and_estimate_at_grows_sigma() -> None:
     est = Estimator()
     out = run(est, track(rest(5.0)), seed=2)
