@@ -163,7 +163,7 @@ def barometric_height(ds: Dataset, with_reference: bool) -> np.ndarray:
     """The barometer's height at its sample times in the truth's frame (module docstring),
     averaged over ±``AFTER_GAP_BARO_MEAN_S``: the weather removed when the run observes it
     (its reference, when ``with_reference``, or GNSS)."""
-    observed = ds.gnss is not None or (with_reference and ds.reference is not None)
+    observed = weather_observed(ds) if with_reference else ds.gnss is not None
     z = oracle_baro_height(ds, remove_weather=observed)
     return _centred_mean(ds.baro[:, 0], z, AFTER_GAP_BARO_MEAN_S)
 
@@ -245,7 +245,7 @@ def evaluate_member(ds: Dataset, params: MemberParams) -> MemberResult:
         noref, _ = ev.run_default(ds, member_config(ds, cal), with_reference=False)
         res.rms_noref = ev.metrics(ds, noref, window).rms
     res.rms_paper = ev.metrics(ds, ev.run_paper(ds, cal), window).rms
-    h, s = run_oracle(ds, window, told_weather=True)
+    h, s = run_oracle(ds, window)
     oracle = ev.Track(ds.t.copy(), h, s)
     mo = ev.metrics(ds, oracle, window)
     res.rms_oracle, res.nees_oracle = mo.rms, mo.nees

@@ -450,8 +450,7 @@ class Estimator:
         if self.rest.decide(t, inn) == ZuptDecision.REJECT:
             self.stats.zupt_rejected += 1
             return
-        if flt.fuse(inn, self._scale_consider(t)):
-            self._constrain_scale(flt)
+        if self._fuse(flt, inn, t):
             self.rest.fused(t)
             self.stats.zupt_updates += 1
 
@@ -476,7 +475,12 @@ class Estimator:
             self._reanchor()
             self._bridged_gap_s = dt
             return
-        self._reinitialise(flt, h_before, min(fc.gap_accel_mps2 * dt, 5.0) ** 2)
+        self._reinitialise(flt, h_before, self._gap_speed_var(dt))
+
+    def _gap_speed_var(self, dt: float) -> float:
+        """The speed's variance after a gap of ``dt`` not bridged: ``gap_accel_mps2`` over
+        it, at most (5 m/s)²."""
+        return min(self.config.filter.gap_accel_mps2 * dt, 5.0) ** 2
 
     def _reinitialise(self, flt: HeightFilter, h: float, v_var: float) -> None:
         """Height and speed start again: the height ``h`` (the last before the gap) held
@@ -649,10 +653,9 @@ class Estimator:
         if rest.at_rest(t) and t - rest.status.time_last_fuse < _REST_RECENT_S \
                 and rest.creep.add(t, z, sb):
             self._creeping(rest.creep.slope, rest.creep.duration)
-        if not flt.fuse(inn, self._scale_consider(t)):
+        if not self._fuse(flt, inn, t):
             self.stats.baro_rejected += 1
             return False
-        self._constrain_scale(flt)
         ctl.fused(t)
         self.stats.baro_used += 1
         if self._reset_pending is not None:
@@ -674,7 +677,7 @@ class Estimator:
         self._bridged_gap_s = 0.0
         if inn.nu * inn.nu <= _BRIDGE_SIGMAS * _BRIDGE_SIGMAS * r:
             return inn
-        self._reinitialise(flt, flt.h, min(self.config.filter.gap_accel_mps2 * dt, 5.0) ** 2)
+        self._reinitialise(flt, flt.h, self._gap_speed_var(dt))
         row, pred = baro_row(flt, age, u)
         return flt.innovate(row, pred, z, r)
 
@@ -689,6 +692,17 @@ class Estimator:
         if self._armed and not self.config.filter.learn_scale_armed:
             return (K_,)
         return ()
+
+    def _fuse(self, flt: HeightFilter, inn: Innovation, t: float) -> bool:
+        """Fuse a measurement of the height sources (barometer, reference, GNSS, rest):
+        the scale a consider state while the motors run (:meth:`_scale_consider`), and
+        kept within its limit where the update moved it (:meth:`_constrain_scale`)."""
+        consider = self._scale_consider(t)
+        if not flt.fuse(inn, consider):
+            return False
+        if not consider:
+            self._constrain_scale(flt)
+        return True
 
     def _constrain_scale(self, flt: HeightFilter) -> None:
         """The scale error stays within ``scale_limit_sigmas`` × its prior σ: beyond, the
@@ -827,8 +841,7 @@ class Estimator:
             relearn()
             hrow, pred = row()
             inn = flt.innovate(hrow, pred, z, r)
-        if flt.fuse(inn, self._scale_consider(t)):
-            self._constrain_scale(flt)
+        if self._fuse(flt, inn, t):
             ctl.fused(t)
         return decision
 

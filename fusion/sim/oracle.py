@@ -285,14 +285,12 @@ def baro_offset_power(ds: Dataset, with_weather: bool = False) -> np.ndarray:
 
 
 def run_oracle(ds: Dataset, window: tuple[float, float] | None = None,
-               told_weather: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
+               told_weather: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Height and its σ at every IMU sample of ``ds`` (module docstring). With the
     benchmark's datum ``window``, the rows after it are the best estimate of the height
     change since the window (module docstring, "Datum"). ``told_weather``: whether the
-    weather is removed from its barometer (default: when the member observes it,
-    :func:`weather_observed`)."""
-    if told_weather is None:
-        told_weather = weather_observed(ds)
+    weather is removed from its barometer (the bound; false: left in, as it is for a
+    member without a sensor that observes it, :func:`weather_observed`)."""
     t = ds.t
     n = t.size
     h_out = np.full(n, np.nan)
