@@ -220,20 +220,23 @@ class HeightFuse:
 
     def output(self, time_usec: int | None = None, now: float | None = None) -> Encoded | None:
         """The message for the autopilot (``Encoded.name`` and ``.fields`` in pymavlink's
-        names and units), or None while it must stay silent (:meth:`why_silent`).
+        names and units), or None while it must stay silent (:meth:`why_silent`), too soon
+        after the previous one for the autopilot, or held by the step guard — the output
+        gate of ``heightfuse run``, so a reset also increments ``reset_counter``.
 
         ``time_usec``: the time the estimate is valid for on the clock of your TIMESYNC
         replies; default: the newest IMU sample's time on the clock of ``t`` in
         :meth:`feed`, in µs, never later than that sample's arrival."""
         now = time.monotonic() if now is None else now
-        if self.why_silent(now) is not None:
-            return None
-        self.gate.take_datum()  # before the estimate is taken
-        try:  # through an input pause: the prediction to now (see the output gate)
-            return self.gate.encode(time_usec, self.gate.predicted(now))
+        try:  # the one output gate of `heightfuse run`: timing rules, step guard, resets
+            out = self.gate.next(now, time_usec)
         except EncodeError as exc:
             log.debug("not encodable: %s", exc)
             return None
+        if isinstance(out, str):
+            log.debug("silent: %s", out)
+            return None
+        return out.encoded
 
     def summary(self) -> dict[str, Any]:
         """Selection, counters and the estimator's statistics (plain data)."""

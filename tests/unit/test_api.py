@@ -91,6 +91,8 @@ def test_estimates_health_and_px4_output() -> None:
     assert hf.why_silent(now) is None
     out = hf.output(now=now)
     assert out is not None and out.name == "ODOMETRY"
+    # the same output gate as `heightfuse run`: PX4's minimum interval between stamps
+    assert hf.output(now=now) is None and hf.gate.stats.too_soon + hf.gate.stats.behind >= 1
     f = out.fields
     assert (f["frame_id"], f["child_frame_id"], f["estimator_type"]) == (1, 12, 2)
     assert (f["x"], f["y"]) == (0.5, -0.25)  # the autopilot's own x, y echoed (finite)
