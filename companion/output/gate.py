@@ -260,15 +260,17 @@ class OutputGate:
             stamp = min(ahead if ahead is not None else stamp + self.pause_s(now), now)
         return stamp
 
-    def next(self, now: float) -> Outgoing | str:
+    def next(self, now: float, time_usec: int | None = None) -> Outgoing | str:
         """The message to send at ``now`` (receive clock), or why none is sent (the
         silence rule, then the timing rules and the step guard; see the module
-        docstring). Call it at the output rate."""
+        docstring). Call it at the output rate. ``time_usec``: the time the estimate is
+        valid for on the clock of the TIMESYNC replies, when the caller keeps that clock
+        (the library API); default: the newest IMU sample's arrival."""
         reason = self.why_silent(now)
         if reason is not None:
             return reason
         self.take_datum()
-        stamp = self.natural_stamp(now)
+        stamp = self.natural_stamp(now) if time_usec is None else time_usec * 1e-6
         if stamp is None:
             return "no clock map yet"
         gap = self.min_interval_s
@@ -285,13 +287,13 @@ class OutputGate:
         bridged = self.predicting(now)
         e = self.predicted(now)
         est = self.pipeline.est
-        reset = self._reset_pending
         if self._resets_seen is None:
             self._resets_seen = est.height_resets
         elif est.height_resets != self._resets_seen:
             self._resets_seen = est.height_resets
-            reset = True
+            self._reset_pending = True  # announced with the next message that goes out
             self.events.append(f"height reset {est.last_reset_m:+.2f} m")
+        reset = self._reset_pending
         if self._last is not None and not reset:
             dt = stamp - self._last[0]
             step = abs(e.height_m - self._last[1])
