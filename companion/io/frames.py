@@ -89,6 +89,9 @@ def crc_fn() -> Callable[[bytes, int], int]:
     return lambda data, crc: _rev16(binascii.crc_hqx(data.translate(_REV8), _rev16(crc)))
 
 
+_CRCF = crc_fn()  # chosen once: the one-frame path runs per datagram
+
+
 # --------------------------------------------------------------------------- records
 
 class _RecordBase(tuple[Any, ...]):
@@ -541,7 +544,7 @@ def one_frame(
     extra = extras.get(msgid)
     if extra is None:
         return NOT_ONE_FRAME
-    crcf = crc_fn()
+    crcf = _CRCF
     if crcf(extra, crcf(buf[1:body_end], 0xFFFF)) != _CRC.unpack_from(buf, body_end)[0]:
         return NOT_ONE_FRAME
     stats.frames += 1
