@@ -41,8 +41,15 @@ and the members outside [0.5, 2], the after-gap worst, and the members where the
 filter beats the oracle (there should be none); then the worst members with their
 parameters, to reproduce with ``--member family:seed``.
 
+The budget (``--budget``, :mod:`fusion.sim.budget`): the default filter again, told one
+piece of the oracle's knowledge at a time (the air temperature, the calibration, the true
+attitude, the noises, the offsets' powers, the true rests) and all of them together, with
+the median ratio to the oracle per family and special case — where the distance to the
+bound goes.
+
     python -m fusion.benchmark --members 200 --processes 2 --write BENCHMARKS.md
     python -m fusion.benchmark --member multicopter:17
+    python -m fusion.benchmark --budget --members 200 --write BENCHMARKS.md
 """
 
 from __future__ import annotations
@@ -58,12 +65,14 @@ import traceback
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from fusion import evaluation as ev
 from fusion.config import EstimatorConfig
 from fusion.imu_model import AccelCalibration
+from fusion.sim.budget import BudgetResult, budget_report, member_budget
 from fusion.sim.dataset import Dataset
 from fusion.sim.oracle import oracle_baro_height, run_oracle, weather_observed
 from fusion.sim.population import FAMILIES, MemberParams, draw, member, parse_member, population
@@ -79,6 +88,7 @@ AFTER_GAP_BARO_MEAN_S = 1.0
 NEES_RANGE = (0.5, 2.0)
 GOALS = {"median_ratio": 1.1, "worst_ratio": 1.5, "after_gap_m": 3.0}
 SECTION_KEY = "population"
+BUDGET_KEY = "population-budget"
 
 
 @dataclass
@@ -277,27 +287,51 @@ def run_member(name: tuple[str, int]) -> MemberResult:
     return res
 
 
-def run_population(names: Iterable[tuple[str, int]], processes: int = 2,
-                   progress: bool = True) -> list[MemberResult]:
-    """Run the members on a pool of ``processes`` (1: in this process), with a progress
-    bar on stderr; results in (family, seed) order."""
-    names = list(names)
+def _pool_map(fn: Callable[[tuple[str, int]], Any], names: list[tuple[str, int]],
+              processes: int, progress: bool, desc: str) -> list[Any]:
+    """``fn`` over the members on a pool of ``processes`` (1: in this process), with a
+    progress bar on stderr; results in the order of ``names``."""
     bar: Callable[[Iterable], Iterable]
     if progress and tqdm is not None:
         def bar(it: Iterable) -> Iterable:
-            wrapped: Iterable = tqdm(it, total=len(names), desc="population", unit="member",
+            wrapped: Iterable = tqdm(it, total=len(names), desc=desc, unit="member",
                                      file=sys.stderr, smoothing=0.05)
             return wrapped
     else:
         def bar(it: Iterable) -> Iterable:
             return it
     if processes <= 1 or len(names) <= 1:
-        results = [r for r in bar(map(run_member, names))]
-    else:
-        with multiprocessing.get_context("spawn").Pool(processes) as pool:
-            results = list(bar(pool.imap_unordered(run_member, names, chunksize=1)))
-    order = {n: i for i, n in enumerate(names)}
-    return sorted(results, key=lambda r: order[(r.family, r.seed)])
+        return list(bar(map(fn, names)))
+    with multiprocessing.get_context("spawn").Pool(processes) as pool:
+        return list(bar(pool.imap(fn, names, chunksize=1)))
+
+
+def run_population(names: Iterable[tuple[str, int]], processes: int = 2,
+                   progress: bool = True) -> list[MemberResult]:
+    """Run the members on a pool of ``processes`` (1: in this process), with a progress
+    bar on stderr; results in (family, seed) order."""
+    return _pool_map(run_member, list(names), processes, progress, "population")
+
+
+def run_budget_member(name: tuple[str, int]) -> BudgetResult:
+    """Member ``(family, seed)`` through the budget (:mod:`fusion.sim.budget`); an
+    exception becomes ``error``."""
+    family, seed = name
+    try:
+        mb = member(family, seed)
+        ds, p = mb.dataset, mb.params
+        cal = ev.static_calibration(ds, p.seed) if p.calibrated else None
+        return member_budget(ds, p, lambda: member_config(ds, cal), member_window(ds))
+    except Exception as exc:  # a broken member is reported, the others still run
+        p = draw(family, seed)
+        return BudgetResult(p.name, family, p.case, error=f"{type(exc).__name__}: {exc}")
+
+
+def budget(n: int = 200, processes: int = 2, progress: bool = True) -> str:
+    """The budget of the first ``n`` members, as a report."""
+    t0 = time.perf_counter()
+    results = _pool_map(run_budget_member, population(n), processes, progress, "budget")
+    return budget_report(results, time.perf_counter() - t0)
 
 
 # ------------------------------------------------------------------------ report
@@ -462,6 +496,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--worst", type=int, default=10)
     ap.add_argument("--write", metavar="FILE", help="write the report into FILE (BENCHMARKS.md)")
     ap.add_argument("--quiet-progress", action="store_true")
+    ap.add_argument("--budget", action="store_true",
+                    help="the budget instead: the default filter told one piece of the "
+                         "oracle's knowledge at a time (fusion/sim/budget.py)")
     args = ap.parse_args(argv)
     if args.member:
         try:
@@ -473,6 +510,14 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.members < 1:
         ap.error("--members must be >= 1")
+    if args.budget:
+        text = budget(args.members, args.processes, not args.quiet_progress)
+        print(text)
+        if args.write:
+            cmd = f"`python -m fusion.benchmark --budget --members {args.members}`"
+            write_section(Path(args.write), BUDGET_KEY, f"Command: {cmd}\n\n{text}")
+            print(f"written to {args.write}", file=sys.stderr)
+        return 0
     text = population_report(args.members, args.processes, not args.quiet_progress, args.worst)
     print(text)
     if args.write:

@@ -284,6 +284,19 @@ def baro_offset_power(ds: Dataset, with_weather: bool = False) -> np.ndarray:
     return out
 
 
+def weather_power(ds: Dataset) -> np.ndarray:
+    """q_w (m²/s) at each IMU sample: the local power of the weather's apparent height
+    change at the barometer at the time scale ``OFFSET_SCALE_S`` (as
+    :func:`baro_offset_power` for the offsets)."""
+    tb = ds.baro[:, 0]
+    if tb.size < 2:
+        return np.zeros(ds.t.size)
+    w = ds.extras["baro_weather_m"]
+    out: np.ndarray = np.interp(ds.t, tb, _increment_power(tb, w, OFFSET_SCALE_S,
+                                                          OFFSET_SCALE_S))
+    return out
+
+
 def run_oracle(ds: Dataset, window: tuple[float, float] | None = None,
                told_weather: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Height and its σ at every IMU sample of ``ds`` (module docstring). With the
@@ -376,4 +389,4 @@ def run_oracle(ds: Dataset, window: tuple[float, float] | None = None,
 
 
 __all__ = ["OracleFilter", "accel_error_power", "baro_offset_power", "baro_variance",
-           "oracle_baro_height", "run_oracle", "weather_observed"]
+           "oracle_baro_height", "run_oracle", "weather_observed", "weather_power"]
