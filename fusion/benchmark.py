@@ -72,6 +72,7 @@ import numpy as np
 from fusion import evaluation as ev
 from fusion.config import EstimatorConfig
 from fusion.imu_model import AccelCalibration
+from fusion.numeric import finite_median
 from fusion.sim.budget import BudgetResult, budget_report, member_budget
 from fusion.sim.dataset import Dataset
 from fusion.sim.oracle import oracle_baro_height, run_oracle, weather_observed
@@ -418,7 +419,7 @@ def report(results: list[MemberResult], worst: int = 10, seconds: float | None =
               "|---|---|---|---|---|"]
     for f in fams:
         rs = [r for r in ok if r.family == f]
-        med = [float(np.nanmedian([getattr(r, k) for r in rs])) if rs else math.nan
+        med = [finite_median([getattr(r, k) for r in rs])
                for k in ("rms_default", "rms_oracle", "rms_paper", "rms_noref")]
         lines.append(f"| {f} | " + " | ".join(_fmt(v, 3) for v in med) + " |")
     lines += ["", "NEES outside [0.5, 2]:"]
@@ -430,7 +431,7 @@ def report(results: list[MemberResult], worst: int = 10, seconds: float | None =
                  f"frame: {_names([r for r in ok if r.beats_oracle_baro_frame])}")
     cases = sorted({r.case for r in ok})
     lines += ["", "Median RMS / oracle by special case: " + "; ".join(
-        f"{c} {_fmt(float(np.nanmedian([r.ratio for r in ok if r.case == c])))}"
+        f"{c} {_fmt(finite_median([r.ratio for r in ok if r.case == c]))}"
         for c in cases)]
     failed = [r for r in results if r.error]
     if failed:

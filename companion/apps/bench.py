@@ -26,7 +26,8 @@ from pathlib import Path
 import numpy as np
 
 from fusion import evaluation as ev
-from fusion.benchmark import population_report, write_section
+from fusion.benchmark import BUDGET_KEY, population_report, write_section
+from fusion.benchmark import budget as population_budget
 from fusion.calibration import SIX_FACES, assess, simulate_static_session
 from fusion.estimator import Estimator
 from fusion.imu_model import AccelCalibration
@@ -209,6 +210,12 @@ def _accuracy(args: argparse.Namespace) -> int:
         print(text)
         if args.write:
             write_section(Path(args.write), "population", text)
+        if args.budget:  # ... and where its distance to the oracle goes (fusion.sim.budget)
+            text = population_budget(args.population, args.processes,
+                                     not args.quiet_progress)
+            print(text)
+            if args.write:
+                write_section(Path(args.write), BUDGET_KEY, text)
         return 0
     names = args.scenario or list(SCENARIOS)
     print("Accuracy benchmark (simulated; `heightfuse bench accuracy`)", file=sys.stderr)
@@ -305,7 +312,10 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
                    help="scenario to run (repeatable; default all)")
     a.add_argument("--seeds", type=int, default=5, help="noise seeds per scenario")
     a.add_argument("--duration", type=float, default=1200.0, help="multicopter flight length (s)")
-    a.add_argument("--budget", action="store_true", help="also the error budget")
+    a.add_argument("--budget", action="store_true",
+                   help="also the error budget (with --population: the population's budget,"
+                        " the default filter told one piece of the oracle's knowledge at a"
+                        " time)")
     a.add_argument("--budget-seeds", type=int, default=3)
     a.add_argument("--write", metavar="FILE", help="write the tables into FILE (BENCHMARKS.md)")
     a.add_argument("--strict", action="store_true", help="exit 1 when a goal is not met")

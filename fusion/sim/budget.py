@@ -45,6 +45,7 @@ from fusion.config import EstimatorConfig, ZeroVelocityConfig
 from fusion.estimator import Estimator
 from fusion.filters.height import Innovation
 from fusion.imu_model import AccelCalibration
+from fusion.numeric import finite_median
 from fusion.sim.dataset import Dataset
 from fusion.sim.oracle import baro_offset_power, run_oracle, weather_power
 from fusion.sim.population import MemberParams
@@ -241,11 +242,6 @@ def member_budget(ds: Dataset, p: MemberParams, config: Callable[[], EstimatorCo
 
 
 # ------------------------------------------------------------------ report
-def _median(xs: list[float]) -> float:
-    a = np.array([x for x in xs if math.isfinite(x)])
-    return float(np.median(a)) if a.size else math.nan
-
-
 def budget_report(results: list[BudgetResult], seconds: float | None = None) -> str:
     """Markdown: per family, per special case and over all, the median ratio of RMS to the
     oracle for the default filter, told each piece alone, and told all of them."""
@@ -261,7 +257,7 @@ def budget_report(results: list[BudgetResult], seconds: float | None = None) -> 
              "|---|---|" + "---|" * len(cols)]
 
     def row(label: str, rs: list[BudgetResult]) -> str:
-        meds = [_median([r.ratios.get(c, math.nan) for r in rs]) for c in cols]
+        meds = [finite_median([r.ratios.get(c, math.nan) for r in rs]) for c in cols]
         return f"| {label} | {len(rs)} | " + " | ".join(f"{m:.2f}" for m in meds) + " |"
 
     families = sorted({r.family for r in ok})

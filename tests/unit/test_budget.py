@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 
+from companion.apps import cli
 from fusion import benchmark as bm
 from fusion import evaluation as ev
 from fusion.config import EstimatorConfig, ZeroVelocityConfig
@@ -154,3 +155,15 @@ def test_budget_cli(capsys: pytest.CaptureFixture[str], tmp_path) -> None:
     body = out.read_text(encoding="utf-8")
     assert "<!-- population-budget:begin -->" in body
     assert "python -m fusion.benchmark --budget --members 1" in body
+
+
+def test_bench_accuracy_population_budget(capsys: pytest.CaptureFixture[str], tmp_path) -> None:
+    """``heightfuse bench accuracy --population N --budget``: the population's table and its
+    budget, both written."""
+    out = tmp_path / "B.md"
+    assert cli.main(["bench", "accuracy", "--population", "1", "--budget", "--processes", "1",
+                     "--quiet-progress", "--write", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "Population of 1 members" in text and "Budget of 1 members" in text
+    body = out.read_text(encoding="utf-8")
+    assert "<!-- population:begin -->" in body and "<!-- population-budget:begin -->" in body
