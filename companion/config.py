@@ -58,6 +58,7 @@ class OutputConfig:
     bridge_max_s: float = 2.0  # an input pause is bridged with predictions this long ...
     bridge_max_std_m: float = 1.5  # ... while their σ stays below this; then silent
     max_speed_mps: float = 30.0  # step guard: |Δh| ≤ this × Δt + 3σ between healthy outputs
+    reset_glide_mps: float = 0.5  # ArduPilot: a height reset glided at this rate (0: stepped)
 
 
 @dataclass(slots=True)

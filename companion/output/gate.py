@@ -26,7 +26,16 @@ One gate for ``heightfuse run`` and the library API (:class:`companion.api.Heigh
   estimate had to jump (the estimator's ``height_resets``; or a step the guard held),
   the message that carries the new height has its ``reset_counter`` incremented — the
   autopilots' reset protocol (EKF2 resets its height to a sample with a changed counter,
-  EKF3 records a reset time) — and :attr:`OutputGate.events` says so.
+  EKF3 records a reset time) — and :attr:`OutputGate.events` says so. **On ArduPilot the
+  reset is glided instead** (``output.reset_glide_mps``, default 0.5 m/s): EKF3 resets its
+  height to an external-nav sample with a new counter only when external nav is its
+  horizontal position source too (``EK3_SRC1_POSXY = 6``; AP_NavEKF3_PosVelFusion.cpp), not
+  with external nav as the height source alone (``EK3_SRC1_POSZ = 6``, the set-up this
+  project documents), where the counter is ignored and the jump is fused as a step. So
+  the output continues from the last height sent and moves to the new estimate at that
+  rate, the gap still to close added to its σ (``hypot(σ, offset)``: the sample is honest
+  about being off the estimate); ``reset_glide_mps = 0`` sends the step with the counter,
+  as for PX4.
 * **The datum**: before the first message, and again after every new epoch of the vehicle
   clock (a reboot restarts the autopilot's own height), our zero is the autopilot's own
   LOCAL_POSITION_NED height when it is fresh (``output.datum_from_autopilot``), so the
@@ -39,6 +48,7 @@ One gate for ``heightfuse run`` and the library API (:class:`companion.api.Heigh
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from dataclasses import dataclass
@@ -62,6 +72,13 @@ STEP_SIGMAS = 3.0  # the step guard's allowance in σ
 COUNTER_MOD = 256  # reset_counter is a uint8
 
 
+def glided(offset_m: float, closed_m: float) -> float:
+    """What is left of a glide's ``offset_m`` after closing it by ``closed_m`` (≥ 0)."""
+    if abs(offset_m) <= closed_m:
+        return 0.0
+    return offset_m - math.copysign(closed_m, offset_m)
+
+
 @dataclass(slots=True)
 class GateStats:
     """What the gate did (counts since start)."""
@@ -73,6 +90,7 @@ class GateStats:
     behind: int = 0  # held: older than the previous message (after predictions)
     step_trips: int = 0  # held by the step guard
     resets: int = 0  # resets announced with reset_counter
+    glides: int = 0  # resets glided (ArduPilot, output.reset_glide_mps)
     max_step_m: float = 0.0  # the largest |Δh| between consecutive healthy outputs
 
 
@@ -117,6 +135,8 @@ class OutputGate:
         self._health_memo: tuple[tuple[float, float], Health] | None = None
         self._resets_seen: int | None = None  # the estimator's height_resets announced
         self._reset_pending = False  # the next message must carry a new reset_counter
+        self.glide_m = 0.0  # sent − estimated height still to close (a glided reset)
+        self._glide_t = 0.0  # the stamp the glide was last advanced to
         pipeline.clock.listeners.append(self._on_epoch)
 
     # ------------------------------------------------------------------ what and to whom
@@ -142,6 +162,7 @@ class OutputGate:
         self._last = None  # ... and its EKF with it: no previous output, no counter to keep
         self._last_src_t = None
         self._reset_pending = False
+        self.glide_m = 0.0
 
     @property
     def min_interval_s(self) -> float:
@@ -294,6 +315,17 @@ class OutputGate:
             self._reset_pending = True  # announced with the next message that goes out
             self.events.append(f"height reset {est.last_reset_m:+.2f} m")
         reset = self._reset_pending
+        glide, glide_t, glide_rate = self.glide_m, self._glide_t, self.config.reset_glide_mps
+        glide_start = (reset and self._last is not None and self.autopilot == ARDUPILOT
+                       and glide_rate > 0.0)
+        if glide_start:
+            assert self._last is not None
+            glide, glide_t = self._last[1] - e.height_m, self._last[0]  # from the height sent
+            reset = False
+        if glide:
+            glide = glided(glide, glide_rate * max(stamp - glide_t, 0.0))
+            e = dataclasses.replace(e, height_m=e.height_m + glide,
+                                    height_std_m=math.hypot(e.height_std_m, glide))
         if self._last is not None and not reset:
             dt = stamp - self._last[0]
             step = abs(e.height_m - self._last[1])
@@ -307,6 +339,11 @@ class OutputGate:
                 return f"step guard: {step:.2f} m in {dt:.2f} s"
             self.stats.max_step_m = max(self.stats.max_step_m, step)
         enc = self.encode(int(stamp * 1e6), e)  # raises EncodeError: nothing is recorded
+        if glide_start:  # glided: nothing for the counter to say
+            self._reset_pending = False
+            self.stats.glides += 1
+            log.info("height reset glided at %.2f m/s from %+.2f m", glide_rate, -glide)
+        self.glide_m, self._glide_t = glide, stamp
         if reset:
             self.reset_counter = (self.reset_counter + 1) % COUNTER_MOD
             self.stats.resets += 1

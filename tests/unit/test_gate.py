@@ -6,6 +6,7 @@ from __future__ import annotations
 import itertools
 from typing import Any
 
+from test_acceptance import Feed
 from test_api import stream
 
 from companion.api import HeightFuse
@@ -140,3 +141,75 @@ def test_a_sample_older_than_the_due_time_waits_for_the_next_one() -> None:
     stamps = [f["time_usec"] for f in out]
     span = (stamps[-1] - stamps[0]) * 1e-6
     assert abs((len(stamps) - 1) / span - cfg.output.rate_hz) < 0.5
+
+
+def _glide_run(glide_mps: float | None, jump_m: float = 2.0, announce: bool = False
+               ) -> tuple[HeightFuse, list[Outgoing], float, list[Outgoing]]:
+    """ArduPilot at rest, converged by 12 s; at 12 s our height jumps by ``jump_m``
+    (announced as an estimator reset, or not: the step guard's case); the gate asked at
+    30 Hz to 20 s. Returns the API, what it sent after the jump, the height before, and
+    what it sent before."""
+    cfg = load_config([])
+    if glide_mps is not None:
+        cfg.output.reset_glide_mps = glide_mps
+    hf = HeightFuse(cfg, autopilot="ardupilot")
+    outs: list[Outgoing] = []
+    before: list[Outgoing] = []
+    next_send, jumped, h_before = OFFSET + 8.0, False, 0.0
+    for r, msg in stream(20.0, autopilot=3, offset=OFFSET):
+        hf.feed(msg, r)
+        if r < next_send:
+            continue
+        next_send += 1 / 30
+        if not jumped and r >= OFFSET + 12.0:
+            jumped = True
+            est = hf.pipeline.est
+            h_before = est.height
+            est.set_datum(est.height + jump_m)  # our height is now jump_m higher
+            if announce:
+                est.height_resets += 1
+                est.last_reset_m = jump_m
+        out = hf.gate.next(r)
+        if isinstance(out, Outgoing):
+            (outs if jumped else before).append(out)
+    return hf, outs, h_before, before
+
+
+def test_on_ardupilot_a_reset_is_glided_not_stepped() -> None:
+    """EKF3 ignores reset_counter with external nav as its height source alone: the new
+    height is reached at output.reset_glide_mps, σ honest about the gap still open, the
+    counter untouched."""
+    for announce in (True, False):  # an estimator reset, or a step the guard held
+        hf, outs, h_before, before = _glide_run(None, announce=announce)
+        rate = hf.gate.config.reset_glide_mps
+        assert hf.gate.stats.glides == 1 and hf.gate.stats.resets == 0
+        assert all(o.encoded.fields["reset_counter"] == 0 and not o.reset for o in outs)
+        h = [o.estimate.height_m for o in outs]
+        t = [o.time_usec * 1e-6 for o in outs]
+        assert abs(h[0] - h_before) < 0.1  # continues from the height sent
+        for (t0, h0), (t1, h1) in itertools.pairwise(zip(t, h, strict=True)):
+            assert abs(h1 - h0) <= rate * (t1 - t0) + 0.01
+        assert outs[0].estimate.height_std_m > 1.8  # the 2 m still to close, in σ
+        est = hf.pipeline.est
+        assert abs(h[-1] - est.height) < 0.05
+        assert hf.gate.glide_m == 0.0
+        assert outs[-1].estimate.height_std_m < 0.5
+        assert h[-1] - h_before > 1.9  # the jump was made, in 4 s at 0.5 m/s
+        # EKF3 as the acceptance checker mirrors it (external nav for height only): no step
+        tm = _through_ekf3(before + outs)
+        assert (tm.steps, tm.counter_ignored, tm.resets) == (0, 0, 0), tm
+
+
+def _through_ekf3(outs: list[Outgoing]) -> Any:
+    f = Feed("ardupilot")
+    for o in outs:
+        f.send(o.time_usec * 1e-6, o.estimate.height_m, o.encoded.fields["reset_counter"])
+    return f.c.finish()
+
+
+def test_reset_glide_zero_steps_with_the_counter_on_ardupilot_too() -> None:
+    hf, outs, _, before = _glide_run(0.0, announce=True)
+    assert hf.gate.stats.glides == 0 and hf.gate.stats.resets == 1
+    assert outs[0].reset and outs[0].encoded.fields["reset_counter"] == 1
+    tm = _through_ekf3(before + outs)  # what the glide avoids: the counter ignored, a 2 m step
+    assert (tm.steps, tm.counter_ignored) == (1, 1), tm
