@@ -513,17 +513,15 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--members must be >= 1")
     if args.budget:
         text = budget(args.members, args.processes, not args.quiet_progress)
-        print(text)
-        if args.write:
-            cmd = f"`python -m fusion.benchmark --budget --members {args.members}`"
-            write_section(Path(args.write), BUDGET_KEY, f"Command: {cmd}\n\n{text}")
-            print(f"written to {args.write}", file=sys.stderr)
-        return 0
-    text = population_report(args.members, args.processes, not args.quiet_progress, args.worst)
+        key, flags = BUDGET_KEY, f"--budget --members {args.members}"
+    else:
+        text = population_report(args.members, args.processes, not args.quiet_progress,
+                                 args.worst)
+        key, flags = SECTION_KEY, f"--members {args.members}"
     print(text)
     if args.write:
-        cmd = f"`python -m fusion.benchmark --members {args.members}`"
-        write_section(Path(args.write), SECTION_KEY, f"Command: {cmd}\n\n{text}")
+        cmd = f"`python -m fusion.benchmark {flags}`"
+        write_section(Path(args.write), key, f"Command: {cmd}\n\n{text}")
         print(f"written to {args.write}", file=sys.stderr)
     return 0
 
