@@ -48,10 +48,9 @@ One gate for ``heightfuse run`` and the library API (:class:`companion.api.Heigh
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from companion.config import OutputConfig
 from companion.mavlink import ARDUPILOT, AUTOPILOTS, PX4
@@ -324,8 +323,8 @@ class OutputGate:
             reset = False
         if glide:
             glide = glided(glide, glide_rate * max(stamp - glide_t, 0.0))
-            e = dataclasses.replace(e, height_m=e.height_m + glide,
-                                    height_std_m=math.hypot(e.height_std_m, glide))
+            e = replace(e, height_m=e.height_m + glide,
+                        height_std_m=math.hypot(e.height_std_m, glide))
         if self._last is not None and not reset:
             dt = stamp - self._last[0]
             step = abs(e.height_m - self._last[1])
