@@ -32,6 +32,7 @@ Run: ``python -m fusion.benchmark --budget --members 200`` (about 10 runs per me
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import functools
 import math
@@ -77,14 +78,7 @@ class ToldRest(RestDetector):
 
     def _interval(self, t: float) -> float | None:
         """The start of the told interval holding t, or None."""
-        lo, hi = 0, len(self._starts)
-        while lo < hi:  # the last start ≤ t
-            mid = (lo + hi) // 2
-            if self._starts[mid] <= t:
-                lo = mid + 1
-            else:
-                hi = mid
-        i = lo - 1
+        i = bisect.bisect_right(self._starts, t) - 1  # the last start ≤ t
         if i >= 0 and t <= self._ends[i]:
             return self._starts[i]
         return None
