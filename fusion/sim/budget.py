@@ -48,7 +48,7 @@ from fusion.filters.height import Innovation
 from fusion.imu_model import AccelCalibration
 from fusion.numeric import finite_median
 from fusion.sim.dataset import Dataset
-from fusion.sim.oracle import baro_offset_power, run_oracle, weather_power
+from fusion.sim.oracle import baro_offset_power, run_oracle, weather_observed, weather_power
 from fusion.sim.population import MemberParams
 from fusion.sources.zero_velocity.control import RestDetector, ZuptDecision
 
@@ -203,13 +203,15 @@ def told_all(cfg: EstimatorConfig, p: MemberParams, ds: Dataset,
 @dataclass
 class BudgetResult:
     """One member's RMS ratios to the oracle: ``ratios[name]`` for ``default``, each
-    piece of :data:`TOLD` and ``all``."""
+    piece of :data:`TOLD` and ``all``; ``weather_observed``: the member has a sensor that
+    observes the weather (a reference or GNSS; else the bound knows what no sensor says)."""
 
     name: str
     family: str
     case: str
     rms_oracle: float = math.nan
     ratios: dict[str, float] = field(default_factory=dict)
+    weather_observed: bool = True
     error: str = ""
 
 
@@ -219,7 +221,7 @@ def member_budget(ds: Dataset, p: MemberParams, config: Callable[[], EstimatorCo
     """The default filter on ``ds`` as it is (``config()``: a fresh default configuration
     with the member's own calibration), told each piece of ``pieces`` (default: all of
     :data:`TOLD`), and told all of those together; ratios to the oracle over ``window``."""
-    res = BudgetResult(p.name, p.family, p.case)
+    res = BudgetResult(p.name, p.family, p.case, weather_observed=weather_observed(ds))
     h, s = run_oracle(ds, window)
     res.rms_oracle = ev.metrics(ds, ev.Track(ds.t.copy(), h, s), window).rms
     names = list(TOLD) if pieces is None else list(pieces)
@@ -260,6 +262,9 @@ def budget_report(results: list[BudgetResult], seconds: float | None = None) -> 
         lines.append(row(fam, [r for r in ok if r.family == fam]))
     for case in cases:
         lines.append(row(f"case {case}", [r for r in ok if r.case == case]))
+    lines.append(row("weather observed (reference or GNSS)",
+                     [r for r in ok if r.weather_observed]))
+    lines.append(row("weather not observed", [r for r in ok if not r.weather_observed]))
     lines.append(row("all", ok))
     failed = [r for r in results if r.error]
     if failed:

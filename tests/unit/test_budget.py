@@ -130,18 +130,22 @@ def test_member_budget_default_column_is_the_benchmark_ratio(table0: pop.Member)
     ref = bm.run_member(("table", 0))
     assert res.ratios["default"] == pytest.approx(ref.ratio, rel=1e-9)
     assert res.rms_oracle == pytest.approx(ref.rms_oracle, rel=1e-12)
+    assert res.weather_observed == (ds.reference is not None or ds.gnss is not None)
 
 
 def test_budget_report_rows_and_columns() -> None:
     rs = [budget.BudgetResult("table:0", "table", "plain", 0.1,
                               {"default": 3.0, "noise": 2.0, "all": 1.5}),
           budget.BudgetResult("staircase:0", "staircase", "gap", 0.1,
-                              {"default": 5.0, "noise": 4.0, "all": 2.5}),
+                              {"default": 5.0, "noise": 4.0, "all": 2.5},
+                              weather_observed=False),
           budget.BudgetResult("table:1", "table", "plain", error="ValueError: x")]
     text = budget.budget_report(rs, seconds=2.0)
     assert "| members | n | default | noise | all |" in text
     assert "| table | 1 | 3.00 | 2.00 | 1.50 |" in text
     assert "| case gap | 1 | 5.00 | 4.00 | 2.50 |" in text
+    assert "| weather observed (reference or GNSS) | 1 | 3.00 | 2.00 | 1.50 |" in text
+    assert "| weather not observed | 1 | 5.00 | 4.00 | 2.50 |" in text
     assert "| all | 2 | 4.00 | 3.00 | 2.00 |" in text
     assert "Failed: table:1 (ValueError: x)" in text
 
