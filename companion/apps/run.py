@@ -40,6 +40,7 @@ import signal
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import asdict
 from types import FrameType
 from typing import Any, TextIO
 
@@ -59,7 +60,7 @@ from companion.mavlink import (
     MAV_SEVERITY_WARNING,
 )
 from companion.output.encode import OUTPUTS, EncodeError
-from companion.output.gate import OutputGate
+from companion.output.gate import OutputGate, gate_summary
 from companion.pipeline import Pipeline
 from companion.pipeline.authority import Identity, RoleLimits
 from fusion.samples import Health
@@ -140,6 +141,7 @@ class Companion:
         counters = self.backend.link_counters()
         if counters:
             log.info("link: %s", ", ".join(f"{k} {v}" for k, v in counters.items()))
+        log.info("output: %s", gate_summary(self.gate.stats))
         self.backend.close()
         if self.ref_backend is not None:
             self.ref_backend.close()
@@ -379,6 +381,7 @@ class Companion:
             "autopilot": self.autopilot,
             "output": self.output,
             "refused_signing": int(self.backend.link_counters().get("refused_signing", 0)),
+            "gate": asdict(self.gate.stats),
         }
 
     def status_text(self, now: float | None = None) -> str:

@@ -93,6 +93,20 @@ class GateStats:
     max_step_m: float = 0.0  # the largest |Δh| between consecutive healthy outputs
 
 
+def gate_summary(stats: GateStats) -> str:
+    """What the gate did, for a person (the log at the end of a run): the messages sent
+    and, where any, those bridged, moved, held and the resets."""
+    parts = [f"sent {stats.sent}"]
+    for name, n in (("bridged", stats.bridged), ("stamps moved", stats.stamp_moved),
+                    ("held too soon", stats.too_soon), ("held behind", stats.behind),
+                    ("held by the step guard", stats.step_trips),
+                    ("resets with reset_counter", stats.resets), ("resets glided", stats.glides)):
+        if n:
+            parts.append(f"{name} {n}")
+    parts.append(f"largest step {stats.max_step_m:.2f} m")
+    return ", ".join(parts)
+
+
 @dataclass(slots=True)
 class Outgoing:
     """One message the gate let out, and what it carries."""

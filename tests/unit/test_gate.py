@@ -13,7 +13,7 @@ from companion.api import HeightFuse
 from companion.apps.run import Companion
 from companion.config import load_config
 from companion.io.transport import Received
-from companion.output.gate import MIN_INTERVAL_S, Outgoing
+from companion.output.gate import MIN_INTERVAL_S, GateStats, Outgoing, gate_summary
 
 OFFSET = 500.0
 
@@ -213,3 +213,12 @@ def test_reset_glide_zero_steps_with_the_counter_on_ardupilot_too() -> None:
     assert outs[0].reset and outs[0].encoded.fields["reset_counter"] == 1
     tm = _through_ekf3(before + outs)  # what the glide avoids: the counter ignored, a 2 m step
     assert (tm.steps, tm.counter_ignored) == (1, 1), tm
+
+
+def test_gate_summary_names_what_happened_and_omits_what_did_not() -> None:
+    st = GateStats(sent=3, glides=1, max_step_m=0.1)
+    assert gate_summary(st) == "sent 3, resets glided 1, largest step 0.10 m"
+    st = GateStats(sent=5, bridged=2, step_trips=1, resets=1)
+    text = gate_summary(st)
+    assert "bridged 2" in text and "held by the step guard 1" in text
+    assert "resets with reset_counter 1" in text and "glided" not in text
