@@ -26,8 +26,8 @@ from pathlib import Path
 import numpy as np
 
 from fusion import evaluation as ev
-from fusion.benchmark import BUDGET_KEY, population_report, write_section
-from fusion.benchmark import budget as population_budget
+from fusion.benchmark import main as population_main
+from fusion.benchmark import write_section
 from fusion.calibration import SIX_FACES, assess, simulate_static_session
 from fusion.estimator import Estimator
 from fusion.imu_model import AccelCalibration
@@ -205,18 +205,14 @@ def per_sample_cost(duration: float = 1200.0) -> dict[str, float]:
 
 # ---------------------------------------------------------------------------------- CLI
 def _accuracy(args: argparse.Namespace) -> int:
-    if args.population:  # the randomised population (fusion.benchmark)
-        text = population_report(args.population, args.processes, not args.quiet_progress)
-        print(text)
-        if args.write:
-            write_section(Path(args.write), "population", text)
+    if args.population:  # the randomised population: fusion.benchmark's own command line
+        argv = ["--members", str(args.population), "--processes", str(args.processes)]
+        argv += ["--quiet-progress"] if args.quiet_progress else []
+        argv += ["--write", args.write] if args.write else []
+        rc = population_main(argv)
         if args.budget:  # ... and where its distance to the oracle goes (fusion.sim.budget)
-            text = population_budget(args.population, args.processes,
-                                     not args.quiet_progress)
-            print(text)
-            if args.write:
-                write_section(Path(args.write), BUDGET_KEY, text)
-        return 0
+            rc = population_main([*argv, "--budget"]) or rc
+        return rc
     names = args.scenario or list(SCENARIOS)
     print("Accuracy benchmark (simulated; `heightfuse bench accuracy`)", file=sys.stderr)
     table, ok = accuracy_table(names, args.seeds, args.duration, not args.quiet_progress)

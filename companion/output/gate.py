@@ -329,11 +329,11 @@ class OutputGate:
             self.events.append(f"height reset {est.last_reset_m:+.2f} m")
         reset = self._reset_pending
         glide, glide_t, glide_rate = self.glide_m, self._glide_t, self.config.reset_glide_mps
-        glide_start = (reset and self._last is not None and self.autopilot == ARDUPILOT
+        last = self._last
+        glide_start = (reset and last is not None and self.autopilot == ARDUPILOT
                        and glide_rate > 0.0)
-        if glide_start:
-            assert self._last is not None
-            glide, glide_t = self._last[1] - e.height_m, self._last[0]  # from the height sent
+        if glide_start and last is not None:
+            glide, glide_t = last[1] - e.height_m, last[0]  # from the height sent
             reset = False
         if glide:
             glide = glided(glide, glide_rate * max(stamp - glide_t, 0.0))

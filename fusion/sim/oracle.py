@@ -267,34 +267,37 @@ class OracleFilter:
         return nu
 
 
+def _power_at_imu(ds: Dataset, x: np.ndarray) -> np.ndarray:
+    """The local power (m²/s) of ``x`` (at the barometer's times) at the time scale
+    T = ``OFFSET_SCALE_S``, ``(x(t + T/2) − x(t − T/2))²/T`` averaged over ±T, at each IMU
+    sample."""
+    tb = ds.baro[:, 0]
+    if tb.size < 2:
+        return np.zeros(ds.t.size)
+    out: np.ndarray = np.interp(ds.t, tb, _increment_power(tb, x, OFFSET_SCALE_S,
+                                                          OFFSET_SCALE_S))
+    return out
+
+
 def baro_offset_power(ds: Dataset, with_weather: bool = False) -> np.ndarray:
     """q_d (m²/s) at each IMU sample: the local power of the change of the barometer's
     offsets (thermal drift + prop wash + ground effect, and the weather when
-    ``with_weather``) at the time scale T = ``OFFSET_SCALE_S``:
-    ``(d(t + T/2) − d(t − T/2))²/T``, averaged over ±T."""
+    ``with_weather``) at the time scale T = ``OFFSET_SCALE_S`` (:func:`_power_at_imu`)."""
     x = ds.extras
-    tb = ds.baro[:, 0]
-    t = ds.t
-    if tb.size < 2:
-        return np.zeros(t.size)
+    if ds.baro.shape[0] < 2:
+        return np.zeros(ds.t.size)
     d = x["baro_thermal_m"] + x["baro_prop_wash_m"] + x["baro_ground_effect_m"]
     if with_weather:
         d = d + x["baro_weather_m"]
-    out: np.ndarray = np.interp(t, tb, _increment_power(tb, d, OFFSET_SCALE_S, OFFSET_SCALE_S))
-    return out
+    return _power_at_imu(ds, d)
 
 
 def weather_power(ds: Dataset) -> np.ndarray:
     """q_w (m²/s) at each IMU sample: the local power of the weather's apparent height
-    change at the barometer at the time scale ``OFFSET_SCALE_S`` (as
-    :func:`baro_offset_power` for the offsets)."""
-    tb = ds.baro[:, 0]
-    if tb.size < 2:
+    change at the barometer, as :func:`baro_offset_power` for the offsets."""
+    if ds.baro.shape[0] < 2:
         return np.zeros(ds.t.size)
-    w = ds.extras["baro_weather_m"]
-    out: np.ndarray = np.interp(ds.t, tb, _increment_power(tb, w, OFFSET_SCALE_S,
-                                                          OFFSET_SCALE_S))
-    return out
+    return _power_at_imu(ds, ds.extras["baro_weather_m"])
 
 
 def run_oracle(ds: Dataset, window: tuple[float, float] | None = None,
