@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import functools
 import math
 import multiprocessing
 import re
@@ -225,21 +226,26 @@ def barometer_frame(ds: Dataset) -> Dataset:
     return out
 
 
-def member_config(ds: Dataset, calibration: AccelCalibration | None) -> EstimatorConfig:
-    """The default configuration, with the member's static calibration if it had one."""
-    cfg = EstimatorConfig()
+def member_config(ds: Dataset, calibration: AccelCalibration | None,
+                  base: EstimatorConfig | None = None) -> EstimatorConfig:
+    """The default configuration (or a copy of ``base``: a variant measured on the
+    population), with the member's static calibration if it had one — always the member's,
+    never one the base configuration carries."""
+    cfg = EstimatorConfig() if base is None else copy.deepcopy(base)
     cfg.calibration = calibration
     return cfg
 
 
 # ------------------------------------------------------------------------ runner
-def evaluate_member(ds: Dataset, params: MemberParams) -> MemberResult:
-    """Run the four filters on a built member and measure them."""
+def evaluate_member(ds: Dataset, params: MemberParams,
+                    base: EstimatorConfig | None = None) -> MemberResult:
+    """Run the four filters on a built member and measure them (the default filter, and
+    the same without the reference, configured by :func:`member_config` from ``base``)."""
     res = MemberResult(params.name, params.family, params.seed, params.case, params.summary(),
                        rows=len(ds.imu), has_reference=ds.reference is not None)
     cal = ev.static_calibration(ds, params.seed) if params.calibrated else None
     window = member_window(ds)
-    track, _ = ev.run_default(ds, member_config(ds, cal))
+    track, _ = ev.run_default(ds, member_config(ds, cal, base))
     m = ev.metrics(ds, track, window)
     res.rms_default, res.nees = m.rms, m.nees
     std = track.std if track.std is not None else np.full_like(track.height, np.nan)
@@ -253,7 +259,7 @@ def evaluate_member(ds: Dataset, params: MemberParams) -> MemberResult:
     res.after_gap_m, res.after_gap_unknown_rows = after_gap_error(ds, track, window,
                                                                   with_reference=True)
     if ds.reference is not None:
-        noref, _ = ev.run_default(ds, member_config(ds, cal), with_reference=False)
+        noref, _ = ev.run_default(ds, member_config(ds, cal, base), with_reference=False)
         res.rms_noref = ev.metrics(ds, noref, window).rms
     res.rms_paper = ev.metrics(ds, ev.run_paper(ds, cal), window).rms
     h, s = run_oracle(ds, window)
@@ -271,14 +277,14 @@ def evaluate_member(ds: Dataset, params: MemberParams) -> MemberResult:
     return res
 
 
-def run_member(name: tuple[str, int]) -> MemberResult:
-    """Build and run member ``(family, seed)``; an exception becomes ``error`` (the
-    benchmark reports it rather than dying)."""
+def run_member(name: tuple[str, int], base: EstimatorConfig | None = None) -> MemberResult:
+    """Build and run member ``(family, seed)`` (``base``: see :func:`member_config`); an
+    exception becomes ``error`` (the benchmark reports it rather than dying)."""
     family, seed = name
     t0 = time.perf_counter()
     try:
         mb = member(family, seed)
-        res = evaluate_member(mb.dataset, mb.params)
+        res = evaluate_member(mb.dataset, mb.params, base)
     except Exception as exc:  # a broken member is reported, the others still run
         p = draw(family, seed)
         res = MemberResult(p.name, family, seed, p.case, p.summary(),
@@ -308,13 +314,16 @@ def _pool_map(fn: Callable[[tuple[str, int]], Any], names: list[tuple[str, int]]
 
 
 def run_population(names: Iterable[tuple[str, int]], processes: int = 2,
-                   progress: bool = True) -> list[MemberResult]:
+                   progress: bool = True, base: EstimatorConfig | None = None
+                   ) -> list[MemberResult]:
     """Run the members on a pool of ``processes`` (1: in this process), with a progress
     bar on stderr; results in (family, seed) order."""
-    return _pool_map(run_member, list(names), processes, progress, "population")
+    return _pool_map(functools.partial(run_member, base=base), list(names), processes,
+                     progress, "population")
 
 
-def run_budget_member(name: tuple[str, int]) -> BudgetResult:
+def run_budget_member(name: tuple[str, int], base: EstimatorConfig | None = None
+                      ) -> BudgetResult:
     """Member ``(family, seed)`` through the budget (:mod:`fusion.sim.budget`); an
     exception becomes ``error``."""
     family, seed = name
@@ -322,16 +331,18 @@ def run_budget_member(name: tuple[str, int]) -> BudgetResult:
         mb = member(family, seed)
         ds, p = mb.dataset, mb.params
         cal = ev.static_calibration(ds, p.seed) if p.calibrated else None
-        return member_budget(ds, p, lambda: member_config(ds, cal), member_window(ds))
+        return member_budget(ds, p, lambda: member_config(ds, cal, base), member_window(ds))
     except Exception as exc:  # a broken member is reported, the others still run
         p = draw(family, seed)
         return BudgetResult(p.name, family, p.case, error=f"{type(exc).__name__}: {exc}")
 
 
-def budget(n: int = 200, processes: int = 2, progress: bool = True) -> str:
+def budget(n: int = 200, processes: int = 2, progress: bool = True,
+           base: EstimatorConfig | None = None) -> str:
     """The budget of the first ``n`` members, as a report."""
     t0 = time.perf_counter()
-    results = _pool_map(run_budget_member, population(n), processes, progress, "budget")
+    results = _pool_map(functools.partial(run_budget_member, base=base), population(n),
+                        processes, progress, "budget")
     return budget_report(results, time.perf_counter() - t0)
 
 
@@ -467,10 +478,10 @@ def member_report(r: MemberResult) -> str:
 
 
 def population_report(n: int = 200, processes: int = 2, progress: bool = True,
-                      worst: int = 10) -> str:
+                      worst: int = 10, base: EstimatorConfig | None = None) -> str:
     """Run the first ``n`` members and return the report (the function the CLIs call)."""
     t0 = time.perf_counter()
-    results = run_population(population(n), processes, progress)
+    results = run_population(population(n), processes, progress, base)
     return report(results, worst, time.perf_counter() - t0, processes)
 
 
@@ -487,7 +498,12 @@ def write_section(path: Path, key: str, body: str) -> None:
     path.write_text(text, encoding="utf-8")
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, base: EstimatorConfig | None = None,
+         command: str | None = None) -> int:
+    """The command line. ``base``: the configuration variant to measure (the default
+    configuration when None; ``heightfuse bench accuracy --population N --config FILE``
+    reads one from TOML), ``command`` the command written above the report with
+    ``--write`` (default: this module's own)."""
     ap = argparse.ArgumentParser(prog="python -m fusion.benchmark",
                                  description="the randomised population accuracy benchmark")
     ap.add_argument("--members", type=int, default=200, help="population size (default 200)")
@@ -506,21 +522,21 @@ def main(argv: list[str] | None = None) -> int:
             names = [parse_member(m) for m in args.member]
         except ValueError as exc:
             ap.error(str(exc))
-        for r in run_population(names, args.processes, not args.quiet_progress):
+        for r in run_population(names, args.processes, not args.quiet_progress, base):
             print(member_report(r))
         return 0
     if args.members < 1:
         ap.error("--members must be >= 1")
     if args.budget:
-        text = budget(args.members, args.processes, not args.quiet_progress)
+        text = budget(args.members, args.processes, not args.quiet_progress, base)
         key, flags = BUDGET_KEY, f"--budget --members {args.members}"
     else:
         text = population_report(args.members, args.processes, not args.quiet_progress,
-                                 args.worst)
+                                 args.worst, base)
         key, flags = SECTION_KEY, f"--members {args.members}"
     print(text)
     if args.write:
-        cmd = f"`python -m fusion.benchmark {flags}`"
+        cmd = command or f"`python -m fusion.benchmark {flags}`"
         write_section(Path(args.write), key, f"Command: {cmd}\n\n{text}")
         print(f"written to {args.write}", file=sys.stderr)
     return 0

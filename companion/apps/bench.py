@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from companion.config import load_config
+from companion.errors import UsageError
 from fusion import evaluation as ev
 from fusion.benchmark import main as population_main
 from fusion.benchmark import write_section
@@ -205,13 +207,20 @@ def per_sample_cost(duration: float = 1200.0) -> dict[str, float]:
 
 # ---------------------------------------------------------------------------------- CLI
 def _accuracy(args: argparse.Namespace) -> int:
+    if args.config and not args.population:
+        raise UsageError("--config applies to --population (the scenarios carry their own)")
     if args.population:  # the randomised population: fusion.benchmark's own command line
         argv = ["--members", str(args.population), "--processes", str(args.processes)]
         argv += ["--quiet-progress"] if args.quiet_progress else []
         argv += ["--write", args.write] if args.write else []
-        rc = population_main(argv)
+        base = load_config(args.config).estimator if args.config else None
+        files = "".join(f" --config {f}" for f in args.config or [])
+        cmd = f"`heightfuse bench accuracy --population {args.population}{files}`"
+        rc = population_main(argv, base, cmd if base is not None else None)
         if args.budget:  # ... and where its distance to the oracle goes (fusion.sim.budget)
-            rc = population_main([*argv, "--budget"]) or rc
+            cmd = f"`heightfuse bench accuracy --population {args.population} --budget{files}`"
+            rc = population_main([*argv, "--budget"], base,
+                                 cmd if base is not None else None) or rc
         return rc
     names = args.scenario or list(SCENARIOS)
     print("Accuracy benchmark (simulated; `heightfuse bench accuracy`)", file=sys.stderr)
@@ -319,6 +328,9 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     a.add_argument("--population", type=int, metavar="N", default=0,
                    help="the randomised population of N members instead (200: the benchmark)")
     a.add_argument("--processes", type=int, default=2, help="worker processes (population)")
+    a.add_argument("--config", action="append", metavar="FILE",
+                   help="(with --population) measure this configuration instead of the "
+                        "default (TOML, repeatable, later wins)")
     a.set_defaults(func=_accuracy)
     s = bsub.add_parser("speed", help="the default filter's cost per IMU sample")
     s.add_argument("--duration", type=float, default=1200.0)

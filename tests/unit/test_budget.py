@@ -15,6 +15,7 @@ from fusion import evaluation as ev
 from fusion.config import EstimatorConfig, ZeroVelocityConfig
 from fusion.estimator import Estimator
 from fusion.filters.height import V_, Innovation, Row
+from fusion.imu_model import AccelCalibration
 from fusion.sim import budget
 from fusion.sim import population as pop
 from fusion.sources.zero_velocity.control import ZuptDecision
@@ -171,3 +172,35 @@ def test_bench_accuracy_population_budget(capsys: pytest.CaptureFixture[str], tm
     assert "Population of 1 members" in text and "Budget of 1 members" in text
     body = out.read_text(encoding="utf-8")
     assert "<!-- population:begin -->" in body and "<!-- population-budget:begin -->" in body
+
+
+def test_member_config_copies_a_base_and_keeps_the_members_calibration() -> None:
+    base = EstimatorConfig()
+    base.zero_velocity.enabled = False
+    base.calibration = AccelCalibration(source="a file's own")  # replaced by the member's
+    ds = pop.member("table", 0).dataset
+    cal = ev.static_calibration(ds, 0)
+    cfg = bm.member_config(ds, cal, base)
+    assert cfg is not base and not cfg.zero_velocity.enabled and cfg.calibration is cal
+    assert base.calibration.source == "a file's own"  # the base is not changed
+    assert bm.member_config(ds, None, base).calibration is None
+
+
+def test_bench_accuracy_population_with_a_config_variant(capsys: pytest.CaptureFixture[str],
+                                                         tmp_path) -> None:
+    """``--config FILE`` measures that configuration on the population, and the section
+    says which command made it; without ``--population`` it is a usage error."""
+    variant = tmp_path / "v.toml"
+    variant.write_text("[zero_velocity]\nenabled = false\n", encoding="utf-8")
+    out = tmp_path / "B.md"
+    assert cli.main(["bench", "accuracy", "--population", "1", "--processes", "1",
+                     "--quiet-progress", "--config", str(variant), "--write", str(out)]) == 0
+    body = out.read_text(encoding="utf-8")
+    assert f"Command: `heightfuse bench accuracy --population 1 --config {variant}`" in body
+    no_zupt = EstimatorConfig()
+    no_zupt.zero_velocity.enabled = False
+    ref, var = bm.run_member(("table", 0)), bm.run_member(("table", 0), base=no_zupt)
+    assert var.rms_default != ref.rms_default  # the variant is what was measured
+    assert f"| table | 1 | {var.ratio:.2f} |" in body
+    assert cli.main(["bench", "accuracy", "--config", str(variant)]) == 2
+    assert "--config applies to --population" in capsys.readouterr().err
