@@ -167,6 +167,18 @@ class Innovation:
         return Innovation(self.nu, self.s - self.r + r, r, self.row, self.g, self.layout)
 
 
+def checked_s(s: float, r: float) -> float:
+    """The innovation variance S = H P Hᵀ + R as computed, or ∞ when H P Hᵀ came out
+    negative or not finite — a covariance broken by rounding (propagated over centuries of
+    a corrupt clock): the filter cannot say what it expects, so the sample is worth
+    nothing (a gain of zero, a test ratio of zero) and :meth:`HeightFilter.fuse` refuses
+    it, instead of a negative variance reaching a square root."""
+    hph = s - r
+    if hph >= -1e-9 * max(r, 1e-12) and math.isfinite(s):
+        return s
+    return math.inf
+
+
 # ------------------------------------------------------------------ reference forms
 def _integrals(tau: float, row: tuple[float, float, float]) -> tuple[FloatArray, FloatArray]:
     """(I₁, I₂) of a constant attitude row over τ."""
@@ -701,7 +713,7 @@ class HeightFilter(MeanPath):
         else:
             g = np.zeros(len(self._act))
             s = r
-        return Innovation(z - predicted, s, r, row, g, self._layout)
+        return Innovation(z - predicted, checked_s(s, r), r, row, g, self._layout)
 
     def fuse(self, inn: Innovation, consider: tuple[int, ...] = ()) -> bool:
         """Apply an innovation (Joseph form for a scalar measurement in O(n²), module

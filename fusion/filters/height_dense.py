@@ -31,6 +31,7 @@ from fusion.filters.height import (
     MeanPath,
     Row,
     block_of,
+    checked_s,
     propagate_full,
 )
 
@@ -89,7 +90,7 @@ class DenseHeightFilter(MeanPath):
         self.flush()
         h = row.dense()
         ph = self.p @ h
-        return Innovation(z - predicted, float(h @ ph) + r, r, row, ph)
+        return Innovation(z - predicted, checked_s(float(h @ ph) + r, r), r, row, ph)
 
     def fuse(self, inn: Innovation, consider: tuple[int, ...] = ()) -> bool:
         s = inn.s

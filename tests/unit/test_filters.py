@@ -481,3 +481,23 @@ def test_fast_filter_equals_the_dense_form_through_the_estimator(name: str, kw: 
     _close(est_f.filter.state(), est_d.filter.state(), "final state")
     _close(est_f.filter.covariance(), est_d.filter.covariance(), "final covariance")
     assert est_f.stats == est_d.stats
+
+
+@pytest.mark.parametrize("kind", list(MAKERS))
+def test_a_broken_covariance_gives_an_infinite_innovation_variance_refused(kind: str) -> None:
+    """H P Hᵀ < 0 (a covariance rounding broke: seen after a corrupt log's 600-year clock
+    jump) is no variance to take a square root of: S is ∞, the sample worth nothing, the
+    update refused and nothing changed."""
+    noise = HeightNoise(q_accel=1e-3, q_bias=1e-6, q_drift=1e-3)
+    flt = MAKERS[kind](noise)
+    q = np.zeros((N_STATES, N_STATES))
+    q[H_, D_] = q[D_, H_] = -10.0  # P_hh + P_dd + 2 P_hd < 0 on the barometer's row
+    flt.add_covariance(q)
+    row, pred = baro_row(flt, 0.0)
+    inn = flt.innovate(row, pred, pred + 0.5, 0.1)
+    assert inn.s == math.inf and inn.test_ratio(5.0) == 0.0
+    before = flt.state().copy()
+    assert not flt.fuse(inn)
+    np.testing.assert_array_equal(flt.state(), before)
+    ok = flt.innovate(zupt_row(flt)[0], flt.v, 0.0, 1e-4)  # a row the damage misses
+    assert math.isfinite(ok.s) and ok.s > 0
