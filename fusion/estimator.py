@@ -648,10 +648,11 @@ class Estimator:
         # the barometer's white noise
         ctl.learn(t, z, z - self._dr_height(age))
         sb = math.sqrt(ctl.noise_var)
-        self.rest.climb.update(t, z, sb)
+        zm = z - self._observed_weather(t, flt)
+        self.rest.climb.update(t, zm, sb)
         rest = self.rest
         if rest.at_rest(t) and t - rest.status.time_last_fuse < _REST_RECENT_S \
-                and rest.creep.add(t, z, sb):
+                and rest.creep.add(t, zm, sb):
             self._creeping(rest.creep.slope, rest.creep.duration)
         if not self._fuse(flt, inn, t):
             self.stats.baro_rejected += 1
@@ -663,6 +664,17 @@ class Estimator:
             self._reset_pending = None
             self._reanchor()
         return True
+
+    def _observed_weather(self, t: float, flt: HeightFilter) -> float:
+        """The weather's apparent height as the filter has it, while a reference barometer
+        or GNSS observes it (0 otherwise: then the filter's weather is only what it could
+        not tell from a climb). The rest detector's climb rate and creep take it out of the
+        barometer's height: a front that lowers the barometer by 0.04 m/s would hide a
+        0.06 m/s climb from them, which the rest's zero-velocity updates then clamp while
+        the barometer's drift state absorbs the climb."""
+        if self.ref_ctl.state(t) == ReferenceState.ACTIVE or self.gnss_ctl.active(t):
+            return flt.mean(W_)
+        return 0.0
 
     def _check_bridge(self, flt: HeightFilter, inn: Innovation, z: float, r: float,
                       age: float, u: float) -> Innovation:

@@ -618,3 +618,42 @@ def test_bias_random_walk_is_sized_for_the_imu_class(noise: float, walk: float) 
     _at_rest(est, np.random.default_rng(11), 6000, accel_noise=noise)
     assert est.filter is not None
     assert math.sqrt(est.filter.noise.q_bias) == pytest.approx(walk, rel=0.15)
+
+
+
+@pytest.mark.parametrize("corrected", [True, False])
+def test_a_front_the_reference_observes_is_not_taken_for_a_climb(
+        corrected: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The rest detector's climb rate (and creep) see the barometer less the weather the
+    reference observes. At rest under a fast front (the pressure falling 1.5 Pa/s: the
+    barometers read a 0.12 m/s climb) the climb rate stays near zero and the rest keeps
+    its zero-velocity updates; without that correction (the control case) the front
+    reads as a climb and no rest is found while it lasts."""
+    if not corrected:
+        monkeypatch.setattr(Estimator, "_observed_weather", lambda self, t, flt: 0.0)
+    t = np.arange(1, round(40.0 / DT) + 1) * DT
+    weather = -1.5 * np.clip(t - 10.0, 0.0, None)
+    i_settled = round(20.0 / DT)  # the front has blown for 10 s
+    est = Estimator()
+    fused_at_settled = 0
+    rng = np.random.default_rng(4)
+    est.attitude(0.0, 0.0, 0.0)
+    for i, ti in enumerate(t.tolist()):
+        est.imu(ti, 0.0, 0.0, float(-G0 + rng.normal(0.0, 0.01)))
+        if i % BARO_EVERY == 0:
+            est.baro(ti, float(isothermal_pressure(rng.normal(0.0, 0.05), P0_PA, TEMP_C)
+                               + weather[i]))
+            if i >= 20:
+                hr = rng.normal(0.0, 0.05)
+                est.reference(ti, float(isothermal_pressure(hr, 100800.0, TEMP_C)
+                                        + weather[i - 20]))
+        if i == i_settled:
+            fused_at_settled = est.stats.zupt_updates
+    fused_under_front = est.stats.zupt_updates - fused_at_settled
+    if corrected:
+        assert abs(est.rest.climb.rate) < 0.03
+        assert fused_under_front > 500
+        assert abs(est.height) < 0.1
+    else:
+        assert est.rest.climb.rate > 0.09
+        assert fused_under_front == 0

@@ -11,7 +11,9 @@ hold, for ``min_duration_s``:
   gentle steady acceleration passes the first test but not this one);
 * **the barometer agrees**: its own climb rate (the slope of its heights over
   ``climb_rate_window_s``, σ from the barometer's learned noise) within
-  3σ + ``climb_rate_tol``;
+  3σ + ``climb_rate_tol``; the heights are the barometer's less the weather while a
+  reference or GNSS observes it (the estimator's ``_observed_weather``), so a front
+  neither hides a slow climb nor passes for one;
 * **the speed is known**: the filter's velocity σ at most ``max_velocity_std_mps`` — at a
   start (or restart) in flight the speed is unknown, and no rest is assumed until the
   barometer and the IMU have said what it is;
