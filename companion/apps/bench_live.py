@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import gc
+import math
 import os
 import random
 import subprocess
@@ -65,6 +66,8 @@ PAUSE_FIRST_S = 8.0
 PAUSE_EVERY_S = 4.0
 PAUSE_RANGE_S = (0.2, 0.8)
 DECODERS = ("fast", "pymavlink")
+PACED_FRAMES = 2000  # measure_offline: frames fed again with a sleep before each ...
+PACE_S = 0.0025  # ... of this long (the live loop's wake-ups are ~4.7 ms apart)
 
 
 def measure(duration_s: float = 30.0, backend: str = "pymavlink", rate_hz: float = 30.0,
@@ -127,10 +130,17 @@ def measure(duration_s: float = 30.0, backend: str = "pymavlink", rate_hz: float
     }
 
 
-def measure_offline(seconds: float = 30.0, backend: str = "pymavlink") -> dict[str, float]:
+def measure_offline(seconds: float = 30.0, backend: str = "pymavlink",
+                    paced_frames: int = PACED_FRAMES, pace_s: float = PACE_S) -> dict[str, float]:
     """The companion's own cost per frame, without sockets or scheduling: the simulator's
     frames for ``seconds`` of PX4 traffic (at the rates the companion asks for) are parsed
-    with pymavlink and fed through :meth:`Companion._on_rx` on a simulated clock."""
+    with pymavlink and fed through :meth:`Companion._on_rx` on a simulated clock.
+
+    The last ``paced_frames`` are fed again the way the live loop meets them: the process
+    sleeps ``pace_s`` before each (the live loop wakes about every 4.7 ms), so caches and
+    branch predictors have gone cold (``companion_paced_us``, the same code and data;
+    only the feeding is timed). The ratio of the two is what the host charges for
+    sleeping between frames, which no change to the per-frame code removes."""
     frames: list[tuple[float, bytes]] = []
     ds = load_scenario("multicopter", 1, max(60.0, seconds + 5.0))
     sim = SimAutopilot(ds, "px4", speed=1e6, sink=lambda t, b: frames.append((t, b)))
@@ -149,16 +159,30 @@ def measure_offline(seconds: float = 30.0, backend: str = "pymavlink") -> dict[s
     comp = Companion(cfg, backend_name=backend, status_stream=None, clock=lambda: now[0])
     sent: list[str] = []
     comp.backend.send = lambda name, **f: sent.append(name)  # type: ignore[method-assign]
+    n_paced = min(max(paced_frames, 0), len(msgs) // 2)
+    warm, paced = msgs[:len(msgs) - n_paced], msgs[len(msgs) - n_paced:]
     t0 = time.perf_counter()
-    for t, ms in msgs:
+    for t, ms in warm:
         now[0] = t
         for m in ms:
             comp._on_rx(Received(t, m))
     feed_s = time.perf_counter() - t0
+    paced_s = 0.0
+    clock = time.perf_counter
+    for t, ms in paced:
+        now[0] = t
+        time.sleep(pace_s)
+        t1 = clock()
+        for m in ms:
+            comp._on_rx(Received(t, m))
+        paced_s += clock() - t1
     n = len(frames)
+    n_warm = max(len(warm), 1)
     return {"frames": float(n), "frames_per_s": n / seconds,
-            "parse_us": 1e6 * parse_s / n, "companion_us": 1e6 * feed_s / n,
-            "cpu_percent": 100.0 * (parse_s + feed_s) / seconds,
+            "parse_us": 1e6 * parse_s / n, "companion_us": 1e6 * feed_s / n_warm,
+            "companion_paced_us": 1e6 * paced_s / n_paced if n_paced else math.nan,
+            "paced_frames": float(n_paced),
+            "cpu_percent": 100.0 * (parse_s / n + feed_s / n_warm) * n / seconds,
             "sent": float(sent.count("ODOMETRY"))}
 
 
@@ -274,6 +298,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"offline, {o['frames_per_s']:.0f} frames/s of PX4 traffic: pymavlink parse "
           f"{o['parse_us']:.1f} µs/frame + companion {o['companion_us']:.1f} µs/frame = "
           f"{o['cpu_percent']:.1f} % of one core (the floor, without sockets and wake-ups)")
+    if o["paced_frames"]:
+        print(f"  the same frames with a {1e3 * PACE_S:.1f} ms sleep before each (as the live "
+              f"loop meets them, caches cold): companion {o['companion_paced_us']:.1f} µs/frame, "
+              f"{o['companion_paced_us'] / o['companion_us']:.1f}× back to back "
+              f"({o['paced_frames']:.0f} frames)")
     if args.offline_only:
         return 0
     decoders = DECODERS if args.decoder == "both" else (args.decoder,)

@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 
 from companion.apps.bench import write_section
+from companion.apps.bench_live import measure_offline
 from companion.apps.cli import main
 
 
@@ -47,6 +48,17 @@ def test_bench_live_measures_both_decoders_in_one_call(capsys) -> None:
     out = capsys.readouterr().out
     assert "fast decoder:" in out and "pymavlink decoder:" in out
     assert "fast decoder vs pymavlink: CPU" in out
+    assert "caches cold): companion" in out
+
+
+def test_bench_live_offline_measures_back_to_back_and_paced_frames() -> None:
+    """The per-frame cost both ways on the same frames: figures, never asserted as
+    timings (only that they were measured: finite, positive, over the frames asked)."""
+    o = measure_offline(2.0, paced_frames=100, pace_s=0.0)
+    assert o["paced_frames"] == 100
+    assert o["companion_us"] > 0 and o["companion_paced_us"] > 0
+    assert o["sent"] > 0
+    assert measure_offline(2.0, paced_frames=0)["paced_frames"] == 0
 
 
 def test_run_on_a_port_from_the_configuration_says_how_to_give_another(
