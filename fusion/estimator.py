@@ -91,6 +91,7 @@ from fusion.filters.height import (
     Innovation,
     Row,
 )
+from fusion.filters.weather_power import WeatherPowerBank
 from fusion.frames import down_row_from_euler, down_row_from_quaternion
 from fusion.samples import Estimate, Health
 from fusion.smoother import EpochRecorder, smooth_track
@@ -265,6 +266,10 @@ class Estimator:
             cfg.reference.offset_drift_m_per_sqrt_s**2,
         )
         self._gnss_tau = cfg.gnss.error_tau_s
+        self.weather_power = WeatherPowerBank(
+            fc.weather_rate_change_mps_per_sqrt_s,
+            fc.weather_m_per_sqrt_s**2 + cfg.reference.offset_drift_m_per_sqrt_s**2)
+        self._learn_weather = fc.learn_weather_power
         # the IMU path's configuration, read at every sample
         self._clip = fc.clip_accel_mps2
         self._max_imu_gap = fc.max_imu_gap_s
@@ -539,7 +544,10 @@ class Estimator:
     def _noise(self) -> HeightNoise:
         sa2 = self._accel_var() + self._tilt_var * self._fh2
         lam = self._imu_factor()
-        return HeightNoise(sa2 * self._imu_dt * lam, self._bias_walk() * lam, *self._q_fixed,
+        q = self._q_fixed
+        if self._learn_weather and self.ref_ctl.state(self.t) == ReferenceState.ACTIVE:
+            q = (*q[:3], self.weather_power.q_rate, *q[4:])
+        return HeightNoise(sa2 * self._imu_dt * lam, self._bias_walk() * lam, *q,
                            self.gnss_ctl.slow_error_var, self._gnss_tau)
 
     def _bias_walk(self) -> float:
@@ -831,8 +839,11 @@ class Estimator:
             st.reference_rejected += 1
             return False
         st.reference_steps += d == OffsetDecision.RELEARN
+        if d == OffsetDecision.RELEARN:
+            self.weather_power.restart()
         if ctl.status.fused:
             st.reference_fused += 1
+            self.weather_power.update(t_m, y, r)
         return ctl.status.fused
 
     def _fuse_offset_source(

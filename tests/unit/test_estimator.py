@@ -657,3 +657,34 @@ def test_a_front_the_reference_observes_is_not_taken_for_a_climb(
     else:
         assert est.rest.climb.rate > 0.09
         assert fused_under_front == 0
+
+
+@pytest.mark.parametrize(("front_pa", "tau_s"), [(120.0, 30.0), (60.0, 20.0)])
+def test_a_fast_front_the_reference_sees_is_followed_in_flight(front_pa: float,
+                                                               tau_s: float) -> None:
+    """Armed, sweeping ±2 m, a front of 2 × ``front_pa`` over a tanh of ``tau_s`` on both
+    barometers (0.3 m noise each): the reference's series makes the bank raise the
+    weather rate's random walk (fusion.filters.weather_power), and the height follows the
+    front; with the configured power held (the control case) the error is about twice.
+    In calm air the two are the same filter."""
+    t, h, a = _profile(0.0, 180.0, sweep=2.0, period=10.0)
+    late = t > 20.0
+
+    def rms(learn: bool, weather: np.ndarray) -> tuple[float, Estimator]:
+        cfg = EstimatorConfig()
+        cfg.filter.learn_weather_power = learn
+        est = Estimator(cfg)
+        out_h, _ = _feed_motion(est, t, h, a, seed=5, accel_noise=0.05, baro_noise=0.3,
+                                ref_noise=0.3, weather_pa=weather, armed=True)
+        return float(np.sqrt(np.mean((out_h[late] - h[late]) ** 2))), est
+
+    front = front_pa * (1.0 + np.tanh((t - 90.0) / tau_s))
+    learned, est = rms(True, front)
+    held, _ = rms(False, front)
+    base = EstimatorConfig().filter.weather_rate_change_mps_per_sqrt_s ** 2
+    assert est.weather_power.q_rate > 100.0 * base
+    assert learned < 0.7 * held
+    calm = np.zeros_like(t)
+    calm_learned, est = rms(True, calm)
+    assert est.weather_power.q_rate == base
+    assert calm_learned == rms(False, calm)[0]
