@@ -145,6 +145,7 @@ DIAGNOSTIC_COLUMNS = (
     *(f"{s}_{c}" for s in SOURCES for c in _STATUS_COLUMNS),
     "baro_noise_m", "reference_noise_m", "gnss_noise_m", "accel_noise_mps2",
     "scale_error", "weather_m", "baro_drift_m", "height_resets", "last_reset_m",
+    "weather_rate_walk_mps_per_sqrt_s",
 )
 """Names of :meth:`Estimator.diagnostics_row`'s values, in order (CSV columns)."""
 
@@ -544,9 +545,7 @@ class Estimator:
     def _noise(self) -> HeightNoise:
         sa2 = self._accel_var() + self._tilt_var * self._fh2
         lam = self._imu_factor()
-        q = self._q_fixed
-        if self._learn_weather and self.ref_ctl.state(self.t) == ReferenceState.ACTIVE:
-            q = (*q[:3], self.weather_power.q_rate, *q[4:])
+        q = (*self._q_fixed[:3], self.weather_rate_walk_var, *self._q_fixed[4:])
         return HeightNoise(sa2 * self._imu_dt * lam, self._bias_walk() * lam, *q,
                            self.gnss_ctl.slow_error_var, self._gnss_tau)
 
@@ -1034,8 +1033,17 @@ class Estimator:
                     float(st.innovation_rejected), float(st.fused), st.observation_variance]
         out += [math.sqrt(self.baro_ctl.noise_var), math.sqrt(self.ref_ctl.noise_var),
                 math.sqrt(self.gnss_ctl.noise_var), self.vibration_std, self.scale_error,
-                self.weather, self.baro_drift, float(self.height_resets), self.last_reset_m]
+                self.weather, self.baro_drift, float(self.height_resets), self.last_reset_m,
+                math.sqrt(self.weather_rate_walk_var)]
         return tuple(out)
+
+    @property
+    def weather_rate_walk_var(self) -> float:
+        """The random walk of the weather's rate in use now (m²/s³): the configured one,
+        or what the reference's series made more probable (:mod:`fusion.filters.weather_power`)."""
+        if self._learn_weather and self.ref_ctl.state(self.t) == ReferenceState.ACTIVE:
+            return self.weather_power.q_rate
+        return self._q_fixed[3]
 
     @property
     def health(self) -> Health:

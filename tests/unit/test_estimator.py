@@ -683,6 +683,8 @@ def test_a_fast_front_the_reference_sees_is_followed_in_flight(front_pa: float,
     held, _ = rms(False, front)
     base = EstimatorConfig().filter.weather_rate_change_mps_per_sqrt_s ** 2
     assert est.weather_power.q_rate > 100.0 * base
+    assert est.weather_rate_walk_var == est.filter.noise.q_weather_rate == est.weather_power.q_rate
+    assert est.diagnostics_row()[-1] == pytest.approx(math.sqrt(est.weather_power.q_rate))
     assert learned < 0.7 * held
     calm = np.zeros_like(t)
     calm_learned, est = rms(True, calm)
