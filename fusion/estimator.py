@@ -298,6 +298,8 @@ class Estimator:
         self._converged_latch = False
         self._reset_pending: float | None = None  # height before a re-initialisation
         self._bridged_gap_s = 0.0  # a bridged IMU gap the next barometer sample checks
+        self._rest_w = self._rest_w_offset = 0.0  # the rest detector's weather (_rest_weather)
+        self._rest_w_observed = False
         self._ref_k_t = -math.inf  # last time a reference air temperature observed k
         self._nis = 1.0  # the barometer's low-passed normalised innovation squared
         self._nis_t = -math.inf
@@ -655,7 +657,7 @@ class Estimator:
         # the barometer's white noise
         ctl.learn(t, z, z - self._dr_height(age))
         sb = math.sqrt(ctl.noise_var)
-        zm = z - self._observed_weather(t, flt)
+        zm = z - self._rest_weather(t, flt)
         self.rest.climb.update(t, zm, sb)
         rest = self.rest
         if rest.at_rest(t) and t - rest.status.time_last_fuse < _REST_RECENT_S \
@@ -672,16 +674,31 @@ class Estimator:
             self._reanchor()
         return True
 
-    def _observed_weather(self, t: float, flt: HeightFilter) -> float:
+    def _observed_weather(self, t: float, flt: HeightFilter) -> float | None:
         """The weather's apparent height as the filter has it, while a reference barometer
-        or GNSS observes it (0 otherwise: then the filter's weather is only what it could
-        not tell from a climb). The rest detector's climb rate and creep take it out of the
-        barometer's height: a front that lowers the barometer by 0.04 m/s would hide a
-        0.06 m/s climb from them, which the rest's zero-velocity updates then clamp while
-        the barometer's drift state absorbs the climb."""
+        or GNSS observes it (None otherwise: then the filter's weather is only what it
+        could not tell from a climb)."""
         if self.ref_ctl.state(t) == ReferenceState.ACTIVE or self.gnss_ctl.active(t):
             return flt.mean(W_)
-        return 0.0
+        return None
+
+    def _rest_weather(self, t: float, flt: HeightFilter) -> float:
+        """What the rest detector's climb rate and creep take out of the barometer's
+        height: the observed weather (a front that lowers the barometer by 0.04 m/s would
+        hide a 0.06 m/s climb from them, which the zero-velocity updates then clamp while
+        the drift state absorbs the climb). Only its slope matters there, so it is held at
+        its last value while nothing observes the weather, and continued from that value
+        when something does again: a reference lost or regained is no step in the
+        detector's heights (a 2 m weather estimate would read as a climb for a window)."""
+        w = self._observed_weather(t, flt)
+        if w is None:
+            self._rest_w_observed = False
+            return self._rest_w
+        if not self._rest_w_observed:
+            self._rest_w_offset = self._rest_w - w
+            self._rest_w_observed = True
+        self._rest_w = w + self._rest_w_offset
+        return self._rest_w
 
     def _check_bridge(self, flt: HeightFilter, inn: Innovation, z: float, r: float,
                       age: float, u: float) -> Innovation:

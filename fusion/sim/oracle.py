@@ -284,8 +284,6 @@ def baro_offset_power(ds: Dataset, with_weather: bool = False) -> np.ndarray:
     offsets (thermal drift + prop wash + ground effect, and the weather when
     ``with_weather``) at the time scale T = ``OFFSET_SCALE_S`` (:func:`_power_at_imu`)."""
     x = ds.extras
-    if ds.baro.shape[0] < 2:
-        return np.zeros(ds.t.size)
     d = x["baro_thermal_m"] + x["baro_prop_wash_m"] + x["baro_ground_effect_m"]
     if with_weather:
         d = d + x["baro_weather_m"]
@@ -295,8 +293,6 @@ def baro_offset_power(ds: Dataset, with_weather: bool = False) -> np.ndarray:
 def weather_power(ds: Dataset) -> np.ndarray:
     """q_w (m²/s) at each IMU sample: the local power of the weather's apparent height
     change at the barometer, as :func:`baro_offset_power` for the offsets."""
-    if ds.baro.shape[0] < 2:
-        return np.zeros(ds.t.size)
     return _power_at_imu(ds, ds.extras["baro_weather_m"])
 
 

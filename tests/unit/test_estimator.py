@@ -630,7 +630,7 @@ def test_a_front_the_reference_observes_is_not_taken_for_a_climb(
     its zero-velocity updates; without that correction (the control case) the front
     reads as a climb and no rest is found while it lasts."""
     if not corrected:
-        monkeypatch.setattr(Estimator, "_observed_weather", lambda self, t, flt: 0.0)
+        monkeypatch.setattr(Estimator, "_observed_weather", lambda self, t, flt: None)
     t = np.arange(1, round(40.0 / DT) + 1) * DT
     weather = -1.5 * np.clip(t - 10.0, 0.0, None)
     i_settled = round(20.0 / DT)  # the front has blown for 10 s
@@ -690,3 +690,29 @@ def test_a_fast_front_the_reference_sees_is_followed_in_flight(front_pa: float,
     calm_learned, est = rms(True, calm)
     assert est.weather_power.q_rate == base
     assert calm_learned == rms(False, calm)[0]
+
+
+def test_a_reference_lost_at_rest_is_no_step_in_the_rest_detectors_heights() -> None:
+    """At rest, a front moves the weather the reference observes by ~2 m; then the
+    reference falls silent. The rest detector's heights continue from the last observed
+    weather instead of stepping back by it: the rest is kept throughout."""
+    t = np.arange(1, round(80.0 / DT) + 1) * DT
+    weather = -24.0 * np.clip((t - 5.0) / 20.0, 0.0, 1.0)
+    est = Estimator()
+    rng = np.random.default_rng(1)
+    est.attitude(0.0, 0.0, 0.0)
+    released_after = []
+    for i, ti in enumerate(t.tolist()):
+        est.imu(ti, 0.0, 0.0, float(-G0 + rng.normal(0.0, 0.01)))
+        if i % BARO_EVERY == 0:
+            est.baro(ti, float(isothermal_pressure(rng.normal(0.0, 0.05), P0_PA, TEMP_C)
+                               + weather[i]))
+            if i >= 20 and ti < 45.0:
+                est.reference(ti, float(isothermal_pressure(rng.normal(0.0, 0.05), 100800.0,
+                                                            TEMP_C) + weather[i - 20]))
+        if ti > 10.0 and not est.rest.at_rest(ti):
+            released_after.append(ti)
+    assert est.weather > 1.5  # the front was taken as weather ...
+    assert not est.health & Health.REFERENCE_ACTIVE  # ... and the reference is gone
+    assert released_after == []
+    assert abs(est.height) < 0.05
