@@ -47,6 +47,13 @@ class Backend(ABC):
 
     name: str = "abstract"
 
+    @property
+    def stamps_arrivals(self) -> bool:
+        """True when each message's arrival time is taken as it arrives, not as it is read
+        (the kernel's receive stamp): then the loop may read in batches without moving
+        them. False by default: arrivals are stamped when :meth:`recv` reads them."""
+        return False
+
     @abstractmethod
     def open(self) -> None:
         """Open the connection (no waiting for a peer)."""

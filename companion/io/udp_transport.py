@@ -11,7 +11,10 @@ to the address configured (and answers nobody else).
 Receiving: every datagram ready is read in one :meth:`~DatagramBackend.recv` (within a
 budget of :data:`MAX_DATAGRAMS` datagrams and :data:`MAX_TURN_S` seconds per call; what
 is left waits for the next turn, and the turns that hit the budget are counted), stamped
-with its own arrival time, and decoded with :func:`companion.io.frames.iter_frames` — the
+with its own arrival time — the kernel's, where it stamps datagrams
+(:mod:`companion.io.arrival_stamps`; then a datagram read late keeps the time it came,
+and :attr:`stamps_arrivals` lets the loop read in batches), else the time it is read —
+and decoded with :func:`companion.io.frames.iter_frames` — the
 parser of the tlog reader; a datagram of one MAVLink 2 frame, the usual case, by its fast
 path :func:`~companion.io.frames.one_frame` — into records that are their own
 :class:`~companion.io.transport.Arrival`: nothing else is allocated per message. Only the
@@ -38,6 +41,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from companion.errors import ConfigError
+from companion.io import arrival_stamps
 from companion.io.frames import (
     NOT_ONE_FRAME,
     ReadStats,
@@ -151,6 +155,13 @@ class DatagramBackend(Backend):
         self.send_errors = 0
         self.pin_conflicts = 0  # a pinned system heard from another address (kept)
         self.received = 0
+        self.late_stamps = 0  # kernel stamps not believed (the read time used instead)
+        self._kernel_stamps = False
+
+    @property
+    def stamps_arrivals(self) -> bool:
+        """True when arrival times are the kernel's: reading late does not move them."""
+        return self._kernel_stamps
 
     # -- Backend ---------------------------------------------------------------------------
     def open(self) -> None:
@@ -169,6 +180,8 @@ class DatagramBackend(Backend):
             sock.setblocking(False)
         except OSError as exc:
             raise OSError(f"cannot open {self.url}: {exc.strerror or exc}") from exc
+        # the kernel's stamps are put on time.monotonic: not for an injected clock
+        self._kernel_stamps = self._clock is time.monotonic and arrival_stamps.enable(sock)
         self._sock = sock
         log.debug("opened %s", self.url)
 
@@ -203,18 +216,30 @@ class DatagramBackend(Backend):
                 time.sleep(min(timeout_s, 0.01))
         out: list[Any] = []
         clock = self._clock
-        recvfrom = sock.recvfrom
+        kernel = self._kernel_stamps
+        recvfrom, recvmsg = sock.recvfrom, sock.recvmsg
+        stamp_of, local_arrival = arrival_stamps.stamp_of, arrival_stamps.local_arrival
+        offset = time.time() - clock() if kernel else 0.0  # wall clock − loop clock
         t_end = clock() + MAX_TURN_S
         n = 0
         while True:
-            t = clock()  # arrival: taken before the datagram is read and decoded
+            t = clock()  # arrival: taken before the datagram is read and decoded ...
             try:
-                data, addr = recvfrom(RECV_SIZE)
+                if kernel:
+                    data, anc, _, addr = recvmsg(RECV_SIZE, arrival_stamps.ANCILLARY_BYTES)
+                else:
+                    data, addr = recvfrom(RECV_SIZE)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError as exc:  # e.g. ECONNREFUSED after a send to a closed port
                 log.debug("receive error on %s: %s", self.url, exc)
                 break
+            if kernel:  # ... or the kernel's, when it is believable
+                tk = local_arrival(stamp_of(anc), offset, t)
+                if tk is None:
+                    self.late_stamps += 1
+                else:
+                    t = tk
             n += 1
             self._heard(addr, t, len(data))
             self.decode(data, t, addr, out)
@@ -350,7 +375,8 @@ class DatagramBackend(Backend):
         c = {"datagrams": self.datagrams, "peers_seen": self.peers_seen,
              "peers_forgotten": self.peers_forgotten, "budget_hits": self.budget_hits,
              "bad_frames": st.crc_errors + st.resyncs, "unsent": self.unsent,
-             "pin_conflicts": self.pin_conflicts, "refused_signing": st.refused}
+             "pin_conflicts": self.pin_conflicts, "refused_signing": st.refused,
+             "late_stamps": self.late_stamps}
         if self.signing is not None and self.decoder == "fast":
             c.update({f"signing_{k}": v for k, v in
                       self.signing.verifier.stats.as_dict().items()})

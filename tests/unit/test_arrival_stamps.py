@@ -1,0 +1,98 @@
+"""The kernel's arrival stamps (companion/io/arrival_stamps.py): a datagram read late
+keeps the time it came; a stamp that cannot be believed falls back to the read time."""
+
+from __future__ import annotations
+
+import math
+import socket
+import struct
+import time
+from typing import Any
+
+import pytest
+
+from companion.io import arrival_stamps as stamps
+from companion.io.udp_transport import DatagramBackend
+from companion.simulated import hostile
+
+SOL, NS = socket.SOL_SOCKET, stamps.SO_TIMESTAMPNS
+
+
+# ------------------------------------------------------------------ parsing and guards
+
+def test_a_timespec_of_either_width_is_read() -> None:
+    assert stamps.stamp_of([(SOL, NS, struct.pack("@qq", 1_700_000_000, 250_000_000))]) \
+        == pytest.approx(1_700_000_000.25)
+    assert stamps.stamp_of([(SOL, NS, struct.pack("@ii", 1_000, 500_000_000))]) \
+        == pytest.approx(1_000.5)
+
+
+@pytest.mark.parametrize("anc", [
+    [],  # no control message
+    [(SOL, NS + 1, struct.pack("@qq", 1, 0))],  # another option's
+    [(SOL + 1, NS, struct.pack("@qq", 1, 0))],  # another level's
+    [(SOL, NS, b"\x00" * 12)],  # a layout not expected
+    [(SOL, NS, struct.pack("@qq", 1, 1_000_000_000))],  # nanoseconds out of range
+    [(SOL, NS, struct.pack("@qq", 1, -1))],
+])
+def test_a_control_message_not_of_the_layout_expected_is_no_stamp(anc: Any) -> None:
+    assert stamps.stamp_of(anc) is None
+
+
+def test_a_stamp_is_believed_only_between_a_second_before_the_read_and_the_read() -> None:
+    offset, read = 1000.0, 50.0  # wall clock = loop clock + 1000 s
+    assert stamps.local_arrival(1049.7, offset, read) == pytest.approx(49.7)
+    assert stamps.local_arrival(1050.0005, offset, read) == read  # within the slack: clamped
+    assert stamps.local_arrival(1050.01, offset, read) is None  # after the read
+    assert stamps.local_arrival(1048.9, offset, read) is None  # older than a second
+    assert stamps.local_arrival(None, offset, read) is None
+    assert stamps.local_arrival(math.nan, offset, read) is None
+
+
+# ------------------------------------------------------------------ on a real socket
+
+def _stamping_backend() -> DatagramBackend:
+    be = DatagramBackend("udpin:127.0.0.1:0", 1, 197)
+    be.open()
+    if not be.stamps_arrivals:
+        be.close()
+        pytest.skip("this kernel does not stamp datagrams (not Linux's generic ABI)")
+    return be
+
+
+def test_a_datagram_read_late_keeps_the_time_it_arrived() -> None:
+    be = _stamping_backend()
+    port = be.local_port()
+    assert port
+    sender = hostile.Sender(("127.0.0.1", port), 1, 1)
+    try:
+        time.sleep(0.2)  # the kernel switches its stamping on a moment after the option
+        sender.send(hostile.autopilot_heartbeat(sender.mav))
+        got: list[Any] = []
+        t_end = time.monotonic() + 3.0
+        while not got and time.monotonic() < t_end:
+            got.extend(be.recv(0.05))
+        assert got
+        before = time.monotonic()
+        sender.send(hostile.autopilot_heartbeat(sender.mav))
+        after = time.monotonic()
+        time.sleep(0.3)  # the loop holds: the datagram waits in the socket
+        read_from = time.monotonic()
+        late = list(be.recv(0.0))
+    finally:
+        sender.close()
+        be.close()
+    assert len(late) == 1
+    assert before - 0.05 <= late[0].t <= after + 0.05  # when it came ...
+    assert late[0].t < read_from - 0.2  # ... not when it was read
+    assert be.late_stamps == 0
+    assert "late_stamps" in be.link_counters()
+
+
+def test_an_injected_clock_is_not_given_the_kernels_stamps() -> None:
+    be = DatagramBackend("udpin:127.0.0.1:0", clock=lambda: 5.0)
+    be.open()
+    try:
+        assert not be.stamps_arrivals
+    finally:
+        be.close()
