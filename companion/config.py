@@ -32,6 +32,7 @@ class LinkConfig:
     vehicle_sysid: int | None = None  # None: the first autopilot heard
     reference_sysid: int | None = None  # the main link's reference; None: none (live)
     decoder: str = "fast"  # UDP: fast (the project's parser) | pymavlink
+    batch_receive: bool = True  # kernel-stamped links: read in batches before each send
     signing_key_file: str | None = None  # MAVLink 2 signing: sign, and refuse unsigned
     signing_timestamp_file: str | None = None  # None: beside the key (KEY.timestamp)
     signing_link_id: int = 1  # our link id in signatures (the reference link: +1)

@@ -71,6 +71,9 @@ BRIDGE_LATE_FRACTION = 0.5  # no new IMU sample this far past a due send: predic
 POLL_PERIOD_S = 0.02  # link housekeeping (heartbeat, requests, time-outs) at 50 Hz
 HEALTH_CHECK_PERIOD_S = 0.05  # while sending, health is re-checked this often without IMU
 TURN_BUDGET_S = 0.015  # messages handled per turn for this long at most (a flood is dropped)
+HOLD_LEAD_S = 0.001  # batched receive: wake this long before a send is due ...
+MAX_HOLD_S = HEALTH_CHECK_PERIOD_S  # ... sleeping this long at most ...
+HOLD_MAX_BATCH = 256  # ... and not after a turn this full (a flood: read as it comes)
 
 
 class Companion:
@@ -116,6 +119,8 @@ class Companion:
         self.clamped = 0
         self.overload_dropped = 0  # messages dropped: more arrived than one turn may handle
         self.latencies: list[float] = []  # IMU arrival → sent, s (kept when record_latency)
+        self.holds = 0  # turns that slept before reading (batched receive)
+        self._full_turn = False
         self.record_latency = False
         self.sending = False
         self.reason = "starting"
@@ -132,6 +137,12 @@ class Companion:
         self.last_sent: dict[str, Any] | None = None
 
     # -- setup -------------------------------------------------------------------------------
+    @property
+    def _may_hold(self) -> bool:
+        backends = (self.backend, self.ref_backend) if self.ref_backend else (self.backend,)
+        return (self.cfg.link.batch_receive and self.clock is time.monotonic
+                and all(b.stamps_arrivals for b in backends))
+
     def open(self) -> None:
         self.backend.open()
         if self.ref_backend is not None:
@@ -175,14 +186,38 @@ class Companion:
         self.link.texts.send_due(self.clock(), self.link.connected, everything=True)
         return 0
 
+    def hold_s(self, now: float) -> float:
+        """How long the loop may sleep before it reads, without waking per datagram.
+
+        Only where every link stamps arrivals as they come (the kernel's stamps, see
+        :mod:`companion.io.arrival_stamps`): what waits in the socket keeps its arrival
+        time. The loop then wakes :data:`HOLD_LEAD_S` before the next send is due, reads
+        everything that came meanwhile in one batch, and waits per datagram from there to
+        the first IMU sample that may go out — so what is sent is as fresh as before,
+        with ~2 wake-ups per output period instead of one per datagram. Never before the
+        IMU flows (the first height), after a turn of :data:`HOLD_MAX_BATCH` messages
+        (a flood is read as it comes), on an injected clock, or with
+        ``[link] batch_receive = false``. 0: do not hold."""
+        if (not self._may_hold or self._full_turn or self.gate.last_imu_rx is None
+                or not math.isfinite(self._next_out)):
+            return 0.0
+        return max(0.0, min(self._next_out - HOLD_LEAD_S - now, MAX_HOLD_S))
+
     def step(self, timeout_s: float = 0.01) -> None:
-        """One turn: receive what is there (waiting up to ``timeout_s``), feed it, send."""
+        """One turn: receive what is there (waiting up to ``timeout_s``; after a sleep of
+        :meth:`hold_s` when the links allow it), feed it, send."""
+        hold = self.hold_s(self.clock())
+        if hold > 0.0:
+            self.holds += 1
+            time.sleep(hold)
+            timeout_s = 0.0
         try:
             batch = self.backend.recv(timeout_s)
         except OSError as exc:
             log.warning("receive failed: %s", exc)
             time.sleep(min(timeout_s, 0.05))
             batch = []
+        self._full_turn = len(batch) >= HOLD_MAX_BATCH
         deadline = self.clock() + TURN_BUDGET_S
         for i, rx in enumerate(batch):
             if i & 63 == 63 and self.clock() > deadline:
@@ -226,7 +261,8 @@ class Companion:
             self._last_ref_rx = rx.t
         if self.pipeline.feed(rx.t, rx.msg):
             self.gate.imu_used(rx.t)
-            self._maybe_send(self.clock(), fresh=True)
+            if rx.t >= self._next_out:  # it arrived when a send was due: it may go
+                self._maybe_send(self.clock(), fresh=True)
 
     def _on_reference_link(self, rx: Arrival) -> None:
         ref = self.ref_link
@@ -289,9 +325,10 @@ class Companion:
         """At the output rate: right after a new IMU sample (``fresh``: called as it has
         been used), or — when none came within :data:`BRIDGE_LATE_FRACTION` of a period
         past the due time — the newest estimate, predicted when it is old (an input pause
-        bridged). A sample that arrived before the due time is not sent when another
-        message wakes the loop after it: the next sample (one IMU period later) goes out
-        instead, so what is sent is never a period old on arrival."""
+        bridged). A sample that arrived before the due time is not sent when it is read
+        after it (another message woke the loop, or a batch was read — :meth:`hold_s`): the
+        next sample (one IMU period later) goes out instead, so what is sent is never a
+        period old on arrival."""
         if now < self._next_out:
             return
         period = 1.0 / self.cfg.output.rate_hz if self.cfg.output.rate_hz > 0 else 0.0

@@ -1,5 +1,7 @@
-"""The kernel's arrival stamps (companion/io/arrival_stamps.py): a datagram read late
-keeps the time it came; a stamp that cannot be believed falls back to the read time."""
+"""The kernel's arrival stamps (companion/io/arrival_stamps.py) and the batched receive
+they allow (Companion.hold_s): a datagram read late keeps the time it came; a stamp that
+cannot be believed falls back to the read time; the loop holds only when every link
+stamps arrivals, the IMU flows, and the last turn was not a flood."""
 
 from __future__ import annotations
 
@@ -7,10 +9,14 @@ import math
 import socket
 import struct
 import time
+from types import SimpleNamespace
 from typing import Any
 
 import pytest
 
+from companion.apps import run as runmod
+from companion.apps.run import Companion
+from companion.config import load_config
 from companion.io import arrival_stamps as stamps
 from companion.io.udp_transport import DatagramBackend
 from companion.simulated import hostile
@@ -96,3 +102,51 @@ def test_an_injected_clock_is_not_given_the_kernels_stamps() -> None:
         assert not be.stamps_arrivals
     finally:
         be.close()
+
+
+# ------------------------------------------------------------------ the loop's hold
+
+class _Stamping:
+    def __init__(self, stamps_arrivals: bool) -> None:
+        self.stamps_arrivals = stamps_arrivals
+
+
+def _companion(**overrides: Any) -> Companion:
+    cfg = load_config([], {"output.status_period_s": 3600.0, **overrides})
+    cfg.link.connect = "udpin:127.0.0.1:0"
+    comp = Companion(cfg, status_stream=None)  # the real clock: time.monotonic
+    comp.backend = _Stamping(True)  # type: ignore[assignment]
+    comp.gate = SimpleNamespace(last_imu_rx=10.0)  # type: ignore[assignment]
+    comp._next_out = 100.0
+    return comp
+
+
+def test_the_loop_sleeps_until_just_before_the_next_send_and_never_longer() -> None:
+    comp = _companion()
+    assert comp.hold_s(100.0 - 0.02) == pytest.approx(0.02 - runmod.HOLD_LEAD_S)
+    assert comp.hold_s(100.0 - 1.0) == runmod.MAX_HOLD_S  # health is checked meanwhile
+    assert comp.hold_s(100.0 - runmod.HOLD_LEAD_S / 2) == 0.0  # due: read as it comes
+    assert comp.hold_s(101.0) == 0.0
+
+
+@pytest.mark.parametrize("why", ["switched off", "backend", "reference", "no imu",
+                                 "no schedule", "flood", "clock"])
+def test_the_loop_reads_as_it_comes_where_a_hold_would_move_or_lose_something(
+        why: str) -> None:
+    comp = _companion(**({"link.batch_receive": False} if why == "switched off" else {}))
+    if why == "backend":  # arrivals stamped as they are read: a hold would move them
+        comp.backend = _Stamping(False)  # type: ignore[assignment]
+    elif why == "reference":
+        comp.ref_backend = _Stamping(False)  # type: ignore[assignment]
+    elif why == "no imu":  # the first height comes as soon as it can
+        comp.gate = SimpleNamespace(last_imu_rx=None)  # type: ignore[assignment]
+    elif why == "no schedule":
+        comp._next_out = -math.inf
+    elif why == "flood":
+        comp._full_turn = True
+    elif why == "clock":
+        comp.clock = lambda: 99.0
+    assert comp.hold_s(99.0) == 0.0
+    if why in ("reference",):
+        comp.ref_backend = _Stamping(True)  # type: ignore[assignment]
+        assert comp.hold_s(99.0) == runmod.MAX_HOLD_S

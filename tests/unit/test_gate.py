@@ -143,6 +143,54 @@ def test_a_sample_older_than_the_due_time_waits_for_the_next_one() -> None:
     assert abs((len(stamps) - 1) / span - cfg.output.rate_hz) < 0.5
 
 
+def _sends(batch_s: float) -> list[tuple[float, float]]:
+    """(due time, arrival of the IMU sample sent) of every send when the loop reads
+    everything that arrived in each ``batch_s`` at the end of it, every message keeping
+    its own arrival time (the kernel's stamps); 0: each message read as it arrives."""
+    now = [0.0]
+    cfg = load_config([], {"output.status_period_s": 3600.0})
+    cfg.link.connect = "udpin:127.0.0.1:0"
+    comp = Companion(cfg, status_stream=None, clock=lambda: now[0])
+    comp.backend.send = lambda name, **f: None  # type: ignore[method-assign]
+    sends: list[tuple[float, float]] = []
+    inner = comp._maybe_send
+
+    def maybe_send(t: float, fresh: bool = False) -> None:
+        due, n = comp._next_out, comp.sent
+        inner(t, fresh)
+        if comp.sent > n and comp.gate.last_imu_rx is not None:
+            sends.append((due, comp.gate.last_imu_rx))
+
+    comp._maybe_send = maybe_send  # type: ignore[method-assign]
+    batch: list[tuple[float, Any]] = []
+    for r, msg in stream(14.0, offset=OFFSET):
+        t = r if msg.get_type() == "HIGHRES_IMU" else r - 0.0003
+        batch.append((t, msg))
+        if batch_s > 0 and t - batch[0][0] < batch_s:
+            continue
+        now[0] = t if batch_s == 0 else batch[0][0] + batch_s  # read at the batch's end
+        for ta, m in batch:
+            comp._on_rx(Received(ta, m))
+        batch.clear()
+        comp._maybe_send(now[0])  # the rest of the turn
+    comp.close()
+    return sends
+
+
+def test_a_batch_read_late_sends_the_first_sample_that_arrived_when_due() -> None:
+    """The batched receive (:meth:`Companion.hold_s`): a sample that arrived before the due
+    time is not sent because the batch holding it is read after the due time. What goes
+    out is the first sample that arrived at or after it — as when every message is read
+    as it comes — and the rate is kept."""
+    imu_period = 1 / 200
+    for batch_s in (0.0, 0.012, 0.03):
+        sends = _sends(batch_s)
+        assert len(sends) > 300, batch_s  # 30 Hz from ~2 s to 14 s
+        late = [arrival - due for due, arrival in sends[1:]]  # (the first: when converged)
+        assert min(late) >= 0.0, batch_s
+        assert max(late) < imu_period + 1e-6, batch_s
+
+
 def _glide_run(glide_mps: float | None, jump_m: float = 2.0, announce: bool = False
                ) -> tuple[HeightFuse, list[Outgoing], float, list[Outgoing]]:
     """ArduPilot at rest, converged by 12 s; at 12 s our height jumps by ``jump_m``
