@@ -46,6 +46,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -66,15 +67,18 @@ PAUSE_FIRST_S = 8.0
 PAUSE_EVERY_S = 4.0
 PAUSE_RANGE_S = (0.2, 0.8)
 DECODERS = ("fast", "pymavlink")
-PACED_FRAMES = 2000  # measure_offline: frames fed again with a sleep before each ...
-PACE_S = 0.0025  # ... of this long (the live loop's wake-ups are ~4.7 ms apart)
+PACED_FRAMES = 2000  # measure_offline: frames fed with a sleep before each ...
+PACE_S = 0.0025  # ... of this long (the live loop's wake-ups are ~4.7 ms apart read as
+#                   they come); and in batches of one output period with a sleep between
+BATCH_PACE_S = 1 / 30
 
 
 def measure(duration_s: float = 30.0, backend: str = "pymavlink", rate_hz: float = 30.0,
-            warmup_s: float = 8.0, decoder: str = "fast") -> dict[str, float]:
+            warmup_s: float = 8.0, decoder: str = "fast", batch_receive: bool = True
+            ) -> dict[str, float]:
     port = free_udp_port()
     cfg = load_config([], {"output.rate_hz": rate_hz, "output.status_period_s": 3600.0,
-                           "link.decoder": decoder})
+                           "link.decoder": decoder, "link.batch_receive": batch_receive})
     cfg.link.connect = f"udpin:127.0.0.1:{port}"
     comp = Companion(cfg, backend_name=backend, status_stream=None)
     comp.record_latency = True
@@ -102,8 +106,10 @@ def measure(duration_s: float = 30.0, backend: str = "pymavlink", rate_hz: float
         n_imu0 = comp.link.rates.rate("HIGHRES_IMU", time.monotonic())
         cpu0, wall0, sent0 = time.process_time(), time.monotonic(), comp.sent
         os0 = os.times()
+        turns, holds0 = 0, comp.holds
         while time.monotonic() - wall0 < duration_s:
             comp.step(0.01)
+            turns += 1
         cpu1, wall1 = time.process_time(), time.monotonic()
         os1 = os.times()
         imu_hz = comp.link.rates.rate("HIGHRES_IMU", wall1)
@@ -127,6 +133,9 @@ def measure(duration_s: float = 30.0, backend: str = "pymavlink", rate_hz: float
         "latency_max_ms": float(lat.max()) if lat.size else float("nan"),
         "samples": float(lat.size),
         "first_height_s": first_s,
+        "turns_per_s": turns / (wall1 - wall0),
+        "held_share": (comp.holds - holds0) / max(turns, 1),
+        "batched": float(comp._may_hold),
     }
 
 
@@ -136,11 +145,14 @@ def measure_offline(seconds: float = 30.0, backend: str = "pymavlink",
     frames for ``seconds`` of PX4 traffic (at the rates the companion asks for) are parsed
     with pymavlink and fed through :meth:`Companion._on_rx` on a simulated clock.
 
-    The last ``paced_frames`` are fed again the way the live loop meets them: the process
-    sleeps ``pace_s`` before each (the live loop wakes about every 4.7 ms), so caches and
-    branch predictors have gone cold (``companion_paced_us``, the same code and data;
-    only the feeding is timed). The ratio of the two is what the host charges for
-    sleeping between frames, which no change to the per-frame code removes."""
+    The last ``3 × paced_frames`` are fed, in time order, three ways: back to back
+    (``companion_steady_us``, the steady state), in batches of one output period with a
+    sleep of :data:`BATCH_PACE_S` before each (``companion_batched_us``, as the batched
+    receive meets them), and with a sleep of ``pace_s`` before each frame
+    (``companion_paced_us``, as a loop woken per datagram meets them, ~4.7 ms apart): after
+    a sleep caches and branch predictors have gone cold. Only the feeding is timed. The
+    ratios to the steady state are what the host charges for sleeping, which no change to
+    the per-frame code removes."""
     frames: list[tuple[float, bytes]] = []
     ds = load_scenario("multicopter", 1, max(60.0, seconds + 5.0))
     sim = SimAutopilot(ds, "px4", speed=1e6, sink=lambda t, b: frames.append((t, b)))
@@ -159,28 +171,44 @@ def measure_offline(seconds: float = 30.0, backend: str = "pymavlink",
     comp = Companion(cfg, backend_name=backend, status_stream=None, clock=lambda: now[0])
     sent: list[str] = []
     comp.backend.send = lambda name, **f: sent.append(name)  # type: ignore[method-assign]
-    n_paced = min(max(paced_frames, 0), len(msgs) // 2)
-    warm, paced = msgs[:len(msgs) - n_paced], msgs[len(msgs) - n_paced:]
-    t0 = time.perf_counter()
-    for t, ms in warm:
-        now[0] = t
-        for m in ms:
-            comp._on_rx(Received(t, m))
-    feed_s = time.perf_counter() - t0
-    paced_s = 0.0
+    n_paced = min(max(paced_frames, 0), len(msgs) // 6)
+    n_warm = len(msgs) - 3 * n_paced
     clock = time.perf_counter
-    for t, ms in paced:
-        now[0] = t
-        time.sleep(pace_s)
+
+    def feed(part: list[tuple[float, list[Any]]]) -> float:
         t1 = clock()
-        for m in ms:
-            comp._on_rx(Received(t, m))
-        paced_s += clock() - t1
+        for t, ms in part:
+            now[0] = t
+            for m in ms:
+                comp._on_rx(Received(t, m))
+        return clock() - t1
+
+    feed_s = feed(msgs[:n_warm])
+    steady_s = feed(msgs[n_warm:n_warm + n_paced])
+    batched = msgs[n_warm + n_paced:n_warm + 2 * n_paced]
+    batch_s, i = 0.0, 0
+    while i < len(batched):
+        time.sleep(BATCH_PACE_S)
+        j = i
+        while j < len(batched) and batched[j][0] < batched[i][0] + BATCH_PACE_S:
+            j += 1
+        batch_s += feed(batched[i:j])
+        i = j
+    paced_s = 0.0
+    for frame in msgs[n_warm + 2 * n_paced:]:
+        time.sleep(pace_s)
+        paced_s += feed([frame])
     n = len(frames)
-    n_warm = max(len(warm), 1)
+    n_warm = max(n_warm, 1)
+
+    def per_frame(seconds_fed: float) -> float:
+        return 1e6 * seconds_fed / n_paced if n_paced else math.nan
+
     return {"frames": float(n), "frames_per_s": n / seconds,
             "parse_us": 1e6 * parse_s / n, "companion_us": 1e6 * feed_s / n_warm,
-            "companion_paced_us": 1e6 * paced_s / n_paced if n_paced else math.nan,
+            "companion_steady_us": per_frame(steady_s),
+            "companion_paced_us": per_frame(paced_s),
+            "companion_batched_us": per_frame(batch_s),
             "paced_frames": float(n_paced),
             "cpu_percent": 100.0 * (parse_s / n + feed_s / n_warm) * n / seconds,
             "sent": float(sent.count("ODOMETRY"))}
@@ -200,6 +228,9 @@ def report(label: str, r: dict[str, float]) -> list[str]:
         f"{r['samples']:.0f} messages ({lat_ok} the goal p99 ≤ {GOAL_P99_MS:g} ms)",
         f"  first height {r['first_height_s']:.1f} s after start, the simulator's start-up "
         f"included ({first_ok} the goal ≤ {GOAL_FIRST_S:g} s)",
+        f"  wake-ups {r['turns_per_s']:.0f}/s ({100 * r['held_share']:.0f} % after a hold: "
+        + ("batched receive on kernel-stamped arrivals)" if r["batched"] else
+           "read as they come)"),
     ]
 
 
@@ -281,6 +312,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rate", type=float, default=30.0, help="output rate, Hz (default 30)")
     p.add_argument("--decoder", choices=(*DECODERS, "both"), default="both",
                    help="UDP frame decoder(s) measured (default both, in the same call)")
+    p.add_argument("--no-read-as-they-come", dest="read_as_they_come", action="store_false",
+                   help="skip the run of the fast decoder without the batched receive")
     p.add_argument("--offline-only", action="store_true",
                    help="only the per-frame cost without sockets")
     p.add_argument("--pauses", action="store_true",
@@ -299,20 +332,37 @@ def main(argv: list[str] | None = None) -> int:
           f"{o['parse_us']:.1f} µs/frame + companion {o['companion_us']:.1f} µs/frame = "
           f"{o['cpu_percent']:.1f} % of one core (the floor, without sockets and wake-ups)")
     if o["paced_frames"]:
-        print(f"  the same frames with a {1e3 * PACE_S:.1f} ms sleep before each (as the live "
-              f"loop meets them, caches cold): companion {o['companion_paced_us']:.1f} µs/frame, "
-              f"{o['companion_paced_us'] / o['companion_us']:.1f}× back to back "
-              f"({o['paced_frames']:.0f} frames)")
+        st = o["companion_steady_us"]
+        print(f"  steady state, {o['paced_frames']:.0f} frames each way: back to back "
+              f"{st:.1f} µs/frame; in batches of one output period with a "
+              f"{1e3 * BATCH_PACE_S:.0f} ms sleep before each (the batched receive) "
+              f"{o['companion_batched_us']:.1f} µs/frame ({o['companion_batched_us'] / st:.1f}×); "
+              f"with a {1e3 * PACE_S:.1f} ms sleep before each frame (read as they come, "
+              f"caches cold) {o['companion_paced_us']:.1f} µs/frame "
+              f"({o['companion_paced_us'] / st:.1f}×)")
     if args.offline_only:
         return 0
     decoders = DECODERS if args.decoder == "both" else (args.decoder,)
+    runs = [(d, True) for d in decoders]
+    if args.read_as_they_come and "fast" in decoders:
+        runs.insert(1, ("fast", False))
     results = {}
-    for decoder in decoders:  # one after the other, against the same simulated traffic
-        results[decoder] = measure(args.duration, args.backend, args.rate, decoder=decoder)
-        for line in report(f"{args.backend} backend, {decoder} decoder", results[decoder]):
+    for decoder, batched in runs:  # one after the other, against the same simulated traffic
+        r = measure(args.duration, args.backend, args.rate, decoder=decoder,
+                    batch_receive=batched)
+        results[(decoder, batched)] = r
+        label = f"{args.backend} backend, {decoder} decoder" + ("" if batched else
+                                                                 ", read as they come")
+        for line in report(label, r):
             print(line, flush=True)
-    if len(results) == 2:
-        fa, pm = results["fast"], results["pymavlink"]
+    if ("fast", False) in results:
+        fa, ac = results[("fast", True)], results[("fast", False)]
+        print(f"batched vs read as they come: CPU {fa['cpu_percent']:.1f} % vs "
+              f"{ac['cpu_percent']:.1f} %, wake-ups {fa['turns_per_s']:.0f} vs "
+              f"{ac['turns_per_s']:.0f}/s, p99 {fa['latency_p99_ms']:.2f} vs "
+              f"{ac['latency_p99_ms']:.2f} ms")
+    if ("fast", True) in results and ("pymavlink", True) in results:
+        fa, pm = results[("fast", True)], results[("pymavlink", True)]
         print(f"fast decoder vs pymavlink: CPU {fa['cpu_percent']:.1f} % vs "
               f"{pm['cpu_percent']:.1f} %, p50 {fa['latency_p50_ms']:.2f} vs "
               f"{pm['latency_p50_ms']:.2f} ms, p99 {fa['latency_p99_ms']:.2f} vs "

@@ -48,7 +48,9 @@ def test_bench_live_measures_both_decoders_in_one_call(capsys) -> None:
     out = capsys.readouterr().out
     assert "fast decoder:" in out and "pymavlink decoder:" in out
     assert "fast decoder vs pymavlink: CPU" in out
-    assert "caches cold): companion" in out
+    assert "(read as they come, caches cold)" in out
+    assert "read as they come:" in out and "batched vs read as they come: CPU" in out
+    assert "batched receive on kernel-stamped arrivals" in out  # (Linux: the kernel stamps)
 
 
 def test_bench_live_offline_measures_back_to_back_and_paced_frames() -> None:
@@ -57,6 +59,7 @@ def test_bench_live_offline_measures_back_to_back_and_paced_frames() -> None:
     o = measure_offline(2.0, paced_frames=100, pace_s=0.0)
     assert o["paced_frames"] == 100
     assert o["companion_us"] > 0 and o["companion_paced_us"] > 0
+    assert o["companion_batched_us"] > 0 and o["companion_steady_us"] > 0
     assert o["sent"] > 0
     assert measure_offline(2.0, paced_frames=0)["paced_frames"] == 0
 
