@@ -84,6 +84,8 @@ class Link:
         self.identity.listeners.append(self._vehicle_changed)
         self.rates = RateMeter()
         self.timesync = Timesync(backend, clock_ns, answer=cfg.answer_timesync)
+        # arrivals are on the backend's clock: the same as clock_ns's only for the defaults
+        self._arrival_on_ns_clock = clock is time.monotonic and clock_ns is time.monotonic_ns
         self.streams = StreamRequests(backend, cfg, self._event)
         self.texts = StatusTexts(backend)
         self.events: list[tuple[str, str]] = []
@@ -178,8 +180,8 @@ class Link:
         self.identity.vehicle_heard(rx.t)
         if not self.connected:
             self._regained(rx.t)
-        if kind == "TIMESYNC":
-            self.timesync.handle(msg)
+        if kind == "TIMESYNC":  # its arrival, where that is on the clock TIMESYNC uses
+            self.timesync.handle(msg, int(rx.t * 1e9) if self._arrival_on_ns_clock else None)
             return None
         if kind == "COMMAND_ACK":
             self.streams.ack(msg, self.clock())

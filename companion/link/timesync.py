@@ -24,6 +24,14 @@ clocks drift apart (a crystal's ppm, a simulator running a few % slow):
 
 Round trips of seconds (a slow radio) only widen the bound on each sample; the pending
 requests are kept for :data:`MAX_PENDING` periods.
+
+**Arrival times.** Where the transport stamps each message as it arrives (the kernel's
+stamps, :mod:`companion.io.arrival_stamps`), a reply's round trip ends at its arrival,
+not when the loop read it. The autopilot's requests are answered when they are read —
+PX4 uses only round trips under 10 ms (``MAX_RTT_SAMPLE``), so the loop must read them
+promptly: :class:`RequestCadence` learns when the next request will come (PX4 sends them
+at a steady 10 Hz in onboard mode) for the loop's batched receive to be awake for it, and
+the delay of every answer (read − arrival) is kept (:attr:`Timesync.answer_delays`).
 """
 
 from __future__ import annotations
@@ -47,6 +55,11 @@ RTT_KEEP = 1.5  # replies with a round trip above RTT_KEEP × the smallest (+1 m
 SLEW = 0.005  # s per s: how fast the published mapping moves to a new fit
 STEP_S = 0.5  # a discrepancy this large is a step (the autopilot's clock was set)
 MAX_RATE = 0.1  # a fitted rate beyond ±10 % is not believed
+CADENCE_INTERVALS = 8  # request intervals the cadence is learned from ...
+CADENCE_MIN_S, CADENCE_MAX_S = 0.01, 2.0  # ... between these ...
+CADENCE_JITTER_S = 0.002  # ... steady when their median deviation is within this
+CADENCE_QUIET_S = 3.0  # no request for this long: the autopilot does not send them
+REQUEST_MISS_S = 0.005  # a request this late is missed: the next one is expected
 
 
 @dataclass(slots=True, frozen=True)
@@ -77,12 +90,63 @@ class _Line:
         return self.a + self.b * (t - self.t0)
 
 
+class RequestCadence:
+    """When the autopilot's next TIMESYNC request will arrive: its requests come at a
+    steady rate (PX4: 10 Hz), learned from the median of the last
+    :data:`CADENCE_INTERVALS` intervals between arrivals."""
+
+    __slots__ = ("_intervals", "last")
+
+    def __init__(self) -> None:
+        self._intervals: collections.deque[float] = collections.deque(
+            maxlen=CADENCE_INTERVALS)
+        self.last = -math.inf
+
+    def heard(self, t: float) -> None:
+        """A request arrived at ``t`` (s, our clock)."""
+        if not math.isfinite(t):
+            return
+        dt = t - self.last
+        if dt <= 0.0:
+            return
+        if dt <= CADENCE_MAX_S:
+            self._intervals.append(dt)
+        else:
+            self._intervals.clear()  # a pause: learned again
+        self.last = t
+
+    def period(self) -> float | None:
+        """The steady interval between requests (s), or None when there is none."""
+        iv = self._intervals
+        if len(iv) < 3:
+            return None
+        s = sorted(iv)
+        p = s[len(s) // 2]
+        mad = sorted(abs(x - p) for x in s)[len(s) // 2]
+        if not CADENCE_MIN_S <= p <= CADENCE_MAX_S or mad > CADENCE_JITTER_S:
+            return None
+        return p
+
+    def expected(self, now: float) -> float | None:
+        """The arrival time of the next request not yet missed; ``-inf`` while requests
+        come but not at a steady rate (the next may come any moment); None when none have
+        come for :data:`CADENCE_QUIET_S`."""
+        if now - self.last > CADENCE_QUIET_S:
+            return None
+        p = self.period()
+        if p is None:
+            return -math.inf
+        k = max(1, math.ceil((now - REQUEST_MISS_S - self.last) / p))
+        return self.last + k * p
+
+
 class Timesync:
     """The TIMESYNC exchange on one link (``clock_ns``: our monotonic clock)."""
 
     __slots__ = ("_backend", "_clock_ns", "_corr", "_corr_t", "_fit", "_last_reply",
                  "_last_sent", "_points", "_samples", "_tokens", "_tokens_t", "answer",
-                 "answered", "generation", "pending", "replies", "steps", "unanswered")
+                 "answer_delays", "answered", "cadence", "generation", "pending", "replies",
+                 "steps", "unanswered")
 
     def __init__(self, backend: Backend, clock_ns: Callable[[], int], answer: bool = True
                  ) -> None:
@@ -91,6 +155,8 @@ class Timesync:
         self.answer = answer
         self.answered = 0  # the autopilot's requests we answered
         self.unanswered = 0  # ... and those beyond the answer rate
+        self.cadence = RequestCadence()  # when the autopilot's next request comes
+        self.answer_delays: collections.deque[float] = collections.deque(maxlen=4096)
         self.replies = 0  # replies to our requests
         self.steps = 0
         self.generation = 0
@@ -116,34 +182,45 @@ class Timesync:
         self.generation += 1
 
     # ------------------------------------------------------------------ the exchange
-    def handle(self, msg: Message) -> None:
-        """A TIMESYNC from the autopilot: its request, or the reply to one of ours."""
+    def handle(self, msg: Message, arrival_ns: int | None = None) -> None:
+        """A TIMESYNC from the autopilot: its request, or the reply to one of ours.
+        ``arrival_ns``: when it arrived on ``clock_ns``'s clock, where the transport
+        stamps arrivals (None: now)."""
         tc1, ts1 = int(msg.tc1), int(msg.ts1)
+        now_ns = self._clock_ns()
+        arrived_ns = now_ns if arrival_ns is None else min(arrival_ns, now_ns)
         if tc1 == 0:
-            if self.answer:
-                self._answer(ts1)
+            self.cadence.heard(arrived_ns * 1e-9)
+            if self.answer and self._answer(ts1):
+                self.answer_delays.append((now_ns - arrived_ns) * 1e-9)
             return
         sent = self.pending.pop(ts1, None)
         if sent is None:
             return  # a reply to someone else's request (or a stale one)
-        now_ns = self._clock_ns()
+        now_ns = arrived_ns
         rtt = now_ns - ts1
         if rtt < 0:
             return
         mid_ns = (ts1 + now_ns) / 2.0
         self.add_sample(mid_ns * 1e-9, (tc1 - mid_ns) * 1e-9, rtt * 1e-9)
 
-    def _answer(self, ts1: int) -> None:
+    def _answer(self, ts1: int) -> bool:
         now = self._clock_ns() * 1e-9
         self._tokens = min(float(ANSWER_BURST),
                            self._tokens + (now - self._tokens_t) * ANSWER_RATE_HZ)
         self._tokens_t = now
         if self._tokens < 1.0:
             self.unanswered += 1
-            return
+            return False
         self._tokens -= 1.0
         self._backend.send("TIMESYNC", tc1=self._clock_ns(), ts1=ts1)
         self.answered += 1
+        return True
+
+    def request_expected(self, now: float) -> float | None:
+        """When the autopilot's next request should arrive (s; see
+        :meth:`RequestCadence.expected`), or None when it sends none we answer."""
+        return self.cadence.expected(now) if self.answer else None
 
     def poll(self, t: float) -> None:
         """Send our own request every :data:`PERIOD_S`."""

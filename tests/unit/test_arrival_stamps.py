@@ -150,3 +150,30 @@ def test_the_loop_reads_as_it_comes_where_a_hold_would_move_or_lose_something(
     if why in ("reference",):
         comp.ref_backend = _Stamping(True)  # type: ignore[assignment]
         assert comp.hold_s(99.0) == runmod.MAX_HOLD_S
+
+
+def test_the_loop_is_awake_for_the_autopilots_next_timesync_request() -> None:
+    """PX4 uses TIMESYNC round trips under 10 ms only: the hold ends REQUEST_LEAD_S before
+    the next request is due, none is taken until it has come (or is given up), and none
+    at all while requests come at no steady rate."""
+    comp = _companion()
+    cadence = comp.link.timesync.cadence
+    for k in range(10):  # 10 Hz requests, the last at 99.95
+        cadence.heard(99.05 + 0.1 * k)
+    now = 99.96  # the next request due at 100.05, the next send at 100.0
+    assert comp.hold_s(now) == pytest.approx(100.0 - runmod.HOLD_LEAD_S - now)
+    comp._next_out = 100.2
+    now = 100.02
+    assert comp.hold_s(now) == pytest.approx(100.05 - runmod.REQUEST_LEAD_S - now)
+    assert comp.hold_s(100.049) == 0.0  # it is due: read as it comes
+    assert comp.hold_s(100.05 + 0.004) == 0.0  # still awaited
+    # missed by more than REQUEST_MISS_S: the hold runs to the one after
+    comp._next_out = 100.3
+    assert comp.hold_s(100.11) == pytest.approx(100.15 - runmod.REQUEST_LEAD_S - 100.11)
+    cadence.heard(100.07)  # an unsteady interval ...
+    cadence.heard(100.30)
+    cadence.heard(100.33)
+    cadence.heard(100.61)
+    cadence.heard(100.64)
+    assert cadence.period() is None
+    assert comp.hold_s(100.65) == 0.0  # ... the next may come any moment

@@ -5,13 +5,21 @@ from __future__ import annotations
 
 import heapq
 import itertools
+import math
 import random
 from dataclasses import dataclass
 from typing import Any
 
 import pytest
 
-from companion.link.timesync import ANSWER_BURST, ANSWER_RATE_HZ, Timesync
+from companion.link.timesync import (
+    ANSWER_BURST,
+    ANSWER_RATE_HZ,
+    CADENCE_QUIET_S,
+    REQUEST_MISS_S,
+    RequestCadence,
+    Timesync,
+)
 
 
 @dataclass
@@ -147,3 +155,70 @@ def test_reset_forgets_and_counts_a_generation() -> None:
     w.ts.reset()
     assert w.ts.companion_to_autopilot(w.t) is None
     assert w.ts.health(w.t).generation == 1
+
+
+# ------------------------------------------------------------------ arrival times, cadence
+
+def test_a_reply_read_late_measures_its_round_trip_to_its_arrival() -> None:
+    """With the transport's arrival stamp the round trip ends when the reply came, not
+    when the (batched) loop read it: the sample is as good as one read at once."""
+    w = Wire(0.0, 50.0, lambda: 0.002, lambda: 0.002)
+    w.ts.poll(w.t)
+    (arrival, _, msg), = w.replies
+    w.t = arrival + 0.030  # read 30 ms after it came
+    w.ts.handle(msg, arrival_ns=int(arrival * 1e9))
+    assert w.ts.health(w.t).rtt_min_s == pytest.approx(0.004, abs=1e-6)
+    late = Wire(0.0, 50.0, lambda: 0.002, lambda: 0.002)
+    late.ts.poll(late.t)
+    (arrival, _, msg), = late.replies
+    late.t = arrival + 0.030
+    late.ts.handle(msg)  # no arrival stamp: the read time
+    assert late.ts.health(late.t).rtt_min_s == pytest.approx(0.034, abs=1e-6)
+
+
+def test_an_answer_records_how_long_after_its_arrival_it_went() -> None:
+    w = Wire(0.0, 0.0, lambda: 0.001, lambda: 0.001)
+    w.ts.handle(Ts(0, 123), arrival_ns=int((w.t - 0.004) * 1e9))
+    w.ts.handle(Ts(0, 124))  # read as it came
+    w.ts.handle(Ts(0, 125), arrival_ns=int((w.t + 5.0) * 1e9))  # "after now": now
+    assert list(w.ts.answer_delays) == pytest.approx([0.004, 0.0, 0.0], abs=1e-6)
+    assert [f["ts1"] for n, f in w.sent if n == "TIMESYNC"] == [123, 124, 125]
+
+
+def test_the_cadence_of_steady_requests_says_when_the_next_comes() -> None:
+    c = RequestCadence()
+    assert c.expected(0.0) is None  # none heard
+    rng = random.Random(3)
+    t = 100.0
+    for _ in range(10):  # PX4's 10 Hz, with a little jitter
+        t += 0.1 + rng.uniform(-0.0005, 0.0005)
+        c.heard(t)
+    assert c.period() == pytest.approx(0.1, abs=0.001)
+    assert c.expected(t + 0.05) == pytest.approx(t + 0.1, abs=0.001)
+    assert c.expected(t + 0.1 + REQUEST_MISS_S / 2) == pytest.approx(t + 0.1, abs=0.001)
+    # missed (later than REQUEST_MISS_S): the one after it is expected
+    assert c.expected(t + 0.1 + 2 * REQUEST_MISS_S) == pytest.approx(t + 0.2, abs=0.002)
+    assert c.expected(t + CADENCE_QUIET_S + 0.01) is None  # no longer sent
+
+
+def test_requests_at_no_steady_rate_may_come_any_moment() -> None:
+    c = RequestCadence()
+    rng = random.Random(4)
+    t = 0.0
+    for _ in range(10):
+        t += rng.uniform(0.03, 0.3)
+        c.heard(t)
+    assert c.period() is None
+    assert c.expected(t + 0.01) == -math.inf
+
+
+def test_hostile_arrival_times_leave_the_cadence_as_it_was() -> None:
+    c = RequestCadence()
+    for k in range(1, 8):
+        c.heard(10.0 + 0.1 * k)
+    before = (c.period(), c.last)
+    for bad in (math.nan, math.inf, -math.inf, 5.0, c.last):  # not finite, backwards, again
+        c.heard(bad)
+    assert (c.period(), c.last) == before
+    c.heard(c.last + 10.0)  # after a pause of 10 s: learned again
+    assert c.period() is None
