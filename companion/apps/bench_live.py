@@ -9,7 +9,9 @@ once the companion is sending:
 * CPU share = Δ process CPU time / Δ wall time (100 % = one core);
 * latency = from the arrival of the IMU message (the time stamped by the backend before
   the frame is parsed) to the return of the send of the estimate propagated to it, p50/p99;
-* first height = from the simulated autopilot's start to the companion's first send.
+* first height = from the simulated autopilot's start to the companion's first send;
+* TIMESYNC: how long after its arrival each of the autopilot's requests was read and
+  answered (PX4 uses only round trips under 10 ms).
 
 Both UDP frame decoders are measured in the same call, one after the other against the
 same simulated traffic: the project's own (``fast``, :mod:`companion.io.frames`) and
@@ -61,6 +63,7 @@ from companion.simulated.scenario import Fault, load_scenario
 GOAL_CPU = 2.0
 GOAL_P99_MS = 2.0
 GOAL_FIRST_S = 2.0
+GOAL_TIMESYNC_MS = 5.0  # an answer read this late leaves PX4 little of its 10 ms round trip
 PAUSE_KINDS = ("input stall", "stream hiccup", "loop stall")
 PAUSES = 3  # pauses per session, one every PAUSE_EVERY_S from PAUSE_FIRST_S
 PAUSE_FIRST_S = 8.0
@@ -103,6 +106,7 @@ def measure(duration_s: float = 30.0, backend: str = "pymavlink", rate_hz: float
         while time.monotonic() - t_start < warmup_s:
             comp.step(0.01)
         comp.latencies.clear()
+        comp.link.timesync.answer_delays.clear()
         n_imu0 = comp.link.rates.rate("HIGHRES_IMU", time.monotonic())
         cpu0, wall0, sent0 = time.process_time(), time.monotonic(), comp.sent
         os0 = os.times()
@@ -121,6 +125,7 @@ def measure(duration_s: float = 30.0, backend: str = "pymavlink", rate_hz: float
         except subprocess.TimeoutExpired:
             sim.kill()
     lat = np.array(comp.latencies) * 1e3
+    ts = np.array(comp.link.timesync.answer_delays) * 1e3
     return {
         "duration_s": wall1 - wall0,
         "imu_hz": float(imu_hz or n_imu0),
@@ -133,6 +138,10 @@ def measure(duration_s: float = 30.0, backend: str = "pymavlink", rate_hz: float
         "latency_max_ms": float(lat.max()) if lat.size else float("nan"),
         "samples": float(lat.size),
         "first_height_s": first_s,
+        "timesync_p99_ms": float(np.percentile(ts, 99)) if ts.size else float("nan"),
+        "timesync_max_ms": float(ts.max()) if ts.size else float("nan"),
+        "timesync_late": float((ts > GOAL_TIMESYNC_MS).sum()),
+        "timesync_answers": float(ts.size),
         "turns_per_s": turns / (wall1 - wall0),
         "held_share": (comp.holds - holds0) / max(turns, 1),
         "batched": float(comp._may_hold),
@@ -228,6 +237,10 @@ def report(label: str, r: dict[str, float]) -> list[str]:
         f"{r['samples']:.0f} messages ({lat_ok} the goal p99 ≤ {GOAL_P99_MS:g} ms)",
         f"  first height {r['first_height_s']:.1f} s after start, the simulator's start-up "
         f"included ({first_ok} the goal ≤ {GOAL_FIRST_S:g} s)",
+        f"  TIMESYNC requests answered {r['timesync_answers']:.0f}: read after arrival p99 "
+        f"{r['timesync_p99_ms']:.2f} ms, max {r['timesync_max_ms']:.2f} ms, "
+        f"{r['timesync_late']:.0f} later than {GOAL_TIMESYNC_MS:g} ms (PX4 uses round trips "
+        f"under 10 ms)",
         f"  wake-ups {r['turns_per_s']:.0f}/s ({100 * r['held_share']:.0f} % after a hold: "
         + ("batched receive on kernel-stamped arrivals)" if r["batched"] else
            "read as they come)"),
