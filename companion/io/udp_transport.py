@@ -72,6 +72,7 @@ MAX_SYSTEMS = 8192  # (sysid, compid) -> address remembered (> what one turn can
 PIN_HOLD_S = 3.0  # a pinned peer silent this long may be replaced
 RECV_SIZE = 65535
 RCVBUF_BYTES = 1 << 20
+DOUBT_S = 1.0  # after a kernel stamp not believed, arrivals are not called kernel-stamped
 # the messages that tell which address a system speaks from (a reference script may send
 # no HEARTBEAT)
 _PEER_IDS = frozenset(msg_id(n) for n in ("HEARTBEAT", *BARO_TYPES))
@@ -157,11 +158,14 @@ class DatagramBackend(Backend):
         self.received = 0
         self.late_stamps = 0  # kernel stamps not believed (the read time used instead)
         self._kernel_stamps = False
+        self._late_until = -float("inf")  # a stamp was not believed: read as they come
 
     @property
     def stamps_arrivals(self) -> bool:
-        """True when arrival times are the kernel's: reading late does not move them."""
-        return self._kernel_stamps
+        """True when arrival times are the kernel's: reading late does not move them —
+        and none has had to be replaced by its read time for :data:`DOUBT_S` (a wall
+        clock stepped under us: then reading late would move them)."""
+        return self._kernel_stamps and self._clock() >= self._late_until
 
     # -- Backend ---------------------------------------------------------------------------
     def open(self) -> None:
@@ -238,6 +242,7 @@ class DatagramBackend(Backend):
                 tk = local_arrival(stamp_of(anc), offset, t)
                 if tk is None:
                     self.late_stamps += 1
+                    self._late_until = t + DOUBT_S
                 else:
                     t = tk
             n += 1

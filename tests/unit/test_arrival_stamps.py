@@ -95,6 +95,31 @@ def test_a_datagram_read_late_keeps_the_time_it_arrived() -> None:
     assert "late_stamps" in be.link_counters()
 
 
+def test_a_stamp_not_believed_stops_the_batched_reads_for_a_while(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A wall clock stepped under us (the stamp is then far from the read): the read time
+    is used, counted, and for DOUBT_S the backend does not say its arrivals are the
+    kernel's — the loop reads as they come meanwhile."""
+    be = _stamping_backend()
+    port = be.local_port()
+    assert port
+    sender = hostile.Sender(("127.0.0.1", port), 1, 1)
+    monkeypatch.setattr(stamps, "local_arrival", lambda stamp, offset, read_t: None)
+    try:
+        sender.send(hostile.autopilot_heartbeat(sender.mav))
+        got: list[Any] = []
+        t_end = time.monotonic() + 3.0
+        while not got and time.monotonic() < t_end:
+            got.extend(be.recv(0.05))
+        assert got and be.late_stamps == 1
+        assert not be.stamps_arrivals
+        be._late_until = time.monotonic() - 1e-3  # DOUBT_S later
+        assert be.stamps_arrivals
+    finally:
+        sender.close()
+        be.close()
+
+
 def test_an_injected_clock_is_not_given_the_kernels_stamps() -> None:
     be = DatagramBackend("udpin:127.0.0.1:0", clock=lambda: 5.0)
     be.open()
