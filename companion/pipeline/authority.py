@@ -424,9 +424,9 @@ class Identity:
         c[sysid] = c.get(sysid, 0) + 1
 
     def reference_sample(self, t: float, pressure_pa: float) -> bool:
-        """A pressure of the reference that arrived at ``t`` (receive clock): True when it
-        may be used; False on probation, or when it contradicts its role (the reference is
-        then refused for good and reported)."""
+        """A pressure of the reference that arrived at ``t`` (its arrival on the vehicle
+        clock): True when it may be used; False on probation, or when it contradicts its
+        role (the reference is then refused for good and reported)."""
         watch = self._watch
         if watch is None or self.reference is None:
             return False

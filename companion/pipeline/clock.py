@@ -31,7 +31,9 @@ own history (:meth:`Timeline.follow_log`).
 :class:`ClockMap` — a running map between the receive clock r (the tlog timestamp, or
 ``time.monotonic()`` live) and the vehicle clock v. The offset o = r − v is the transport
 latency plus a clock offset that drifts: a crystal's ppm, or a simulator running at 0.95×
-real time (a skew of 1/0.95 − 1 ≈ 5 %). Latency is never negative and mostly small, so the
+real time (a skew of 1/0.95 − 1 ≈ 5 %), or one run ten times faster (SITL's speed-up: the
+receive clock then runs at a tenth of the vehicle's; up to 50× is believed). Latency is
+never negative and mostly small, so the
 *lower envelope* of o is the clock relation. Per window of ``window_s`` of vehicle time
 the minimum offset is kept; a weighted least-squares line o(v) = a + b·(v − v_ref)
 through the last ``windows`` minima (exponential forgetting, time constant
@@ -56,6 +58,10 @@ WRAP_MS_S = 2**32 / 1000.0  # time_boot_ms wraps after this many seconds (49.7 d
 LOG_JUMP_S = 10.0  # a log's clock going forward more than this between two samples is held
 LOG_HOLD_MAX = 64  # samples held at most for another stream of a log to speak
 MAX_PERIOD_S = 1.0  # the longest sample period a new epoch of a log continues by
+# the receive clock's rate against the vehicle's that the map believes, dr/dv = 1 + b: a
+# simulation run up to 50× faster than real time (SITL --speedup, PX4_SIM_SPEED_FACTOR)
+# or 2× slower; a fit beyond (a log written as fast as it could be) is no clock relation
+MIN_RATE, MAX_RATE_RATIO = 1.0 / 50.0, 2.0
 
 # approve(first candidate raw time, its receive time, receive time now) -> start the epoch?
 Approve = Callable[[float, float | None, float | None], bool]
@@ -438,7 +444,7 @@ class ClockMap:
             svv += w * dv * dv
             svo += w * dv * (o - om)
         b = svo / svv if svv > 1e-9 else 0.0
-        if not math.isfinite(b) or abs(b) > 0.5:
+        if not (math.isfinite(b) and MIN_RATE <= 1.0 + b <= MAX_RATE_RATIO):
             b = 0.0
         # the line through the weighted mean, then lowered so no recent minimum lies below
         a = om

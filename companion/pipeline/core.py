@@ -457,7 +457,13 @@ class Pipeline:
         if recv_t is None:
             self.counters.reference_ignored += 1
             return False
-        if not ident.reference_sample(recv_t, p):
+        # its role is judged on the vehicle clock: a simulation run faster than real time
+        # compresses the receive clock, and the weather with it
+        t_v = self.clock.to_vehicle(recv_t)
+        if t_v is None:
+            self.counters.reference_before_clock += 1
+            return False
+        if not ident.reference_sample(t_v, p):
             self.counters.reference_held += 1  # on probation, or refused just now
             self.counters.reference_revoked = ident.revoked
             return False

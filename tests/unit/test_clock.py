@@ -113,6 +113,31 @@ def test_clockmap_tracks_a_slow_simulator() -> None:
     assert cm.to_receive(100.0) == pytest.approx(1.7e9 + 100 / 0.95 + 0.002, abs=0.01)
 
 
+@pytest.mark.parametrize("speed", [3.0, 10.0, 40.0])
+def test_clockmap_tracks_a_simulation_run_faster_than_real_time(speed: float) -> None:
+    """SITL at --speedup N (PX4_SIM_SPEED_FACTOR): the receive clock runs at 1/N of the
+    vehicle's. The map believes it (up to 50×), so a receive time is placed on the vehicle
+    clock where it belongs."""
+    rng = np.random.default_rng(2)
+    tv = np.arange(0.0, 60.0, 0.005)
+    tr = 1.7e9 + tv / speed + _latency(rng, tv.size) / speed
+    cm = ClockMap()
+    for v, r in zip(tv, tr, strict=True):
+        cm.update(v, r)
+    assert 1.0 + cm.skew == pytest.approx(1.0 / speed, rel=0.02)
+    assert cm.to_vehicle(1.7e9 + 50.0 / speed) == pytest.approx(50.0, abs=0.05)
+
+
+def test_clockmap_does_not_believe_a_rate_no_clock_runs_at() -> None:
+    """A tlog written as fast as it could be: every receive time within microseconds. No
+    relation of two clocks: the skew stays 0 (and the samples fall off the vehicle clock,
+    counted, rather than being placed by a wild rate)."""
+    cm = ClockMap()
+    for v in np.arange(0.0, 30.0, 0.005):
+        cm.update(float(v), 1.7e9 + float(v) * 1e-6)
+    assert cm.skew == 0.0
+
+
 def test_clockmap_resets_on_a_lasting_step_and_ignores_outliers() -> None:
     cm = ClockMap()
     tv = np.arange(0.0, 20.0, 0.005)
