@@ -74,7 +74,6 @@ TURN_BUDGET_S = 0.015  # messages handled per turn for this long at most (a floo
 HOLD_LEAD_S = 0.001  # batched receive: wake this long before a send is due ...
 MAX_HOLD_S = HEALTH_CHECK_PERIOD_S  # ... sleeping this long at most ...
 HOLD_MAX_BATCH = 256  # ... and not after a turn this full (a flood: read as it comes)
-REQUEST_LEAD_S = 0.002  # awake this long before the autopilot's next TIMESYNC request
 
 
 class Companion:
@@ -198,10 +197,10 @@ class Companion:
         with ~2 wake-ups per output period instead of one per datagram.
 
         The autopilot's TIMESYNC requests must be answered at once (PX4 uses round trips
-        under 10 ms only): the loop is awake from :data:`REQUEST_LEAD_S` before the next
-        one is due until it comes (:class:`companion.link.timesync.RequestCadence`; a
-        request later than ``REQUEST_MISS_S`` is given up), and does not hold at all
-        while requests come at no steady rate.
+        under 10 ms only): the loop is awake from shortly before the next one is due until
+        it comes, or is late enough to be given up
+        (:meth:`companion.link.timesync.RequestCadence.awake_from`), and does not hold at
+        all while requests come at no steady rate.
 
         Never before the IMU flows (the first height), after a turn of
         :data:`HOLD_MAX_BATCH` messages (a flood is read as it comes), on an injected
@@ -210,9 +209,9 @@ class Companion:
                 or not math.isfinite(self._next_out)):
             return 0.0
         wake = self._next_out - HOLD_LEAD_S
-        request = self.link.timesync.request_expected(now)
+        request = self.link.timesync.request_awake_from(now)
         if request is not None:
-            wake = min(wake, request - REQUEST_LEAD_S)
+            wake = min(wake, request)
         return max(0.0, min(wake - now, MAX_HOLD_S))
 
     def step(self, timeout_s: float = 0.01) -> None:

@@ -56,10 +56,12 @@ SLEW = 0.005  # s per s: how fast the published mapping moves to a new fit
 STEP_S = 0.5  # a discrepancy this large is a step (the autopilot's clock was set)
 MAX_RATE = 0.1  # a fitted rate beyond ±10 % is not believed
 CADENCE_INTERVALS = 8  # request intervals the cadence is learned from ...
-CADENCE_MIN_S, CADENCE_MAX_S = 0.01, 2.0  # ... between these ...
-CADENCE_JITTER_S = 0.002  # ... steady when their median deviation is within this
-CADENCE_QUIET_S = 3.0  # no request for this long: the autopilot does not send them
-REQUEST_MISS_S = 0.005  # a request this late is missed: the next one is expected
+CADENCE_MIN_S, CADENCE_MAX_S = 0.01, 30.0  # ... between these (PX4 0.1 s, ArduPilot 10 s)
+CADENCE_JITTER_S = 0.002  # ... steady when their median deviation is within this ...
+CADENCE_JITTER_SHARE = 0.005  # ... or this share of the interval, if more
+CADENCE_QUIET_S = 3.0  # no request for this long (or 2 intervals): none are sent now
+REQUEST_LEAD_S = 0.002  # awake this long before a request is due (+ 2 deviations) ...
+REQUEST_MISS_S = 0.005  # ... until it is this late (+ 3 deviations): then it is missed
 
 
 @dataclass(slots=True, frozen=True)
@@ -92,8 +94,9 @@ class _Line:
 
 class RequestCadence:
     """When the autopilot's next TIMESYNC request will arrive: its requests come at a
-    steady rate (PX4: 10 Hz), learned from the median of the last
-    :data:`CADENCE_INTERVALS` intervals between arrivals."""
+    steady rate (PX4 onboard: 10 Hz, PX4 SITL ~50 Hz; ArduPilot: every 10 s), learned from
+    the median of the last :data:`CADENCE_INTERVALS` intervals between arrivals and their
+    median deviation (which widens the window the loop is awake in)."""
 
     __slots__ = ("_intervals", "last")
 
@@ -115,29 +118,42 @@ class RequestCadence:
             self._intervals.clear()  # a pause: learned again
         self.last = t
 
-    def period(self) -> float | None:
-        """The steady interval between requests (s), or None when there is none."""
+    def steady(self) -> tuple[float, float] | None:
+        """(interval, median deviation) of steady requests (s), or None when they are not
+        (too few, or scattered beyond :data:`CADENCE_JITTER_S` /
+        :data:`CADENCE_JITTER_SHARE`)."""
         iv = self._intervals
         if len(iv) < 3:
             return None
         s = sorted(iv)
         p = s[len(s) // 2]
         mad = sorted(abs(x - p) for x in s)[len(s) // 2]
-        if not CADENCE_MIN_S <= p <= CADENCE_MAX_S or mad > CADENCE_JITTER_S:
+        if (not CADENCE_MIN_S <= p <= CADENCE_MAX_S
+                or mad > max(CADENCE_JITTER_S, CADENCE_JITTER_SHARE * p)):
             return None
-        return p
+        return p, mad
 
-    def expected(self, now: float) -> float | None:
-        """The arrival time of the next request not yet missed; ``-inf`` while requests
-        come but not at a steady rate (the next may come any moment); None when none have
-        come for :data:`CADENCE_QUIET_S`."""
-        if now - self.last > CADENCE_QUIET_S:
+    def period(self) -> float | None:
+        """The steady interval between requests (s), or None when there is none."""
+        st = self.steady()
+        return st[0] if st is not None else None
+
+    def awake_from(self, now: float) -> float | None:
+        """From when the loop must be awake for the next request not yet missed (its
+        expected arrival less :data:`REQUEST_LEAD_S` and two deviations; missed once it is
+        :data:`REQUEST_MISS_S` and three deviations late); ``-inf`` while requests come
+        but not at a steady rate (the next may come any moment); None when none have come
+        for :data:`CADENCE_QUIET_S` or two intervals."""
+        st = self.steady()
+        quiet = max(CADENCE_QUIET_S, 2.0 * st[0]) if st is not None else CADENCE_QUIET_S
+        if now - self.last > quiet:
             return None
-        p = self.period()
-        if p is None:
+        if st is None:
             return -math.inf
-        k = max(1, math.ceil((now - REQUEST_MISS_S - self.last) / p))
-        return self.last + k * p
+        p, mad = st
+        miss = REQUEST_MISS_S + 3.0 * mad
+        k = max(1, math.ceil((now - miss - self.last) / p))
+        return self.last + k * p - REQUEST_LEAD_S - 2.0 * mad
 
 
 class Timesync:
@@ -217,10 +233,10 @@ class Timesync:
         self.answered += 1
         return True
 
-    def request_expected(self, now: float) -> float | None:
-        """When the autopilot's next request should arrive (s; see
-        :meth:`RequestCadence.expected`), or None when it sends none we answer."""
-        return self.cadence.expected(now) if self.answer else None
+    def request_awake_from(self, now: float) -> float | None:
+        """From when the loop must be awake for the autopilot's next request (s; see
+        :meth:`RequestCadence.awake_from`), or None when it sends none we answer."""
+        return self.cadence.awake_from(now) if self.answer else None
 
     def poll(self, t: float) -> None:
         """Send our own request every :data:`PERIOD_S`."""

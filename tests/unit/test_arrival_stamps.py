@@ -19,6 +19,7 @@ from companion.apps.run import Companion
 from companion.config import load_config
 from companion.io import arrival_stamps as stamps
 from companion.io.udp_transport import DatagramBackend
+from companion.link.timesync import REQUEST_LEAD_S
 from companion.simulated import hostile
 
 SOL, NS = socket.SOL_SOCKET, stamps.SO_TIMESTAMPNS
@@ -178,23 +179,24 @@ def test_the_loop_reads_as_it_comes_where_a_hold_would_move_or_lose_something(
 
 
 def test_the_loop_is_awake_for_the_autopilots_next_timesync_request() -> None:
-    """PX4 uses TIMESYNC round trips under 10 ms only: the hold ends REQUEST_LEAD_S before
-    the next request is due, none is taken until it has come (or is given up), and none
-    at all while requests come at no steady rate."""
+    """PX4 uses TIMESYNC round trips under 10 ms only: the hold ends shortly before the
+    next request is due, none is taken until it has come (or is given up), and none at
+    all while requests come at no steady rate."""
     comp = _companion()
     cadence = comp.link.timesync.cadence
     for k in range(10):  # 10 Hz requests, the last at 99.95
         cadence.heard(99.05 + 0.1 * k)
+    lead = REQUEST_LEAD_S  # (no deviation: the requests are exact)
     now = 99.96  # the next request due at 100.05, the next send at 100.0
     assert comp.hold_s(now) == pytest.approx(100.0 - runmod.HOLD_LEAD_S - now)
     comp._next_out = 100.2
     now = 100.02
-    assert comp.hold_s(now) == pytest.approx(100.05 - runmod.REQUEST_LEAD_S - now)
+    assert comp.hold_s(now) == pytest.approx(100.05 - lead - now, abs=1e-6)
     assert comp.hold_s(100.049) == 0.0  # it is due: read as it comes
     assert comp.hold_s(100.05 + 0.004) == 0.0  # still awaited
     # missed by more than REQUEST_MISS_S: the hold runs to the one after
     comp._next_out = 100.3
-    assert comp.hold_s(100.11) == pytest.approx(100.15 - runmod.REQUEST_LEAD_S - 100.11)
+    assert comp.hold_s(100.11) == pytest.approx(100.15 - lead - 100.11, abs=1e-6)
     cadence.heard(100.07)  # an unsteady interval ...
     cadence.heard(100.30)
     cadence.heard(100.33)

@@ -16,6 +16,7 @@ from companion.link.timesync import (
     ANSWER_BURST,
     ANSWER_RATE_HZ,
     CADENCE_QUIET_S,
+    REQUEST_LEAD_S,
     REQUEST_MISS_S,
     RequestCadence,
     Timesync,
@@ -187,18 +188,40 @@ def test_an_answer_records_how_long_after_its_arrival_it_went() -> None:
 
 def test_the_cadence_of_steady_requests_says_when_the_next_comes() -> None:
     c = RequestCadence()
-    assert c.expected(0.0) is None  # none heard
+    assert c.awake_from(0.0) is None  # none heard
     rng = random.Random(3)
     t = 100.0
     for _ in range(10):  # PX4's 10 Hz, with a little jitter
         t += 0.1 + rng.uniform(-0.0005, 0.0005)
         c.heard(t)
-    assert c.period() == pytest.approx(0.1, abs=0.001)
-    assert c.expected(t + 0.05) == pytest.approx(t + 0.1, abs=0.001)
-    assert c.expected(t + 0.1 + REQUEST_MISS_S / 2) == pytest.approx(t + 0.1, abs=0.001)
-    # missed (later than REQUEST_MISS_S): the one after it is expected
-    assert c.expected(t + 0.1 + 2 * REQUEST_MISS_S) == pytest.approx(t + 0.2, abs=0.002)
-    assert c.expected(t + CADENCE_QUIET_S + 0.01) is None  # no longer sent
+    st = c.steady()
+    assert st is not None
+    p, mad = st
+    assert p == pytest.approx(0.1, abs=0.001) and mad < 0.0005
+    lead = REQUEST_LEAD_S + 2 * mad
+    assert c.awake_from(t + 0.05) == pytest.approx(t + 0.1 - lead, abs=0.001)
+    assert c.awake_from(t + 0.1 + REQUEST_MISS_S / 2) == pytest.approx(t + 0.1 - lead,
+                                                                      abs=0.001)
+    # missed (later than REQUEST_MISS_S): the one after it is awaited
+    assert c.awake_from(t + 0.1 + 2 * REQUEST_MISS_S) == pytest.approx(t + 0.2 - lead,
+                                                                      abs=0.002)
+    assert c.awake_from(t + CADENCE_QUIET_S + 0.01) is None  # no longer sent
+
+
+def test_ardupilots_requests_every_ten_seconds_are_a_cadence_too() -> None:
+    """ArduPilot asks every 10 s, a few tens of ms apart (the shared SITL logs): steady
+    for a share of the interval, the window widened by the deviation; between two
+    requests nothing keeps the loop awake."""
+    c = RequestCadence()
+    t = 50.0
+    for dt in (10.005, 10.006, 10.003, 10.013, 10.008, 10.005, 10.002, 10.041):
+        t += dt
+        c.heard(t)
+    st = c.steady()
+    assert st is not None and st[0] == pytest.approx(10.005, abs=0.002)
+    awake = c.awake_from(t + 1.0)
+    assert awake is not None and t + 9.9 < awake < t + 10.005 - REQUEST_LEAD_S
+    assert c.awake_from(t + 25.0) is None  # two intervals without one: not sent now
 
 
 def test_requests_at_no_steady_rate_may_come_any_moment() -> None:
@@ -209,7 +232,7 @@ def test_requests_at_no_steady_rate_may_come_any_moment() -> None:
         t += rng.uniform(0.03, 0.3)
         c.heard(t)
     assert c.period() is None
-    assert c.expected(t + 0.01) == -math.inf
+    assert c.awake_from(t + 0.01) == -math.inf
 
 
 def test_hostile_arrival_times_leave_the_cadence_as_it_was() -> None:
@@ -220,5 +243,7 @@ def test_hostile_arrival_times_leave_the_cadence_as_it_was() -> None:
     for bad in (math.nan, math.inf, -math.inf, 5.0, c.last):  # not finite, backwards, again
         c.heard(bad)
     assert (c.period(), c.last) == before
-    c.heard(c.last + 10.0)  # after a pause of 10 s: learned again
+    c.heard(c.last + 1.0)  # one late request: the median keeps the cadence
+    assert c.period() == pytest.approx(0.1)
+    c.heard(c.last + 60.0)  # after a pause longer than any cadence: learned again
     assert c.period() is None
