@@ -61,6 +61,7 @@ LOG_SOURCES = {
 READ_ERRORS = (DataFlashError, ULogError, OSError)
 RELEASE_BEHIND = 1 << 20  # bytes of a mapped tlog kept resident behind the reader
 TLOG_ZERO_RUN = 1 << 16  # zero bytes in a row no tlog record holds (a record is < 300 B)
+MIN_RECEIVE_PERIOD_S = 1e-4  # IMU messages closer than this on average: no real receive clock
 
 
 # ------------------------------------------------------------------------ one log
@@ -356,9 +357,18 @@ def _why_no_rows(pipe: Pipeline) -> str:
         return (f"IMU {sel.imu[0]}, but no barometer "
                 f"({', '.join(mavlink.BARO_TYPES)}) from the vehicle; {has}")
     c = pipe.counters
-    return (f"IMU {sel.imu[0]} and barometer {sel.baro[0]}, but the filter never started: "
-            f"{c.imu_rejected} IMU samples refused, {c.baro_rejected} barometer samples "
-            f"refused, {c.time_dropped} off the vehicle clock")
+    why = (f"IMU {sel.imu[0]} and barometer {sel.baro[0]}, but the filter never started: "
+           f"{c.imu_rejected} IMU samples refused, {c.baro_rejected} barometer samples "
+           f"refused, {c.time_dropped} off the vehicle clock")
+    imu = pipe.streams.get(sel.imu)
+    if c.time_dropped and imu is not None and imu.count >= 100:
+        span = imu.last_recv - imu.first_recv
+        if span < imu.count * MIN_RECEIVE_PERIOD_S:  # no IMU streams this fast
+            why += (f" — its {imu.count} {sel.imu[0]} messages arrived within {span:.6f} s "
+                    f"on the log's receive clock: the receive clock did not run while it was "
+                    f"written (a tlog written faster than real time), and replay places "
+                    f"messages by it")
+    return why
 
 
 def _lines(pipe: Pipeline) -> dict[str, tuple[list[float], list[float]]]:
