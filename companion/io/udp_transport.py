@@ -221,7 +221,8 @@ class DatagramBackend(Backend):
         out: list[Any] = []
         clock = self._clock
         kernel = self._kernel_stamps
-        recvfrom, recvmsg = sock.recvfrom, sock.recvmsg
+        recvfrom = sock.recvfrom
+        recvmsg = sock.recvmsg if kernel else None
         stamp_of, local_arrival = arrival_stamps.stamp_of, arrival_stamps.local_arrival
         offset = time.time() - clock() if kernel else 0.0  # wall clock − loop clock
         t_end = clock() + MAX_TURN_S
@@ -229,7 +230,7 @@ class DatagramBackend(Backend):
         while True:
             t = clock()  # arrival: taken before the datagram is read and decoded ...
             try:
-                if kernel:
+                if recvmsg is not None:
                     data, anc, _, addr = recvmsg(RECV_SIZE, arrival_stamps.ANCILLARY_BYTES)
                 else:
                     data, addr = recvfrom(RECV_SIZE)

@@ -133,11 +133,6 @@ class RequestCadence:
             return None
         return p, mad
 
-    def period(self) -> float | None:
-        """The steady interval between requests (s), or None when there is none."""
-        st = self.steady()
-        return st[0] if st is not None else None
-
     def awake_from(self, now: float) -> float | None:
         """From when the loop must be awake for the next request not yet missed (its
         expected arrival less :data:`REQUEST_LEAD_S` and two deviations; missed once it is

@@ -61,7 +61,7 @@ MAX_PERIOD_S = 1.0  # the longest sample period a new epoch of a log continues b
 # the receive clock's rate against the vehicle's that the map believes, dr/dv = 1 + b: a
 # simulation run up to 50× faster than real time (SITL --speedup, PX4_SIM_SPEED_FACTOR)
 # or 2× slower; a fit beyond (a log written as fast as it could be) is no clock relation
-MIN_RATE, MAX_RATE_RATIO = 1.0 / 50.0, 2.0
+RECEIVE_RATE_MIN, RECEIVE_RATE_MAX = 1.0 / 50.0, 2.0
 
 # approve(first candidate raw time, its receive time, receive time now) -> start the epoch?
 Approve = Callable[[float, float | None, float | None], bool]
@@ -444,7 +444,7 @@ class ClockMap:
             svv += w * dv * dv
             svo += w * dv * (o - om)
         b = svo / svv if svv > 1e-9 else 0.0
-        if not (math.isfinite(b) and MIN_RATE <= 1.0 + b <= MAX_RATE_RATIO):
+        if not (math.isfinite(b) and RECEIVE_RATE_MIN <= 1.0 + b <= RECEIVE_RATE_MAX):
             b = 0.0
         # the line through the weighted mean, then lowered so no recent minimum lies below
         a = om

@@ -467,7 +467,7 @@ class Pipeline:
             self.counters.reference_held += 1  # on probation, or refused just now
             self.counters.reference_revoked = ident.revoked
             return False
-        return self.reference_at_receive(recv_t, p, temp, stream)
+        return self._reference_arrived(t_v, p, temp, stream)
 
     def _on_attitude_msg(self, recv_t: float | None, msg: Message) -> bool:
         name = msg.get_type()
@@ -671,6 +671,12 @@ class Pipeline:
         if t is None:
             self.counters.reference_before_clock += 1
             return False
+        return self._reference_arrived(t, pressure_pa, temperature_c, stream)
+
+    def _reference_arrived(self, t: float, pressure_pa: float, temperature_c: float | None,
+                           stream: StreamInfo | None) -> bool:
+        """A reference pressure whose arrival ``t`` is on the vehicle clock: used unless it
+        is far from the vehicle's time."""
         now = self.est.t
         if math.isfinite(now) and abs(t - now) > REFERENCE_TIME_TOL_S:
             # a receive time far from the vehicle's (a tlog's time has no checksum: one

@@ -69,9 +69,13 @@ class WeatherPowerBank:
         self._p = [[0.0, 0.0, 0.0] for _ in self._q]  # P00, P01, P11
         self._t = math.nan
 
+    def _scores(self) -> list[float]:
+        """The candidates' log posterior, up to a constant."""
+        return [lp + ll for lp, ll in zip(self._log_prior, self._ll, strict=True)]
+
     def weights(self) -> list[float]:
         """The candidates' posterior weights."""
-        score = [lp + ll for lp, ll in zip(self._log_prior, self._ll, strict=True)]
+        score = self._scores()
         top = max(score)
         e = [math.exp(v - top) for v in score]
         total = sum(e)
@@ -113,6 +117,6 @@ class WeatherPowerBank:
             p[0] = p00 - k0 * p00
             p[1] = p01 - k0 * p01
             p[2] = p11 - k1 * p01
-        score = [lp + ll for lp, ll in zip(self._log_prior, self._ll, strict=True)]
+        score = self._scores()
         self.q_rate = self._q[score.index(max(score))]
         return self.q_rate

@@ -202,5 +202,5 @@ def test_the_loop_is_awake_for_the_autopilots_next_timesync_request() -> None:
     cadence.heard(100.33)
     cadence.heard(100.61)
     cadence.heard(100.64)
-    assert cadence.period() is None
+    assert cadence.steady() is None
     assert comp.hold_s(100.65) == 0.0  # ... the next may come any moment

@@ -231,7 +231,7 @@ def test_requests_at_no_steady_rate_may_come_any_moment() -> None:
     for _ in range(10):
         t += rng.uniform(0.03, 0.3)
         c.heard(t)
-    assert c.period() is None
+    assert c.steady() is None
     assert c.awake_from(t + 0.01) == -math.inf
 
 
@@ -239,11 +239,11 @@ def test_hostile_arrival_times_leave_the_cadence_as_it_was() -> None:
     c = RequestCadence()
     for k in range(1, 8):
         c.heard(10.0 + 0.1 * k)
-    before = (c.period(), c.last)
+    before = (c.steady(), c.last)
     for bad in (math.nan, math.inf, -math.inf, 5.0, c.last):  # not finite, backwards, again
         c.heard(bad)
-    assert (c.period(), c.last) == before
+    assert (c.steady(), c.last) == before
     c.heard(c.last + 1.0)  # one late request: the median keeps the cadence
-    assert c.period() == pytest.approx(0.1)
+    assert c.steady() is not None and c.steady()[0] == pytest.approx(0.1)
     c.heard(c.last + 60.0)  # after a pause longer than any cadence: learned again
-    assert c.period() is None
+    assert c.steady() is None
