@@ -134,6 +134,11 @@ _CLIP_WINDOW_S = 3.0  # clipping this recent makes the IMU suspect
 _REANCHOR_S = 60.0  # the IMU's dead-reckoned height is re-anchored this often
 _ACC_PRIOR_WEIGHT = 10.0  # the configured accel noise counts as this many samples
 _ACC_CLIP = 25.0  # one second difference counts at most this many times the estimate
+# Below this IMU rate (and disarmed), what motion adds to the second differences counts
+# only this share in the process noise (see Estimator._accel_var) ...
+_SLOW_IMU_DT_S = 0.01  # 100 Hz
+_MOTION_SHARE = 0.01
+_ACC_REST_MIN_SAMPLES = 20  # ... once the noise at rest has this many samples
 _NIS_TAU_S = 10.0  # the barometer's normalised innovations, low-passed over this
 _MAX_IMU_FACTOR = 100.0
 _SCALE_ROW = Row((K_,), (1.0,))  # a known air temperature observes the scale error
@@ -253,6 +258,8 @@ class Estimator:
         self._acc_prior = min(max(fc.accel_noise_mps2, a_lo), a_hi) ** 2
         self._acc_var = self._acc_prior
         self._acc_n = 0
+        self._acc_rest_var = self._acc_prior  # the same, learned at rest only
+        self._acc_rest_n = 0
         self._acc_lo2, self._acc_hi2 = a_lo * a_lo, a_hi * a_hi
         # the process noise's configured parts (HeightNoise's fields q_drift … q_reference)
         self._tilt_var = fc.tilt_error_std_rad**2
@@ -398,13 +405,15 @@ class Estimator:
         max_gap = self._max_imu_gap
         if a2 == a2 and dt <= max_gap and self._learn_acc:
             d = a_up - 2.0 * a1 + a2
-            x2 = d * d / 6.0
+            x2 = x2_rest = d * d / 6.0  # (at rest: learned once the detector has seen it)
             v = self._acc_var
             if x2 > _ACC_CLIP * v:
                 x2 = _ACC_CLIP * v
             self._acc_n += 1
             w = 1.0 / (self._acc_n + _ACC_PRIOR_WEIGHT)
             self._acc_var = v + (w if w > alpha else alpha) * (x2 - v)
+        else:
+            x2_rest = math.nan
         # horizontal specific force: an inclination error θ leaks θ·|f_h| into a_up
         self._fh2 += alpha * (fx * fx + fy * fy + fz * fz - f_down * f_down - self._fh2)
         flt = self.filter
@@ -437,6 +446,8 @@ class Estimator:
         # rest detection
         if self.rest.sample(t, e, gx * gx + gy * gy + gz * gz, self._rest_sigmas):
             self._zero_velocity(t, flt)
+        if x2_rest == x2_rest and self.rest.at_rest(t):
+            self._learn_rest_noise(x2_rest)
         if rec is not None:
             self._rec_t.append(t)
             self._rec_h.append(flt.h)
@@ -539,10 +550,39 @@ class Estimator:
                 or self._acc_var > fc.vibration_limit_mps2**2)
 
     # ---------------------------------------------------------------- noise
+    def _learn_rest_noise(self, x2: float) -> None:
+        """One second difference of the vertical acceleration taken at rest (the sample
+        that ended a rest is not: the detector saw it first)."""
+        v = self._acc_rest_var
+        if x2 > _ACC_CLIP * v:
+            x2 = _ACC_CLIP * v
+        self._acc_rest_n += 1
+        w = 1.0 / (self._acc_rest_n + _ACC_PRIOR_WEIGHT)
+        a = self._alpha
+        self._acc_rest_var = v + (w if w > a else a) * (x2 - v)
+
     def _accel_var(self) -> float:
+        """The accelerometer's white noise (m²/s⁴ per sample) the process noise and the
+        bias walk are sized by: learned from second differences (the prior if learning is
+        off).
+
+        At IMU rates below 1/:data:`_SLOW_IMU_DT_S` with the motors off (hand-held, a
+        bench, a staircase), the second differences in motion are mostly the motion's
+        curvature (a''·Δ², not noise): for a smooth motion the trapezoid's velocity error
+        per step is a''·Δ³/12, 24 times less in variance than the filter's σ²·Δ² would make
+        of it, and the barometer's innovations raise the IMU's noise where the path is
+        worse than that (:meth:`_imu_factor`). There the noise is the one learned at rest
+        plus :data:`_MOTION_SHARE` of what motion adds (0.01 measured on the population:
+        11 members better by > 10 %, none worse; all of them below 20 Hz; ∞ — rest only —
+        took two members to 1.3–1.4× worse)."""
         if not self.config.filter.learn_accel_noise:
             return self._acc_prior
-        return min(max(self._acc_var, self._acc_lo2), self._acc_hi2)
+        v = min(max(self._acc_var, self._acc_lo2), self._acc_hi2)
+        if (self._armed or self._imu_dt <= _SLOW_IMU_DT_S
+                or self._acc_rest_n < _ACC_REST_MIN_SAMPLES):
+            return v
+        r = min(max(self._acc_rest_var, self._acc_lo2), v)
+        return r + _MOTION_SHARE * (v - r)
 
     def _noise(self) -> HeightNoise:
         sa2 = self._accel_var() + self._tilt_var * self._fh2
@@ -1020,7 +1060,8 @@ class Estimator:
 
     @property
     def vibration_std(self) -> float:
-        """The accelerometer's learned per-sample noise (vibration included), m/s²."""
+        """The accelerometer's per-sample noise the filter uses (learned, vibration
+        included; see :meth:`_accel_var`), m/s²."""
         return math.sqrt(self._accel_var())
 
     @property

@@ -571,6 +571,31 @@ def test_low_rate_imu_degrades_to_a_barometer_led_honest_estimate() -> None:
     assert 0.2 < nees < 3.0
 
 
+@pytest.mark.parametrize(("every", "armed", "motion_counts"),
+                         [(20, False, False), (20, True, True), (1, False, True)])
+def test_at_a_low_imu_rate_motion_is_not_taken_for_accelerometer_noise(
+        every: int, armed: bool, motion_counts: bool) -> None:
+    """At 10 Hz a brisk hand motion (±0.5 m, 2 s period) reads as 0.14 m/s² in the second
+    differences — its curvature, not noise. Disarmed, the filter's accelerometer noise
+    stays the 0.02 m/s² learned at rest (+1 % of what the motion adds); armed (vibration
+    is real noise) or at 200 Hz (where the motion adds nothing) it is what the second
+    differences say."""
+    t, h, a = _profile(0.0, 60.0, sweep=0.5, period=2.0)
+    a = np.where(t > 20.0, a, 0.0)
+    h = np.where(t > 20.0, h, 0.0)
+    keep = np.arange(0, len(t), every)
+    est = Estimator()
+    _feed_motion(est, t[keep], h[keep], a[keep], seed=4, accel_noise=0.02,
+                 baro_noise=0.1, baro_every=max(1, 4 // every), armed=armed)
+    learned = math.sqrt(est._acc_var)  # every second difference, motion included
+    if every > 1:
+        assert learned > 0.1
+    if motion_counts:
+        assert est.vibration_std == pytest.approx(learned, rel=1e-9)
+    else:
+        assert 0.015 < est.vibration_std < 0.05
+
+
 @pytest.mark.slow
 def test_gnss_bounds_the_weather_drift_without_a_reference() -> None:
     """Ten minutes hovering (armed: no zero-velocity updates to pin the height), the
