@@ -35,6 +35,7 @@ class FilterConfig:
     weather_m_per_sqrt_s: float = 0.02  # random walk of the weather's apparent height
     weather_rate_change_mps_per_sqrt_s: float = 3e-5  # random walk of the weather's rate
     init_weather_rate_std_mps: float = 0.005  # prior 1σ of the weather's rate (~2 hPa/h)
+    unobserved_weather_rate_std_mps: float = 0.02  # the same where nothing observes it
     learn_weather_power: bool = True  # the rate's random walk learned from the reference
     scale_std_standard_atmosphere: float = 0.05  # prior 1σ of the scale error, ISA (±15 K)
     scale_std_air_known: float = 0.005  # the same with a known air temperature

@@ -139,6 +139,10 @@ _ACC_CLIP = 25.0  # one second difference counts at most this many times the est
 _SLOW_IMU_DT_S = 0.01  # 100 Hz
 _MOTION_SHARE = 0.01
 _ACC_REST_MIN_SAMPLES = 20  # ... once the noise at rest has this many samples
+# Nothing observes the weather this long after the start (IMU at least this fast, motors
+# off): the weather's rate gets the wider prior `unobserved_weather_rate_std_mps`
+_UNOBSERVED_AFTER_S = 3.0
+_UNOBSERVED_MAX_IMU_DT_S = 0.05  # 20 Hz
 _NIS_TAU_S = 10.0  # the barometer's normalised innovations, low-passed over this
 _MAX_IMU_FACTOR = 100.0
 _SCALE_ROW = Row((K_,), (1.0,))  # a known air temperature observes the scale error
@@ -192,6 +196,7 @@ class EstimatorStats:
     zupt_rejected: int = 0
     zupt_creeps: int = 0  # rests released as slow climbs
     scale_clamped: int = 0  # the learned scale error held at its physical limit
+    weather_prior_widened: int = 0  # nothing observed the weather: its rate's wider prior
 
     def as_dict(self) -> dict[str, int]:
         return asdict(self)
@@ -260,6 +265,7 @@ class Estimator:
         self._acc_n = 0
         self._acc_rest_var = self._acc_prior  # the same, learned at rest only
         self._acc_rest_n = 0
+        self._weather_prior_due = False  # decided once, soon after the start
         self._acc_lo2, self._acc_hi2 = a_lo * a_lo, a_hi * a_hi
         # the process noise's configured parts (HeightNoise's fields q_drift … q_reference)
         self._tilt_var = fc.tilt_error_std_rad**2
@@ -448,6 +454,8 @@ class Estimator:
             self._zero_velocity(t, flt)
         if x2_rest == x2_rest and self.rest.at_rest(t):
             self._learn_rest_noise(x2_rest)
+        if self._weather_prior_due and t > self._t_init + _UNOBSERVED_AFTER_S:
+            self._weather_prior()
         if rec is not None:
             self._rec_t.append(t)
             self._rec_h.append(flt.h)
@@ -560,6 +568,34 @@ class Estimator:
         w = 1.0 / (self._acc_rest_n + _ACC_PRIOR_WEIGHT)
         a = self._alpha
         self._acc_rest_var = v + (w if w > a else a) * (x2 - v)
+
+    def _weather_prior(self) -> None:
+        """Decided once, :data:`_UNOBSERVED_AFTER_S` after the start: when no reference and
+        no GNSS has come by then, with the motors off and the IMU at
+        1/:data:`_UNOBSERVED_MAX_IMU_DT_S` or faster, the weather's rate gets the wider
+        prior ``unobserved_weather_rate_std_mps`` (σ 0.02 m/s, ~8 hPa/h: a front).
+
+        ``init_weather_rate_std_mps`` (σ 0.005 m/s, ~2 hPa/h) is the rate of calm air,
+        and right where a reference or GNSS watches the weather: they correct it, and a
+        wider prior lets their noise into the rate at the start (the fixtures with a
+        reference 0.153 → 0.262 m, PX4 flight1 0.074 → 0.140 m). Where nothing watches it,
+        the weather is learned only from the barometer at rest, and a front faster than
+        the narrow prior is read as a climb with a σ that does not cover it (table:26:
+        3.3 m RMS, NEES 380). Measured: the population 23 members better by > 10 %,
+        6 worse; the fixtures without a reference 1.84 → 0.40 and 1.88 → 0.21 m; the
+        ArduPilot SITL hover 0.085 → 0.064 m. At a few Hz the IMU cannot hold the height
+        between rests well enough to tell a front from a climb (6 of 12 low-rate members
+        worse): there the narrow prior stays."""
+        self._weather_prior_due = False
+        flt = self.filter
+        st = self.stats
+        fc = self.config.filter
+        wide, narrow = fc.unobserved_weather_rate_std_mps, fc.init_weather_rate_std_mps
+        if (flt is None or wide <= narrow or st.reference_used or st.gnss_used
+                or self._armed or self._imu_dt > _UNOBSERVED_MAX_IMU_DT_S):
+            return
+        self._modify(lambda f: f.add_variance(WD_, wide * wide - narrow * narrow))
+        self.stats.weather_prior_widened += 1
 
     def _accel_var(self) -> float:
         """The accelerometer's white noise (m²/s⁴ per sample) the process noise and the
@@ -847,6 +883,7 @@ class Estimator:
         p0[C_] = fc.thrust_error_std_m**2
         self.filter = self.filter_class(self._noise(), p0_diag=p0, inactive=LAZY_STATES)
         self._t_init = t
+        self._weather_prior_due = True
         self.baro_ctl.last_sample_t = t
         self._reanchor()
         self.baro_ctl.learn(t, 0.0, 0.0)

@@ -596,6 +596,52 @@ def test_at_a_low_imu_rate_motion_is_not_taken_for_accelerometer_noise(
         assert 0.015 < est.vibration_std < 0.05
 
 
+def test_a_front_nothing_observes_is_learned_at_rest_not_read_as_a_climb() -> None:
+    """No reference, no GNSS, disarmed: a front of −0.8 Pa/s (+0.07 m/s of apparent
+    climb, faster than calm air's prior) while the vehicle rests 40 s, then a 1 m lift and
+    back. With the wider prior of the weather's rate the rest teaches the front and the
+    lift is tracked; with the narrow one (the option off) it is not, and σ does not
+    say so."""
+    t = np.arange(1, round(90.0 / DT) + 1) * DT
+    w = 2.0 * math.pi / 10.0
+    move = (t > 40.0) & (t < 80.0)
+    h = np.where(move, 0.5 * (1.0 - np.cos(w * (t - 40.0))), 0.0)
+    a = np.where(move, 0.5 * w * w * np.cos(w * (t - 40.0)), 0.0)
+    weather = np.where(t > 5.0, -0.8 * (t - 5.0), 0.0)
+    out = {}
+    for wide in (0.02, 0.0):
+        cfg = EstimatorConfig()
+        cfg.filter.unobserved_weather_rate_std_mps = wide
+        est = Estimator(cfg)
+        oh, os_ = _feed_motion(est, t, h, a, seed=5, accel_noise=0.02, baro_noise=0.1,
+                               armed=False, weather_pa=weather)
+        ok = np.isfinite(oh) & (t > 40.0)
+        e = oh[ok] - h[ok]
+        out[wide] = (float(np.sqrt(np.mean(e**2))), float(np.mean((e / os_[ok]) ** 2)),
+                     est.stats.weather_prior_widened)
+    assert out[0.02][0] < 0.2 and out[0.02][1] < 2.0 and out[0.02][2] == 1
+    assert out[0.0][0] > 0.5 and out[0.0][1] > 5.0 and out[0.0][2] == 0
+
+
+@pytest.mark.parametrize("case", ["reference", "gnss", "armed", "5 Hz"])
+def test_the_weather_keeps_calm_airs_prior_where_something_observes_it(case: str) -> None:
+    """A reference or GNSS in the first seconds watches the weather (their noise must not
+    get into its rate); armed, or with the IMU at a few Hz, a front cannot be told from a
+    climb: the weather's rate keeps the narrow prior."""
+    every = 40 if case == "5 Hz" else 1
+    t, h, a = _profile(0.0, 10.0)
+    keep = np.arange(0, len(t), every)
+    err = (np.zeros(len(t)), 0.3) if case == "gnss" else None
+    est = Estimator()
+    _feed_motion(est, t[keep], h[keep], a[keep], seed=6, accel_noise=0.02, baro_noise=0.1,
+                 baro_every=1 if every > 1 else 4, armed=case == "armed",
+                 gnss=err, ref_noise=0.1 if case == "reference" else None)
+    assert est.stats.weather_prior_widened == 0
+    control = Estimator()
+    _feed_motion(control, t, h, a, seed=6, accel_noise=0.02, baro_noise=0.1, armed=False)
+    assert control.stats.weather_prior_widened == 1
+
+
 @pytest.mark.slow
 def test_gnss_bounds_the_weather_drift_without_a_reference() -> None:
     """Ten minutes hovering (armed: no zero-velocity updates to pin the height), the
