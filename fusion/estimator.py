@@ -266,6 +266,7 @@ class Estimator:
         self._acc_rest_var = self._acc_prior  # the same, learned at rest only
         self._acc_rest_n = 0
         self._weather_prior_due = False  # decided once, soon after the start
+        self._weather_wide = False  # ... widened: until a reference or GNSS comes
         self._acc_lo2, self._acc_hi2 = a_lo * a_lo, a_hi * a_hi
         # the process noise's configured parts (HeightNoise's fields q_drift … q_reference)
         self._tilt_var = fc.tilt_error_std_rad**2
@@ -456,6 +457,8 @@ class Estimator:
             self._learn_rest_noise(x2_rest)
         if self._weather_prior_due and t > self._t_init + _UNOBSERVED_AFTER_S:
             self._weather_prior()
+        elif self._weather_wide and (stats.reference_used or stats.gnss_used):
+            self._weather_watched()
         if rec is not None:
             self._rec_t.append(t)
             self._rec_h.append(flt.h)
@@ -596,6 +599,21 @@ class Estimator:
             return
         self._modify(lambda f: f.add_variance(WD_, wide * wide - narrow * narrow))
         self.stats.weather_prior_widened += 1
+        self._weather_wide = True
+
+    def _weather_watched(self) -> None:
+        """A reference or GNSS after all (a reference on probation, a GNSS fix that came
+        late): the weather has a watcher now, and its rate goes back to calm air's prior
+        about what the rests taught it (its σ at most ``init_weather_rate_std_mps``), so
+        that the watcher's noise does not get into a wide rate (the live demo, whose
+        reference is on probation for its first seconds: RMS 0.251 → 0.398 m without
+        this)."""
+        self._weather_wide = False
+        narrow = self.config.filter.init_weather_rate_std_mps
+        flt = self.filter
+        assert flt is not None
+        var = min(flt.var(WD_), narrow * narrow)
+        self._modify(lambda f: f.reset_state(WD_, f.mean(WD_), var))
 
     def _accel_var(self) -> float:
         """The accelerometer's white noise (m²/s⁴ per sample) the process noise and the

@@ -16,6 +16,7 @@ import pytest
 from fusion.atmosphere import G0, P0_PA, hypsometric_height, isothermal_pressure
 from fusion.config import EstimatorConfig
 from fusion.estimator import Estimator
+from fusion.filters.height import WD_
 from fusion.samples import Health
 
 DT = 0.005
@@ -621,6 +622,31 @@ def test_a_front_nothing_observes_is_learned_at_rest_not_read_as_a_climb() -> No
                      est.stats.weather_prior_widened)
     assert out[0.02][0] < 0.2 and out[0.02][1] < 2.0 and out[0.02][2] == 1
     assert out[0.0][0] > 0.5 and out[0.0][1] > 5.0 and out[0.0][2] == 0
+
+
+def test_a_reference_that_comes_late_returns_the_weather_to_calm_airs_prior() -> None:
+    """A reference first heard 8 s after the start (on probation in a live link): the
+    weather's rate was widened at 3 s and goes back to calm air's σ when it comes."""
+    cfg = EstimatorConfig()
+    narrow = cfg.filter.init_weather_rate_std_mps
+    est = Estimator(cfg)
+    rng = np.random.default_rng(7)
+    est.attitude(0.0, 0.0, 0.0)
+    p_ref = isothermal_pressure(0.0, 100800.0, TEMP_C)
+    seen = []
+    for i in range(1, round(12.0 / DT) + 1):
+        t = i * DT
+        est.imu(t, 0.0, 0.0, -G0 + rng.normal(0.0, 0.02))
+        if i % 4 == 0:
+            est.baro(t, isothermal_pressure(rng.normal(0.0, 0.1), P0_PA, TEMP_C))
+        if t > 8.0 and i % 20 == 0:
+            est.reference(t, p_ref + rng.normal(0.0, 0.5))
+        if i % 200 == 0:
+            seen.append((t, est.filter.var(WD_) if est.filter is not None else math.nan))
+    assert est.stats.weather_prior_widened == 1
+    widened = [v for t, v in seen if 4.0 < t < 8.0]
+    assert widened and min(widened) > (2.0 * narrow) ** 2
+    assert seen[-1][1] <= narrow * narrow * (1.0 + 1e-9)
 
 
 @pytest.mark.parametrize("case", ["reference", "gnss", "armed", "5 Hz"])
