@@ -585,10 +585,11 @@ class Estimator:
         the weather is learned only from the barometer at rest, and a front faster than
         the narrow prior is read as a climb with a σ that does not cover it (table:26:
         3.3 m RMS, NEES 380). Measured: the population 23 members better by > 10 %,
-        6 worse; the fixtures without a reference 1.84 → 0.40 and 1.88 → 0.21 m; the
-        ArduPilot SITL hover 0.085 → 0.064 m. At a few Hz the IMU cannot hold the height
-        between rests well enough to tell a front from a climb (6 of 12 low-rate members
-        worse): there the narrow prior stays."""
+        5 worse; the fixtures without a reference 1.84 → 0.40 and 1.88 → 0.21 m; the
+        ArduPilot SITL flights better (hover 0.085 → 0.066 m), the real log171 worse
+        (1.10 → 1.15 m from EKF3; BENCHMARKS.md, "Stop 20"). At a few Hz the IMU cannot
+        hold the height between rests well enough to tell a front from a climb (6 of 12
+        low-rate members worse): there the narrow prior stays."""
         self._weather_prior_due = False
         flt = self.filter
         st = self.stats
