@@ -159,6 +159,17 @@ DIAGNOSTIC_COLUMNS = (
 """Names of :meth:`Estimator.diagnostics_row`'s values, in order (CSV columns)."""
 
 
+def _accel_noise_step(var: float, x2: float, n: int, alpha: float) -> float:
+    """The accelerometer's learned variance after one more second difference ``x2``
+    (δ²/6, the ``n``-th sample): clipped at :data:`_ACC_CLIP` × the estimate, averaged
+    with the prior's :data:`_ACC_PRIOR_WEIGHT` samples until that weight falls below the
+    forgetting factor ``alpha``."""
+    if x2 > _ACC_CLIP * var:
+        x2 = _ACC_CLIP * var
+    w = 1.0 / (n + _ACC_PRIOR_WEIGHT)
+    return var + (w if w > alpha else alpha) * (x2 - var)
+
+
 @dataclass(slots=True)
 class EstimatorStats:
     imu_used: int = 0
@@ -412,15 +423,11 @@ class Estimator:
         max_gap = self._max_imu_gap
         if a2 == a2 and dt <= max_gap and self._learn_acc:
             d = a_up - 2.0 * a1 + a2
-            x2 = x2_rest = d * d / 6.0  # (at rest: learned once the detector has seen it)
-            v = self._acc_var
-            if x2 > _ACC_CLIP * v:
-                x2 = _ACC_CLIP * v
+            x2 = d * d / 6.0
             self._acc_n += 1
-            w = 1.0 / (self._acc_n + _ACC_PRIOR_WEIGHT)
-            self._acc_var = v + (w if w > alpha else alpha) * (x2 - v)
+            self._acc_var = _accel_noise_step(self._acc_var, x2, self._acc_n, alpha)
         else:
-            x2_rest = math.nan
+            x2 = math.nan
         # horizontal specific force: an inclination error θ leaks θ·|f_h| into a_up
         self._fh2 += alpha * (fx * fx + fy * fy + fz * fz - f_down * f_down - self._fh2)
         flt = self.filter
@@ -453,8 +460,10 @@ class Estimator:
         # rest detection
         if self.rest.sample(t, e, gx * gx + gy * gy + gz * gz, self._rest_sigmas):
             self._zero_velocity(t, flt)
-        if x2_rest == x2_rest and self.rest.at_rest(t):
-            self._learn_rest_noise(x2_rest)
+        if x2 == x2 and self.rest.at_rest(t):  # (the sample that ended a rest is not)
+            self._acc_rest_n += 1
+            self._acc_rest_var = _accel_noise_step(self._acc_rest_var, x2,
+                                                   self._acc_rest_n, alpha)
         if self._weather_prior_due and t > self._t_init + _UNOBSERVED_AFTER_S:
             self._weather_prior()
         elif self._weather_wide and (stats.reference_used or stats.gnss_used):
@@ -561,17 +570,6 @@ class Estimator:
                 or self._acc_var > fc.vibration_limit_mps2**2)
 
     # ---------------------------------------------------------------- noise
-    def _learn_rest_noise(self, x2: float) -> None:
-        """One second difference of the vertical acceleration taken at rest (the sample
-        that ended a rest is not: the detector saw it first)."""
-        v = self._acc_rest_var
-        if x2 > _ACC_CLIP * v:
-            x2 = _ACC_CLIP * v
-        self._acc_rest_n += 1
-        w = 1.0 / (self._acc_rest_n + _ACC_PRIOR_WEIGHT)
-        a = self._alpha
-        self._acc_rest_var = v + (w if w > a else a) * (x2 - v)
-
     def _weather_prior(self) -> None:
         """Decided once, :data:`_UNOBSERVED_AFTER_S` after the start: when no reference and
         no GNSS has come by then, with the motors off and the IMU at
