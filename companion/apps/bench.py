@@ -5,7 +5,10 @@
   of PaperFilter and of the oracle (the noise limit), over several noise seeds, the ratio
   to the oracle, NEES (is σ honest?), the staircase's upper floor, and with ``--budget``
   the error budget (each error source removed in turn). ``--write`` puts the tables into
-  BENCHMARKS.md between markers.
+  BENCHMARKS.md between markers. ``--population N``: the randomised population instead
+  (:mod:`fusion.benchmark`); ``--member FAMILY:SEED``: one of its members, all its
+  figures, with ``--trace S`` the filter's state every S seconds beside the truth and
+  with ``--plot DIR`` its picture (:mod:`fusion.sim.trace`).
 * ``bench speed`` — the default filter's cost per IMU sample (µs, median over a long run).
 * ``bench replay`` / ``bench live`` / ``bench attack`` — see
   :mod:`companion.apps.bench_replay`, :mod:`companion.apps.bench_live`,
@@ -27,14 +30,17 @@ import numpy as np
 
 from companion.config import load_config
 from companion.errors import UsageError
+from companion.output import plots
 from fusion import evaluation as ev
 from fusion.benchmark import main as population_main
-from fusion.benchmark import write_section
+from fusion.benchmark import member_report, run_member, write_section
 from fusion.calibration import SIX_FACES, assess, simulate_static_session
 from fusion.estimator import Estimator
 from fusion.imu_model import AccelCalibration
 from fusion.sim import SCENARIOS, ErrorSources
 from fusion.sim.dataset import Dataset
+from fusion.sim.population import parse_member
+from fusion.sim.trace import state_table, trace_member
 from fusion.static_detect import StillConfig, clean_imu, find_still_segments
 
 BUDGET_SOURCES = (
@@ -206,9 +212,40 @@ def per_sample_cost(duration: float = 1200.0) -> dict[str, float]:
 
 
 # ---------------------------------------------------------------------------------- CLI
+def _members(args: argparse.Namespace) -> int:
+    """``--member FAMILY:SEED``: each member's figures, and with ``--trace S`` its state
+    every S seconds beside the truth, with ``--plot DIR`` its picture
+    (``DIR/FAMILY_SEED.png``; :mod:`fusion.sim.trace`)."""
+    try:
+        names = [parse_member(m) for m in args.member]
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    if args.trace is not None and not args.trace > 0.0:
+        raise UsageError(f"--trace takes a step in seconds > 0, not {args.trace}")
+    if args.plot:
+        plots.check_available()
+    base = load_config(args.config).estimator if args.config else None
+    for family, seed in names:
+        print(member_report(run_member((family, seed), base)))
+        if args.trace is None and not args.plot:
+            continue
+        tr = trace_member(family, seed, args.trace or 1.0, base)
+        if args.trace is not None:
+            print(state_table(tr))
+        if args.plot:
+            path = plots.plot_member(tr, Path(args.plot) / f"{family}_{seed}.png")
+            print(f"plot: {path}", file=sys.stderr)
+    return 0
+
+
 def _accuracy(args: argparse.Namespace) -> int:
+    if args.member:
+        return _members(args)
+    if args.trace is not None or args.plot:
+        raise UsageError("--trace and --plot apply to --member")
     if args.config and not args.population:
-        raise UsageError("--config applies to --population (the scenarios carry their own)")
+        raise UsageError("--config applies to --population and --member "
+                         "(the scenarios carry their own)")
     if args.population:  # the randomised population: fusion.benchmark's own command line
         argv = ["--members", str(args.population), "--processes", str(args.processes)]
         argv += ["--quiet-progress"] if args.quiet_progress else []
@@ -329,8 +366,14 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
                    help="the randomised population of N members instead (200: the benchmark)")
     a.add_argument("--processes", type=int, default=2, help="worker processes (population)")
     a.add_argument("--config", action="append", metavar="FILE",
-                   help="(with --population) measure this configuration instead of the "
-                        "default (TOML, repeatable, later wins)")
+                   help="(with --population or --member) measure this configuration "
+                        "instead of the default (TOML, repeatable, later wins)")
+    a.add_argument("--member", action="append", metavar="FAMILY:SEED",
+                   help="one member of the population (repeatable): all its figures")
+    a.add_argument("--trace", type=float, metavar="S",
+                   help="(with --member) the filter's state every S seconds beside the truth")
+    a.add_argument("--plot", metavar="DIR",
+                   help="(with --member) a picture of each member: DIR/FAMILY_SEED.png")
     a.set_defaults(func=_accuracy)
     s = bsub.add_parser("speed", help="the default filter's cost per IMU sample")
     s.add_argument("--duration", type=float, default=1200.0)

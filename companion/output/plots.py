@@ -12,17 +12,25 @@ Four panels sharing the time axis (vehicle clock, s):
 3. vertical speed;
 4. health / innovation strip: the barometer innovation, and the health flags as a
    raster (one row per flag that ever occurred).
+
+And one member of the randomised population (:func:`plot_member`, ``heightfuse bench
+accuracy --member F:S --plot DIR``): truth, ours and the barometer; the errors of the
+default filter, the oracle and PaperFilter with the true rests; σ against |error|.
 """
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from companion.errors import UsageError
 from fusion.samples import Health
+
+if TYPE_CHECKING:  # the population's trace: only its type here
+    from fusion.sim.trace import MemberTrace
 
 PLOTS_HINT = "pip install 'heightfuse[plots]'"
 EPOCH_CLOCK_S = 1.0e8  # a vehicle clock beyond this counts from the Unix epoch (SITL)
@@ -177,5 +185,69 @@ def plot_replay(cols: dict[str, Any], out: str | Path, title: str = "",
     if p.parent and not p.parent.exists():
         p.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return p
+
+
+def plot_member(tr: MemberTrace, out: str | Path, max_points: int = 20000) -> Path:
+    """One population member (:func:`fusion.sim.trace.trace_member`) as a PNG; returns its
+    path. Three panels sharing the time axis: the true height with ours and the barometer's
+    (the true weather beside them); the height error of the default filter, the oracle,
+    PaperFilter (and the run without the reference), the true rests shaded; our σ against
+    |error| on a log scale. Without a picture, ``state_table`` prints the same history."""
+    import matplotlib  # the optional plots extra
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    t = tr.t
+    sl = slice(None, None, max(1, t.size // max_points))
+    bsl = slice(None, None, max(1, tr.baro_t.size // max_points))
+    err = tr.error["default"]
+    ours = tr.truth + err
+    fig, axes = plt.subplots(3, 1, figsize=(11, 9), sharex=True,
+                             gridspec_kw={"height_ratios": [2, 2, 1.3]})
+    ax = axes[0]
+    ax.plot(tr.baro_t[bsl], tr.baro_height[bsl], ".", ms=1.5, color="0.65",
+            label="barometer, true scale (weather removed where a sensor observes it)")
+    ax.plot(t[sl], tr.truth[sl], color="k", lw=1.2, label="truth")
+    ax.plot(t[sl], ours[sl], color="C3", lw=0.8, label="default filter")
+    if np.isfinite(tr.weather_m).any():
+        w = tr.weather_m - tr.weather_m[np.isfinite(tr.weather_m)][0]
+        ax.plot(tr.baro_t[bsl], w[bsl], color="C4", lw=0.8,
+                label="the weather's height error (true)")
+    ax.set_ylim(*data_range([tr.truth, ours]))
+    ax.set_ylabel("height (m)")
+    ax.set_title("\n".join(textwrap.wrap(f"{tr.name}: {tr.summary}", 160)), fontsize=8)
+    ax.legend(loc="upper right", fontsize=7)
+    ax.grid(alpha=0.3)
+
+    ax = axes[1]
+    colors = {"default": "C3", "oracle": "C0", "paper": "C2", "no reference": "C1"}
+    for name, e in tr.error.items():
+        ax.plot(t[sl], e[sl], color=colors.get(name, "C7"), lw=0.8,
+                label=f"{name} (RMS {tr.rms(name):.3f} m)")
+    for i, (a, b) in enumerate(tr.rest_intervals):
+        ax.axvspan(a, b, color="C2", alpha=0.08, lw=0, label="true rest" if i == 0 else None)
+    ax.axvspan(*tr.window, color="0.5", alpha=0.1, lw=0, label="datum window")
+    ax.set_ylabel("height error (m)")
+    ax.legend(loc="upper right", fontsize=7)
+    ax.grid(alpha=0.3)
+
+    ax = axes[2]
+    ok = np.isfinite(err) & np.isfinite(tr.std)
+    ax.semilogy(t[ok][::max(1, int(ok.sum()) // max_points)],
+                np.abs(err[ok])[::max(1, int(ok.sum()) // max_points)] + 1e-4,
+                color="0.4", lw=0.4, label="|error| (default)")
+    ax.semilogy(t[sl], tr.std[sl], color="C3", lw=1.0, label="σ (default)")
+    ax.set_ylabel("m")
+    ax.set_xlabel("time (s)")
+    ax.legend(loc="upper right", fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    p = Path(out)
+    if p.parent and not p.parent.exists():
+        p.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(p, dpi=100)
     plt.close(fig)
     return p
