@@ -498,6 +498,7 @@ class Estimator:
         or (longer than ``max_gap_s``, or a clock jump) height and speed re-initialised."""
         fc = self.config.filter
         self.rest.release()
+        self.rest.forget_motion()
         self.baro_ctl.reset_learning()
         self.rest.climb.reset()
         self._a_prev = self._a_prev2 = math.nan

@@ -328,3 +328,15 @@ def test_a_failing_member_is_reported_not_raised(monkeypatch: pytest.MonkeyPatch
     r = bm.run_member(("table", 0))
     assert "broken member" in r.error
     assert "failed" in bm.report([r])
+
+
+def test_a_slow_climb_offered_rests_is_not_clamped() -> None:
+    """table:21: a 0.08 m/s climb and descent, invisible to the accelerometer. Rest was
+    refused at 6 cm/s, offered again every half second, and taken once the filter's
+    speed had drifted under 5 cm/s with its bias error: the climb clamped, the stop read
+    as a climb (0.478 m RMS, NEES 35, worse than PaperFilter's 0.438 m). With the hold
+    after a refusal (fusion/sources/zero_velocity/control.py) 0.044 m, NEES 0.25."""
+    r = bm.run_member(("table", 21))
+    assert r.error == ""
+    assert r.rms_default < 0.25 * r.rms_paper
+    assert r.nees < 2.0

@@ -263,6 +263,38 @@ def test_zero_velocity_innovation_test_releases_at_once() -> None:
     assert det.decide(1.0, _inn(0.01, s=1e-4, r=4e-6)) == ZuptDecision.FUSE
     assert det.decide(1.1, _inn(-0.3, s=1e-4, r=4e-6)) == ZuptDecision.REJECT
     assert det.still_since == math.inf and det.status.n_rejected == 1
-    # a few cm/s beyond 3σ is the filter's own velocity error: fused
+    # the vehicle stops (the IMU sees 0.3 m/s lost), and a few cm/s beyond 3σ is then the
+    # filter's own velocity error: fused
+    _still(det, 1.2, 1.0, e=-0.3)
     det.still_since = 0.0
-    assert det.decide(1.2, _inn(0.04, s=1e-4, r=4e-6)) == ZuptDecision.FUSE
+    assert det.decide(2.3, _inn(0.04, s=1e-4, r=4e-6)) == ZuptDecision.FUSE
+
+
+def test_a_refused_rest_holds_until_the_imu_sees_the_vehicle_slow_down() -> None:
+    """Refused at 6 cm/s (a slow climb): the vehicle moves. Later offers are taken only
+    within the gate or under half the usual tolerance — the filter's speed drifting to
+    4.5 cm/s with its bias error is no stop — until the IMU shows it slowing down."""
+    cfg = ZeroVelocityConfig(gate_sigma=3.0, min_speed_mps=0.05)
+    fresh = RestDetector(cfg)
+    fresh.still_since = 0.0
+    assert fresh.decide(1.0, _inn(-0.045, s=1e-4, r=4e-6)) == ZuptDecision.FUSE
+    det = RestDetector(cfg)
+    det.still_since = 0.0
+    assert det.decide(1.0, _inn(-0.06, s=1e-4, r=4e-6)) == ZuptDecision.REJECT
+    assert det.moving_speed == pytest.approx(0.06)
+    _still(det, 1.1, 2.0, e=0.004)  # constant speed; a bias error's drift the wrong way
+    det.still_since = 0.0
+    assert det.decide(3.2, _inn(-0.045, s=1e-4, r=4e-6)) == ZuptDecision.REJECT
+    assert det.decide(3.3, _inn(-0.02, s=1e-4, r=4e-6)) == ZuptDecision.FUSE  # under 2.5
+    assert det.decide(3.4, _inn(-0.025, s=1e-3, r=4e-6)) == ZuptDecision.FUSE  # the gate
+    # the vehicle slows down by 0.04 m/s (beyond half of 0.06): the hold ends
+    _still(det, 3.5, 0.4, e=-0.1)
+    assert det.moving_speed == 0.0
+    det.still_since = 0.0
+    assert det.decide(4.0, _inn(-0.045, s=1e-4, r=4e-6)) == ZuptDecision.FUSE
+    # and a gap forgets it: whether the vehicle slowed down in it is unknown
+    assert det.decide(4.1, _inn(0.3, s=1e-4, r=4e-6)) == ZuptDecision.REJECT
+    assert det.moving_speed == pytest.approx(-0.3)
+    det.forget_motion()
+    det.still_since = 0.0
+    assert det.decide(4.2, _inn(0.045, s=1e-4, r=4e-6)) == ZuptDecision.FUSE

@@ -21,7 +21,16 @@ hold, for ``min_duration_s``:
 
 Every zero-velocity update then passes an innovation test: a speed beyond the gate (and
 above ``min_speed_mps``: a few cm/s are the filter's own velocity error) means the vehicle
-moves, and rest is released at once. During a rest the barometer's slope since it began
+moves, and rest is released at once. Once an update was refused for a speed, the vehicle
+is known to move: until the IMU has seen it slow down (the refused speed down to
+:data:`RELEASE_SHARE` of it), the tolerance under which an update failing the gate is
+still fused is :data:`MOVING_FLOOR_SHARE` × ``min_speed_mps``. Without that, a slow climb (5–8 cm/s,
+invisible to the accelerometer) is offered a rest every ``min_duration_s``, the filter's
+speed drifts with its bias error, and the first offer it finds under 5 cm/s is taken:
+the update clamps the climb, the bias takes it, and the vehicle's stop reads as a climb
+(table:21 of the population, 0.47 m RMS against 0.044 m with this rule).
+
+During a rest the barometer's slope since it began
 (:class:`Creep`) is watched: a climb too slow for the windowed rate (a few cm/s on a noisy
 barometer, which the filter would otherwise put down to weather) releases the rest once
 it is resolved (beyond 4σ + ``creep_tol_mps`` after ``creep_min_s``), with the speed and
@@ -147,6 +156,15 @@ class Creep:
         return abs(self.slope) > 4.0 * self.slope_std + self.cfg.creep_tol_mps
 
 
+RELEASE_SHARE = 0.5
+"""The hold on rests after a refused update ends once the IMU's speed change since
+brought the refused speed down to this share of it (the vehicle slowed down)."""
+
+MOVING_FLOOR_SHARE = 0.5
+"""While the hold lasts, the tolerance ``min_speed_mps`` for updates that fail the gate
+is this share of it."""
+
+
 class ZuptDecision(IntEnum):
     FUSE = 0
     REJECT = 1
@@ -154,7 +172,8 @@ class ZuptDecision(IntEnum):
 
 class RestDetector:
     __slots__ = ("_alpha", "_enabled", "_gyro_tol2", "_k_alpha", "_mean", "_t_prev", "_var",
-                 "armed", "cfg", "climb", "creep", "last_zupt_t", "status", "still_since")
+                 "armed", "cfg", "climb", "creep", "last_zupt_t", "moving_dv", "moving_speed",
+                 "status", "still_since")
 
     def __init__(self, cfg: ZeroVelocityConfig) -> None:
         self.cfg = cfg
@@ -171,6 +190,8 @@ class RestDetector:
         self._k_alpha = 2.0 / cfg.min_duration_s
         self._gyro_tol2 = cfg.gyro_tol_rps * cfg.gyro_tol_rps
         self._enabled = cfg.enabled
+        self.moving_speed = 0.0  # the speed an update was refused at (0: no hold)
+        self.moving_dv = 0.0  # the IMU's speed change since
 
     def set_armed(self, armed: bool) -> None:
         self.armed = armed
@@ -192,6 +213,8 @@ class RestDetector:
         self._t_prev = t
         if 0.0 < dt < 0.1:
             a = self._alpha = min(1.0, dt * self._k_alpha)
+            if self.moving_speed:
+                self._slowing(e * dt)
         else:
             a = self._alpha
         d = e - self._mean
@@ -226,13 +249,29 @@ class RestDetector:
         cfg = self.cfg
         st = self.status
         passes = st.record(t, 0.0, inn.r, inn.nu, inn.s, cfg.gate_sigma)
-        if not passes and abs(inn.nu) > cfg.min_speed_mps:
+        floor = cfg.min_speed_mps * (MOVING_FLOOR_SHARE if self.moving_speed else 1.0)
+        if not passes and abs(inn.nu) > floor:
             # still, but the filter sees it moving (a steady climb): not at rest
             st.mark_rejected()
             self.release()
+            if not self.moving_speed:
+                self.moving_speed, self.moving_dv = -inn.nu, 0.0
             return ZuptDecision.REJECT
         st.innovation_rejected = False
         return ZuptDecision.FUSE
+
+    def forget_motion(self) -> None:
+        """An IMU gap: whether the vehicle slowed down in it is unknown, so a refusal's
+        hold ends (the speed's σ, which a gap widens, guards the next rest)."""
+        self.moving_speed = 0.0
+
+    def _slowing(self, dv: float) -> None:
+        """The IMU's speed change ``dv`` while an update's refusal holds: the hold ends
+        once the refused speed is down to :data:`RELEASE_SHARE` of it."""
+        self.moving_dv += dv
+        v = self.moving_speed
+        if abs(v + self.moving_dv) <= RELEASE_SHARE * abs(v):
+            self.moving_speed = 0.0
 
     def fused(self, t: float) -> None:
         self.status.mark_fused(t)
