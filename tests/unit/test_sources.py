@@ -272,7 +272,7 @@ def test_zero_velocity_innovation_test_releases_at_once() -> None:
 
 def test_a_refused_rest_holds_until_the_imu_sees_the_vehicle_slow_down() -> None:
     """Refused at 6 cm/s (a slow climb): the vehicle moves. Later offers are taken only
-    within the gate or under half the usual tolerance — the filter's speed drifting to
+    within a 2σ gate or under half the usual tolerance — the filter's speed drifting to
     4.5 cm/s with its bias error is no stop — until the IMU shows it slowing down."""
     cfg = ZeroVelocityConfig(gate_sigma=3.0, min_speed_mps=0.05)
     fresh = RestDetector(cfg)
@@ -287,6 +287,9 @@ def test_a_refused_rest_holds_until_the_imu_sees_the_vehicle_slow_down() -> None
     assert det.decide(3.2, _inn(-0.045, s=1e-4, r=4e-6)) == ZuptDecision.REJECT
     assert det.decide(3.3, _inn(-0.02, s=1e-4, r=4e-6)) == ZuptDecision.FUSE  # under 2.5
     assert det.decide(3.4, _inn(-0.025, s=1e-3, r=4e-6)) == ZuptDecision.FUSE  # the gate
+    # 5.2 cm/s at 2.9σ passes a 3σ gate, not the hold's 2σ
+    assert det.decide(3.45, _inn(-0.052, s=0.018**2, r=4e-6)) == ZuptDecision.REJECT
+    assert fresh.decide(3.45, _inn(-0.052, s=0.018**2, r=4e-6)) == ZuptDecision.FUSE
     # the vehicle slows down by 0.04 m/s (beyond half of 0.06): the hold ends
     _still(det, 3.5, 0.4, e=-0.1)
     assert det.moving_speed == 0.0

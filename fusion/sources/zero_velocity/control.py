@@ -23,12 +23,14 @@ Every zero-velocity update then passes an innovation test: a speed beyond the ga
 above ``min_speed_mps``: a few cm/s are the filter's own velocity error) means the vehicle
 moves, and rest is released at once. Once an update was refused for a speed, the vehicle
 is known to move: until the IMU has seen it slow down (the refused speed down to
-:data:`RELEASE_SHARE` of it), the tolerance under which an update failing the gate is
-still fused is :data:`MOVING_FLOOR_SHARE` × ``min_speed_mps``. Without that, a slow climb (5–8 cm/s,
-invisible to the accelerometer) is offered a rest every ``min_duration_s``, the filter's
-speed drifts with its bias error, and the first offer it finds under 5 cm/s is taken:
-the update clamps the climb, the bias takes it, and the vehicle's stop reads as a climb
-(table:21 of the population, 0.47 m RMS against 0.044 m with this rule).
+:data:`RELEASE_SHARE` of it), the gate is :data:`MOVING_GATE_SIGMA` σ and the tolerance
+under which an update failing it is still fused :data:`MOVING_FLOOR_SHARE` ×
+``min_speed_mps``. Without that, a slow climb (5–8 cm/s, invisible to the accelerometer)
+is offered a rest every ``min_duration_s``, and the first offer that passes by chance is
+taken — the filter's speed drifted under 5 cm/s with its bias error (table:21 of the
+population), or a 5.2 cm/s speed at 2.9σ passed the 3σ gate (table:41): the update
+clamps the climb, the bias takes it, and the vehicle's stop reads as a climb (table:21
+0.478 → 0.044 m RMS, table:41 0.314 → 0.185 m).
 
 During a rest the barometer's slope since it began
 (:class:`Creep`) is watched: a climb too slow for the windowed rate (a few cm/s on a noisy
@@ -162,7 +164,10 @@ brought the refused speed down to this share of it (the vehicle slowed down)."""
 
 MOVING_FLOOR_SHARE = 0.5
 """While the hold lasts, the tolerance ``min_speed_mps`` for updates that fail the gate
-is this share of it."""
+is this share of it ..."""
+
+MOVING_GATE_SIGMA = 2.0
+"""... and the gate is this many σ instead of ``gate_sigma``."""
 
 
 class ZuptDecision(IntEnum):
@@ -248,8 +253,11 @@ class RestDetector:
         """The innovation test of one zero-velocity update."""
         cfg = self.cfg
         st = self.status
-        passes = st.record(t, 0.0, inn.r, inn.nu, inn.s, cfg.gate_sigma)
-        floor = cfg.min_speed_mps * (MOVING_FLOOR_SHARE if self.moving_speed else 1.0)
+        if self.moving_speed:
+            gate, floor = MOVING_GATE_SIGMA, cfg.min_speed_mps * MOVING_FLOOR_SHARE
+        else:
+            gate, floor = cfg.gate_sigma, cfg.min_speed_mps
+        passes = st.record(t, 0.0, inn.r, inn.nu, inn.s, gate)
         if not passes and abs(inn.nu) > floor:
             # still, but the filter sees it moving (a steady climb): not at rest
             st.mark_rejected()
