@@ -301,3 +301,27 @@ def test_a_refused_rest_holds_until_the_imu_sees_the_vehicle_slow_down() -> None
     det.forget_motion()
     det.still_since = 0.0
     assert det.decide(4.2, _inn(0.045, s=1e-4, r=4e-6)) == ZuptDecision.FUSE
+
+
+def test_at_a_few_hz_the_stillness_window_follows_the_samples() -> None:
+    """The stillness window is ``min_duration_s / 2`` long at any IMU rate, at least a
+    few samples: at 3 Hz a vehicle that stopped after moving is found at rest within
+    6 s (with a window stuck at its first weight, 0.02 a sample, it took ~50 s), and
+    the hold after a refused update sees the IMU's slowing down."""
+    cfg = ZeroVelocityConfig(min_duration_s=0.5)
+    det = RestDetector(cfg)
+    for i in range(60):
+        det.climb.update(i * 0.05, 0.0, 0.05)
+    dt = 0.3
+    t = [3.0 + i * dt for i in range(50)]
+    for i in range(10):  # moving: the accelerometer swings by ±1 m/s²
+        det.sample(t[i], 1.0 if i % 2 else -1.0, 0.0, lambda: (0.01, 0.01))
+    due = [det.sample(t[i], 0.0, 0.0, lambda: (0.01, 0.01)) for i in range(10, 30)]
+    assert any(due) and det.at_rest(t[29])
+    # refused at 6 cm/s, then 0.06 m/s lost in 1.2 s at 3 Hz: the hold ends
+    det.still_since = 0.0
+    assert det.decide(t[30], _inn(-0.06, s=1e-4, r=4e-6)) == ZuptDecision.REJECT
+    assert det.moving_speed == pytest.approx(0.06)
+    for i in range(31, 35):
+        det.sample(t[i], -0.05, 0.0, lambda: (0.01, 0.01))
+    assert det.moving_speed == 0.0

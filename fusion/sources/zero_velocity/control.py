@@ -6,9 +6,10 @@ hold, for ``min_duration_s``:
 
 * **still**: the bias-corrected vertical acceleration ``e = a_up − b̂`` within
   ``accel_tol + 3σ(b̂)`` and ``|ω| < gyro_tol`` (catches the onset of motion at once), and
-  over a short window (exponential, time constant ``min_duration_s / 2``) the mean of e
-  within ``0.3·accel_tol + 3σ(b̂)`` and its standard deviation below ``accel_tol / 2`` (a
-  gentle steady acceleration passes the first test but not this one);
+  over a short window (exponential, time constant ``min_duration_s / 2``, at least about
+  three samples) the mean of e within ``0.3·accel_tol + 3σ(b̂)`` and its standard
+  deviation below ``accel_tol / 2`` (a gentle steady acceleration passes the first test
+  but not this one);
 * **the barometer agrees**: its own climb rate (the slope of its heights over
   ``climb_rate_window_s``, σ from the barometer's learned noise) within
   3σ + ``climb_rate_tol``; the heights are the barometer's less the weather while a
@@ -158,6 +159,18 @@ class Creep:
         return abs(self.slope) > 4.0 * self.slope_std + self.cfg.creep_tol_mps
 
 
+_MAX_WINDOW_WEIGHT = 1.0 / 3.0
+"""The stillness window spans at least about three samples: at a few Hz one sample is
+most of a ``min_duration_s`` window, and a single quiet sample is no rest. (Before, an
+interval of 0.1 s or more kept the window's last weight — 0.02 at an IMU slower than
+10 Hz from its start, a window of 50 samples: on the population's low-rate members a
+vehicle that stopped was found at rest ~15 s late or not at all; with this weight
+table:28 0.358 → 0.290 m, table:23, table:33, table:43 20–30 % better, staircase:13
+6.8 → 5.0 m, multicopter:26 12 % worse.)"""
+
+_SLOWING_MAX_DT_S = 1.0
+"""An IMU interval longer than this tells nothing of a slowing down (a pause)."""
+
 RELEASE_SHARE = 0.5
 """The hold on rests after a refused update ends once the IMU's speed change since
 brought the refused speed down to this share of it (the vehicle slowed down)."""
@@ -216,9 +229,10 @@ class RestDetector:
         speed); it is asked only when the cheaper tests have passed."""
         dt = t - self._t_prev
         self._t_prev = t
-        if 0.0 < dt < 0.1:
-            a = self._alpha = min(1.0, dt * self._k_alpha)
-            if self.moving_speed:
+        if dt > 0.0:
+            # the window's weight for this interval, at any IMU rate
+            a = self._alpha = min(_MAX_WINDOW_WEIGHT, dt * self._k_alpha)
+            if self.moving_speed and dt <= _SLOWING_MAX_DT_S:
                 self._slowing(e * dt)
         else:
             a = self._alpha
