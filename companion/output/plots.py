@@ -180,11 +180,18 @@ def plot_replay(cols: dict[str, Any], out: str | Path, title: str = "",
     ax2.set_ylim(-1, max(len(flags), 1))
     ax.set_xlabel(f"vehicle time − {t_origin:.0f} s (s)" if t_origin else "vehicle time (s)")
     ax.grid(alpha=0.3)
+    return _save(fig, out, 110)
+
+
+def _save(fig: Any, out: str | Path, dpi: int) -> Path:
+    """Lay the figure out, write it (its folder made if need be) and close it."""
+    import matplotlib.pyplot as plt  # the optional plots extra
+
     fig.tight_layout()
     p = Path(out)
     if p.parent and not p.parent.exists():
         p.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(p, dpi=110)
+    fig.savefig(p, dpi=dpi)
     plt.close(fig)
     return p
 
@@ -236,18 +243,12 @@ def plot_member(tr: MemberTrace, out: str | Path, max_points: int = 20000) -> Pa
 
     ax = axes[2]
     ok = np.isfinite(err) & np.isfinite(tr.std)
-    ax.semilogy(t[ok][::max(1, int(ok.sum()) // max_points)],
-                np.abs(err[ok])[::max(1, int(ok.sum()) // max_points)] + 1e-4,
-                color="0.4", lw=0.4, label="|error| (default)")
+    esl = slice(None, None, max(1, int(ok.sum()) // max_points))
+    ax.semilogy(t[ok][esl], np.abs(err[ok])[esl] + 1e-4, color="0.4", lw=0.4,
+                label="|error| (default)")
     ax.semilogy(t[sl], tr.std[sl], color="C3", lw=1.0, label="σ (default)")
     ax.set_ylabel("m")
     ax.set_xlabel("time (s)")
     ax.legend(loc="upper right", fontsize=7)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    p = Path(out)
-    if p.parent and not p.parent.exists():
-        p.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(p, dpi=100)
-    plt.close(fig)
-    return p
+    return _save(fig, out, 100)
