@@ -598,7 +598,7 @@ class Estimator:
                 or self._armed or self._imu_dt > _UNOBSERVED_MAX_IMU_DT_S):
             return
         self._modify(lambda f: f.add_variance(WD_, wide * wide - narrow * narrow))
-        self.stats.weather_prior_widened += 1
+        st.weather_prior_widened += 1
         self._weather_wide = True
 
     def _weather_watched(self) -> None:

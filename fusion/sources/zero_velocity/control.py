@@ -169,7 +169,9 @@ table:28 0.358 → 0.290 m, table:23, table:33, table:43 20–30 % better, stair
 6.8 → 5.0 m, multicopter:26 12 % worse.)"""
 
 _SLOWING_MAX_DT_S = 1.0
-"""An IMU interval longer than this tells nothing of a slowing down (a pause)."""
+"""An IMU interval longer than this tells nothing of a slowing down: a pause, or the
+first sample (its interval is infinite). Inside the estimator a gap also ends the hold
+(:meth:`RestDetector.forget_motion`); the detector guards itself for any other caller."""
 
 RELEASE_SHARE = 0.5
 """The hold on rests after a refused update ends once the IMU's speed change since
