@@ -31,6 +31,7 @@ import numpy as np
 from companion.config import load_config
 from companion.errors import UsageError
 from companion.output import plots
+from companion.output.files import check_writable, write_error
 from fusion import evaluation as ev
 from fusion.benchmark import main as population_main
 from fusion.benchmark import member_report, run_member, write_section
@@ -220,21 +221,29 @@ def _members(args: argparse.Namespace) -> int:
         names = [parse_member(m) for m in args.member]
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    if args.trace is not None and not args.trace > 0.0:
+    if args.trace is not None and not 0.0 < args.trace < math.inf:
         raise UsageError(f"--trace takes a step in seconds > 0, not {args.trace}")
-    if args.plot:
+    pngs = {name: Path(args.plot) / f"{name[0]}_{name[1]}.png" for name in names
+            } if args.plot else {}
+    if pngs:
         plots.check_available()
+        for png in pngs.values():  # before any member runs
+            check_writable(png, "--plot", make_parent=True)
     base = load_config(args.config).estimator if args.config else None
     for family, seed in names:
         print(member_report(run_member((family, seed), base)))
-        if args.trace is None and not args.plot:
+        if args.trace is None and not pngs:
             continue
         tr = trace_member(family, seed, args.trace or 1.0, base)
         if args.trace is not None:
             print(state_table(tr))
-        if args.plot:
-            path = plots.plot_member(tr, Path(args.plot) / f"{family}_{seed}.png")
-            print(f"plot: {path}", file=sys.stderr)
+        if pngs:
+            png = pngs[(family, seed)]
+            try:
+                plots.plot_member(tr, png)
+            except OSError as exc:
+                raise write_error("--plot", png, exc) from None
+            print(f"plot: {png}", file=sys.stderr)
     return 0
 
 

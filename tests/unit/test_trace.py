@@ -77,10 +77,23 @@ def test_bench_accuracy_member_plot_writes_a_png(tmp_path: Path) -> None:
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.skipif(not HAS_MPL, reason="matplotlib (the plots extra) not installed")
+def test_bench_accuracy_member_plot_into_a_place_that_cannot_be_written(tmp_path: Path,
+                                                                        capsys) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    assert main(["bench", "accuracy", "--member", "staircase:33",
+                 "--plot", str(blocker / "dir")]) == 2
+    captured = capsys.readouterr()
+    assert "--plot" in captured.err and "RMS default" not in captured.out  # before it ran
+
+
 @pytest.mark.parametrize("argv, match", [
     (["--trace", "1"], "apply to --member"),
     (["--plot", "x"], "apply to --member"),
     (["--member", "table:1", "--trace", "0"], "--trace"),
+    (["--member", "table:1", "--trace", "inf"], "--trace"),
+    (["--member", "table:1", "--trace", "nan"], "--trace"),
     (["--member", "nosuch:1"], "nosuch"),
 ])
 def test_bench_accuracy_member_refuses_what_does_not_apply(argv, match, capsys) -> None:
