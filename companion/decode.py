@@ -164,7 +164,8 @@ def _f64(cols: Columns, name: str, n: int, default: float = math.nan) -> Array:
     a = cols.get(name)
     if a is None:
         return np.full(n, default)
-    return np.asarray(a, dtype=np.float64)
+    with np.errstate(invalid="ignore"):  # a signalling NaN widened stays a NaN (counted later)
+        return np.asarray(a, dtype=np.float64)
 
 
 def df_rows(cols: Columns) -> int:
