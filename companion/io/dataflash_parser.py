@@ -375,8 +375,9 @@ class _Plan:
             offs = ch.offsets()
             j = i + offs.size
             out["_offset"][i:j] = offs
-            for c, a in log._decode(self.formats[v], offs, self.columns).items():
-                out[c][i:j] = a
+            with np.errstate(invalid="ignore"):  # a signalling NaN widened stays a NaN
+                for c, a in log._decode(self.formats[v], offs, self.columns).items():
+                    out[c][i:j] = a
             i = j
         if len(self.vids) > 1:
             order = np.argsort(out["_offset"], kind="stable")

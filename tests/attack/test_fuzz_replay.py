@@ -1,7 +1,9 @@
 """Fuzzing replay: logs mutated the ways storage and links damage them — bit flips,
 truncation, splices (of the same log or another), zero runs, duplicated records, garbage —
 replayed in-process. Every case ends in a CSV that keeps the contract or in a one-line
-UsageError; any other exception is a failure, and a case running past 60 s aborts the run
+UsageError; any other exception is a failure, and so is a numpy RuntimeWarning (pyproject's
+``filterwarnings``: arithmetic on a NaN or an overflow the readers let through, a
+signalling NaN widened), and a case running past 60 s aborts the run
 with every thread's traceback (no hang goes unnoticed).
 
 Seeded and bounded: ``HF_FUZZ_SEED`` (default below) and ``HF_FUZZ_CASES`` (the slow test's

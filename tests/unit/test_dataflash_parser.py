@@ -382,6 +382,25 @@ def test_fmt_redefinition_is_a_new_version(tmp_path: Path) -> None:
         assert "Temp" not in c  # not in every version
 
 
+def test_signalling_nan_across_versions_is_a_quiet_nan(tmp_path: Path) -> None:
+    """A float32 column whose type is redefined as a double: the versions' values meet in
+    one float64 column, and a float32 signalling NaN (a bit pattern garbage holds) is
+    widened to a NaN without a numpy warning (an error in the test run)."""
+    w = DFWriter()
+    w.fmt(1, "BARO", "Qf", ["TimeUS", "Press"])
+    w.rec(1, 1, 12345.0)
+    w.fmt(1, "BARO", "Qd", ["TimeUS", "Press"])
+    w.rec(1, 2, 100001.0)
+    raw = w.bytes()
+    snan = struct.pack("<I", 0x7FA00000)
+    assert raw.count(struct.pack("<f", 12345.0)) == 1
+    raw = raw.replace(struct.pack("<f", 12345.0), snan)
+    with DataFlashLog(_write(tmp_path, raw)) as log:
+        press = log.columns("BARO")["Press"]
+    assert press.dtype == np.float64
+    assert math.isnan(press[0]) and press[1] == 100001.0
+
+
 def test_unusable_fmt_is_refused_and_its_records_skipped(tmp_path: Path) -> None:
     w = DFWriter()
     w.fmt(1, "GOOD", "Qf", ["TimeUS", "V"])
