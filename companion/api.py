@@ -65,6 +65,19 @@ from fusion.samples import Estimate, Health
 log = logging.getLogger(__name__)
 
 
+def _mavlink_id(value: object) -> int:
+    """A system or component id given with a dict: an integer 0–255, else ValueError."""
+    why = f"id {value!r} is not a MAVLink id (an integer 0–255)"
+    if isinstance(value, bool) or not isinstance(value, int | float | str):
+        raise ValueError(why)
+    try:
+        i = int(value)
+    except (ValueError, OverflowError) as exc:
+        raise ValueError(why) from exc
+    if not 0 <= i <= 255 or (isinstance(value, float) and value != i):
+        raise ValueError(why)
+    return i
+
 
 class HeightFuse:
     """The estimator behind a message-in, estimate-out interface (see the module docstring).
@@ -149,7 +162,7 @@ class HeightFuse:
         """A message as MAVSDK's MavlinkDirect delivers it: name, JSON fields, ids."""
         try:
             data = json.loads(fields_json) if fields_json else {}
-        except json.JSONDecodeError:
+        except (json.JSONDecodeError, RecursionError):  # Recursion: nesting thousands deep
             self.undecodable += 1
             return None
         if not isinstance(data, dict):
@@ -178,12 +191,12 @@ class HeightFuse:
         if not isinstance(name, str):
             self.undecodable += 1
             return None
-        s = sysid if sysid is not None else int(data.get("system_id", 1))
-        c = compid if compid is not None else int(data.get("component_id", 1))
         fields = {k: v for k, v in data.items() if k not in ("system_id", "component_id")}
         try:
+            s = _mavlink_id(sysid if sysid is not None else data.get("system_id", 1))
+            c = _mavlink_id(compid if compid is not None else data.get("component_id", 1))
             return message_from_fields(name.upper(), s, c, fields)
-        except (ValueError, TypeError) as exc:
+        except ValueError as exc:
             self.undecodable += 1
             log.debug("undecodable %s: %s", name, exc)
             return None

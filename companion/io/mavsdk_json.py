@@ -100,7 +100,11 @@ def _in_float(v: Any) -> float:
 
 
 def _in_int(v: Any) -> int:
-    return 0 if v is None else int(v)
+    if v is None:
+        return 0
+    if isinstance(v, float) and not v.is_integer():  # ±inf and NaN included
+        raise ValueError(f"expected an integer, got {v!r}")
+    return int(v)
 
 
 def _in_char(v: Any) -> str:
@@ -139,14 +143,27 @@ def _in_converters(name: str) -> tuple[type, tuple[tuple[str, Callable[[Any], An
     return cls, tuple((s.name, _in_converter(s)) for s in specs)
 
 
+def _message_id(value: Any) -> int:
+    """The ``message_id`` key (only a :class:`DirectMessage` keeps it): an integer in
+    MAVLink's 24-bit range, else -1 (absent, or not an id at all)."""
+    if isinstance(value, bool):
+        return -1
+    try:
+        i = int(value)
+    except (TypeError, ValueError, OverflowError):
+        return -1
+    return i if 0 <= i < 1 << 24 else -1
+
+
 def message_from_fields(name: str, sysid: int, compid: int, data: dict[str, Any],
                         wall_time: float | None = None) -> Message:
     """MAVLink fields (MavlinkDirect's names and units; None = NaN) → a pymavlink message
     object of the ardupilotmega dialect, or a :class:`DirectMessage` for a message that
     dialect does not know. Extra keys (``message_id``, ``message_name``, fields newer than
     pymavlink's definition) are ignored; missing ones take pymavlink's defaults (0 / NaN).
-    Raises ValueError for a field of the wrong type."""
-    msg_id = int(data.get("message_id", -1) or -1)
+    Raises ValueError, and only that, for a field of the wrong type (a fraction or ±inf for
+    an integer, an integer too large for a float included)."""
+    msg_id = _message_id(data.get("message_id"))
     conv = _in_converters(name)
     if conv is None:
         return DirectMessage(name, msg_id, sysid, compid,
@@ -155,7 +172,7 @@ def message_from_fields(name: str, sysid: int, compid: int, data: dict[str, Any]
     get = data.get
     try:
         kwargs = {f: c(get(f)) for f, c in fields}
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:  # Overflow: 10**400 as a float
         raise ValueError(f"{name}: bad field value: {exc}") from exc
     built = message(name, sysid, compid, **kwargs)
     built._timestamp = time.time() if wall_time is None else wall_time
@@ -166,10 +183,11 @@ def message_from_fields(name: str, sysid: int, compid: int, data: dict[str, Any]
 def message_from_json(name: str, sysid: int, compid: int, fields_json: str,
                       wall_time: float | None = None) -> Message:
     """One MavlinkDirect message (its JSON fields) → a pymavlink message object (see
-    :func:`message_from_fields`). Raises ValueError for JSON that does not parse."""
+    :func:`message_from_fields`). Raises ValueError, and only that, for JSON that does not parse
+    (nesting too deep for the parser included) or fields that do not fit."""
     try:
         data = json.loads(fields_json) if fields_json else {}
-    except json.JSONDecodeError as exc:
+    except (json.JSONDecodeError, RecursionError) as exc:  # Recursion: nesting thousands deep
         raise ValueError(f"{name}: bad JSON from MAVSDK: {exc}") from exc
     if not isinstance(data, dict):
         raise ValueError(f"{name}: JSON fields are not an object")

@@ -360,7 +360,7 @@ class MavsdkBackend(Backend):
             t, name, sysid, compid, fields_json = item
             try:
                 msg = message_from_json(name, sysid, compid, fields_json, wall)
-            except (ValueError, TypeError) as exc:
+            except ValueError as exc:  # message_from_json raises only that
                 self.bad_frames += 1
                 log.debug("MAVSDK: dropped %s from %d/%d: %s", name, sysid, compid, exc)
             else:

@@ -14,10 +14,13 @@ from typing import Any
 
 import pytest
 from conftest import EXAMPLES, ROOT
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from companion.api import HeightFuse
 from companion.config import AppConfig
 from companion.io.mavsdk_json import DirectMessage, fields_to_json, message_from_json
+from companion.mavlink import READ_TYPES
 from fusion.samples import Health
 
 os.environ["MAVLINK20"] = "1"
@@ -209,6 +212,75 @@ def test_message_from_json_is_a_pymavlink_message() -> None:
         message_from_json("ATTITUDE", 1, 1, "{not json")
     with pytest.raises(ValueError):
         message_from_json("ATTITUDE", 1, 1, '{"roll": "abc"}')
+
+
+HOSTILE_JSON = [
+    '{"time_boot_ms": Infinity}',  # an integer field ±inf (Python's json reads it)
+    '{"time_boot_ms": -1e400}',
+    '{"roll": [1, 2]}',
+    '{"roll": {"a": 1}}',
+    '{"time_boot_ms": 1.5}',
+    '{"roll": ' + "9" * 400 + "}",  # an integer too large for a float
+    "[" * 100_000 + "]" * 100_000,  # deeper than the parser recurses
+    '"just a string"',
+]
+
+
+@pytest.mark.parametrize("js", HOSTILE_JSON, ids=range(len(HOSTILE_JSON)))
+def test_hostile_json_is_a_value_error(js: str) -> None:
+    """What a peer or a bug can put in MavlinkDirect's JSON: only ValueError comes out (the
+    MAVSDK backend counts it as a bad frame), never OverflowError, TypeError or
+    RecursionError."""
+    with pytest.raises(ValueError):
+        message_from_json("ATTITUDE", 1, 1, js)
+
+
+@pytest.mark.parametrize("mid", ["Infinity", "[31]", '"x"', "true", "1e30", "-3"])
+def test_a_hostile_message_id_is_not_an_id(mid: str) -> None:
+    """``message_id`` is informational: what is not a MAVLink id is -1, never a crash."""
+    m = message_from_json("SOMETHING_NEW", 1, 1, f'{{"message_id": {mid}, "a": 1}}')
+    assert isinstance(m, DirectMessage) and m.get_msgId() == -1 and m.a == 1
+    att = message_from_json("ATTITUDE", 1, 1, f'{{"message_id": {mid}, "roll": 0.5}}')
+    assert att.roll == 0.5
+
+
+_FIELD_NAMES = {"message_id"} | {
+    f for n in READ_TYPES
+    for f in getattr(mav, f"MAVLink_{n.lower()}_message", mav.MAVLink_heartbeat_message).fieldnames}
+JSON_VALUES = st.recursive(
+    st.none() | st.booleans() | st.integers(-(2**70), 2**70)
+    | st.floats(allow_nan=True, allow_infinity=True) | st.text(max_size=4),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=3), inner,
+                                                                max_size=3),
+    max_leaves=8)
+
+
+@settings(max_examples=300, deadline=None)
+@given(name=st.sampled_from([*READ_TYPES, "HEARTBEAT", "TIMESYNC", "UNKNOWN_ONE"]),
+       fields=st.dictionaries(st.sampled_from(sorted(_FIELD_NAMES)), JSON_VALUES, max_size=10))
+def test_any_json_fields_give_a_message_or_a_value_error(name: str, fields: dict) -> None:
+    """Fields of the messages the companion reads, each given any JSON value: a message or a
+    ValueError; and what comes out, fed to the estimator's pipeline, never raises."""
+    try:
+        m = message_from_json(name, 1, 1, json.dumps(fields))
+    except ValueError:
+        return
+    hf = HeightFuse()
+    hf.feed(m, 1.0)
+
+
+def test_hostile_dicts_and_ids_are_counted() -> None:
+    """The dict and JSON inputs of :meth:`HeightFuse.feed`: ids that are no MAVLink ids and
+    JSON nested too deep are counted as undecodable, not raised."""
+    hf = HeightFuse()
+    bad_ids: list[Any] = ["x", math.inf, 300, -1, [1], 1.5, True, None]
+    for sid in bad_ids:
+        assert hf.feed({"message_name": "ATTITUDE", "system_id": sid}, 1.0) is None
+    assert hf.feed({"message_name": "ATTITUDE"}, 1.0, sysid=256) is None
+    assert hf.feed_json("ATTITUDE", "[" * 100_000 + "]" * 100_000, 1, 1, 1.0) is None
+    assert hf.undecodable == len(bad_ids) + 2
+    assert hf.feed({"message_name": "ATTITUDE", "system_id": "7", "roll": 0.1}, 1.0) is None
+    assert hf.undecodable == len(bad_ids) + 2  # "7" is an id: decoded (no IMU: no estimate)
 
 
 def test_fields_checked_before_sending() -> None:
