@@ -51,7 +51,7 @@ import math
 import time
 from typing import Any
 
-from companion.config import AppConfig
+from companion.config import AppConfig, check_app
 from companion.io.mavsdk_json import MavlinkDirectMessage, message_from_fields
 from companion.mavlink import Message
 from companion.output.encode import Encoded, EncodeError
@@ -113,6 +113,7 @@ class HeightFuse:
                 app.estimator = config
             elif config is not None:
                 raise TypeError("config must be an AppConfig, an EstimatorConfig or None")
+        check_app(app)  # ids and output limits MAVLink can carry (a ValueError here)
         self.config = app
         ident = Identity(
             vehicle_sysid if vehicle_sysid is not None else app.link.vehicle_sysid,

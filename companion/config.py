@@ -11,6 +11,7 @@ CLI flags override the file: callers pass them as ``overrides`` ("table.key" -> 
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 import types
 import typing
@@ -157,7 +158,39 @@ def config_from_tables(data: dict[str, Any], source: str = "defaults") -> AppCon
             continue  # informational tables written by tools
         else:
             raise ConfigError(f"unknown table [{name}]")
+    check_app(cfg)
     return cfg
+
+
+def _in_range(key: str, value: float | None, lo: float, hi: float) -> None:
+    if value is not None and not lo <= value <= hi:  # NaN fails too
+        raise ConfigError(f"{key} = {value!r}: must be within {lo:g} … {hi:g}")
+
+
+def check_link(ln: LinkConfig) -> None:
+    """The ids the link puts into MAVLink fields must fit them: system and component ids
+    1–255 (0 is the broadcast address), the signing link id with room for the reference
+    link's (+1). A one-line ConfigError at start, instead of a message that cannot be packed
+    at the first send."""
+    for key in ("source_system", "vehicle_sysid", "reference_sysid", "source_component"):
+        _in_range(f"link.{key}", getattr(ln, key), 1, 255)
+    _in_range("link.signing_link_id", ln.signing_link_id, 0, 254)
+
+
+def check_output(out: OutputConfig) -> None:
+    """ODOMETRY's quality 0–100, DISTANCE_SENSOR's limits in its uint16 centimetres, and a
+    positive output rate (as :func:`check_link`)."""
+    _in_range("output.quality", out.quality, 0, 100)
+    _in_range("output.distance_min_cm", out.distance_min_cm, 0, 65534)
+    _in_range("output.distance_max_cm", out.distance_max_cm, out.distance_min_cm + 1, 65535)
+    if not 0.0 < out.rate_hz < math.inf:
+        raise ConfigError(f"output.rate_hz = {out.rate_hz!r}: must be positive")
+
+
+def check_app(cfg: AppConfig) -> None:
+    """Every configuration built from tables passes these (:func:`config_from_tables`)."""
+    check_link(cfg.link)
+    check_output(cfg.output)
 
 
 def read_toml(path: str | Path) -> dict[str, Any]:

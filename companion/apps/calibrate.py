@@ -48,7 +48,7 @@ from companion.bounds import (
     plausible_gravity,
     plausible_latitude,
 )
-from companion.config import LinkConfig
+from companion.config import LinkConfig, check_link
 from companion.errors import UsageError
 from companion.io.connect import make_backend
 from companion.io.dataflash_parser import DataFlashError, DataFlashLog
@@ -419,6 +419,7 @@ def run_live(args: argparse.Namespace) -> int:
     lc = LinkConfig(connect=args.connect, source_system=args.source_system,
                     source_component=CALIBRATE_COMPID, vehicle_sysid=args.sysid,
                     imu_rate_hz=LIVE_IMU_RATE_HZ)
+    check_link(lc)  # --source-system, --sysid: ids MAVLink can carry
     backend = make_backend("pymavlink", args.connect, args.source_system, CALIBRATE_COMPID)
     try:
         backend.open()

@@ -468,8 +468,6 @@ def config_from_args(args: argparse.Namespace) -> AppConfig:
     cfg = load_config(args.config or [], overrides)
     if cfg.output.message not in (*OUTPUTS, "auto"):
         raise UsageError(f"output.message must be auto, {', '.join(OUTPUTS)}")
-    if not cfg.output.rate_hz > 0:
-        raise UsageError("the output rate must be positive")
     if cfg.link.decoder not in DECODERS:
         raise UsageError(f"link.decoder must be one of {', '.join(DECODERS)}")
     return cfg

@@ -8,7 +8,9 @@ from pathlib import Path
 import pytest
 from conftest import CONFIG
 
-from companion.config import AppConfig, load_config
+from companion.api import HeightFuse
+from companion.apps.cli import main
+from companion.config import AppConfig, LinkConfig, load_config
 from companion.configdoc import render
 from companion.errors import ConfigError
 
@@ -66,6 +68,17 @@ def test_calibration_table(tmp_path: Path) -> None:
         ("[zero_velocity]\nenabled = 1\n", "expected true or false"),
         ("[baro\n", "not valid TOML"),
         ("[calibration]\naccel_gain = [2.0, 1.0, 1.0]\n", "implausible accelerometer gain"),
+        # what MAVLink fields cannot carry: refused at start, not at the first send
+        ("[link]\nsource_component = 300\n", r"link.source_component = 300: must be within 1"),
+        ("[link]\nsource_system = 0\n", r"link.source_system = 0: must be within 1"),
+        ("[link]\nvehicle_sysid = 999\n", "link.vehicle_sysid"),
+        ("[link]\nreference_sysid = -1\n", "link.reference_sysid"),
+        ("[link]\nsigning_link_id = 255\n", "link.signing_link_id"),
+        ("[output]\nquality = 101\n", "output.quality"),
+        ("[output]\ndistance_max_cm = 70000\n", "output.distance_max_cm"),
+        ("[output]\ndistance_min_cm = 500\ndistance_max_cm = 500\n", "output.distance_max_cm"),
+        ("[output]\nrate_hz = 0\n", "output.rate_hz = 0.0: must be positive"),
+        ("[output]\nrate_hz = inf\n", "output.rate_hz"),
     ],
 )
 def test_bad_config_is_a_clear_error(tmp_path: Path, text: str, match: str) -> None:
@@ -73,6 +86,26 @@ def test_bad_config_is_a_clear_error(tmp_path: Path, text: str, match: str) -> N
     p.write_text(text)
     with pytest.raises(ConfigError, match=match):
         load_config(p)
+
+
+def test_ids_from_the_command_line_are_checked_too() -> None:
+    """Flags reach the configuration as overrides, so they meet the same checks."""
+    with pytest.raises(ConfigError, match=r"link\.vehicle_sysid = 256"):
+        load_config([], {"link.vehicle_sysid": 256})
+    assert load_config([], {"link.vehicle_sysid": 255}).link.vehicle_sysid == 255
+
+
+def test_ids_built_in_code_are_checked_where_they_are_used(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """``heightfuse calibrate`` builds its link from flags, the API takes an AppConfig made
+    in code: both meet the same checks (a one-line error, a ValueError)."""
+    argv = ["calibrate", "--connect", "udpin:127.0.0.1:0", "--source-system", "300"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["heightfuse calibrate: error: link.source_system = 300: must be within "
+                   "1 … 255"]
+    with pytest.raises(ValueError, match=r"link\.source_component"):
+        HeightFuse(AppConfig(link=LinkConfig(source_component=0)))
 
 
 def test_missing_file() -> None:
