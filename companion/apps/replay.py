@@ -516,8 +516,10 @@ def run(args: argparse.Namespace) -> int:
         "use_reference": not args.no_reference,
         "smooth": args.smooth,
     }
-    if args.config:
-        load_app_config(args.config)  # a bad config fails once, up front
+    # a bad config or id fails once, up front (an id as a live link's: "link.vehicle_sysid
+    # = 999: must be within 1 … 255", not "no IMU from a vehicle" at the end)
+    load_config(args.config or [], {"link.vehicle_sysid": args.vehicle_sysid,
+                                    "link.reference_sysid": args.reference_sysid})
     if src.is_dir():
         plot_dir = Path(args.plot) if args.plot else None
         if plot_dir is not None:

@@ -106,6 +106,9 @@ def test_ids_built_in_code_are_checked_where_they_are_used(
                    "1 … 255"]
     with pytest.raises(ValueError, match=r"link\.source_component"):
         HeightFuse(AppConfig(link=LinkConfig(source_component=0)))
+    argv = ["replay", "nosuch.tlog", "--out", "x.csv", "--vehicle-sysid", "999"]
+    assert main(argv) == 2  # before the log is even looked at
+    assert "link.vehicle_sysid = 999" in capsys.readouterr().err
 
 
 def test_missing_file() -> None:
