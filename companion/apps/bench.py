@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from companion.apps.argtypes import positive_float, positive_int
 from companion.config import load_config
 from companion.errors import UsageError
 from companion.output import plots
@@ -361,19 +362,21 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     a = bsub.add_parser("accuracy", help="accuracy on simulated scenarios vs the noise limit")
     a.add_argument("--scenario", action="append", choices=list(SCENARIOS),
                    help="scenario to run (repeatable; default all)")
-    a.add_argument("--seeds", type=int, default=5, help="noise seeds per scenario")
-    a.add_argument("--duration", type=float, default=1200.0, help="multicopter flight length (s)")
+    a.add_argument("--seeds", type=positive_int, default=5, help="noise seeds per scenario")
+    a.add_argument("--duration", type=positive_float, default=1200.0,
+                   help="multicopter flight length (s)")
     a.add_argument("--budget", action="store_true",
                    help="also the error budget (with --population: the population's budget,"
                         " the default filter told one piece of the oracle's knowledge at a"
                         " time)")
-    a.add_argument("--budget-seeds", type=int, default=3)
+    a.add_argument("--budget-seeds", type=positive_int, default=3)
     a.add_argument("--write", metavar="FILE", help="write the tables into FILE (BENCHMARKS.md)")
     a.add_argument("--strict", action="store_true", help="exit 1 when a goal is not met")
     a.add_argument("--quiet-progress", action="store_true")
-    a.add_argument("--population", type=int, metavar="N", default=0,
+    a.add_argument("--population", type=positive_int, metavar="N", default=0,
                    help="the randomised population of N members instead (200: the benchmark)")
-    a.add_argument("--processes", type=int, default=2, help="worker processes (population)")
+    a.add_argument("--processes", type=positive_int, default=2,
+                   help="worker processes (population)")
     a.add_argument("--config", action="append", metavar="FILE",
                    help="(with --population or --member) measure this configuration "
                         "instead of the default (TOML, repeatable, later wins)")
@@ -385,10 +388,10 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
                    help="(with --member) a picture of each member: DIR/FAMILY_SEED.png")
     a.set_defaults(func=_accuracy)
     s = bsub.add_parser("speed", help="the default filter's cost per IMU sample")
-    s.add_argument("--duration", type=float, default=1200.0)
+    s.add_argument("--duration", type=positive_float, default=1200.0)
     s.set_defaults(func=_speed)
     c = bsub.add_parser("calibration", help="static calibration recovery on simulated poses")
-    c.add_argument("--seeds", type=int, default=20)
+    c.add_argument("--seeds", type=positive_int, default=20)
     c.add_argument("--write", metavar="FILE")
     c.set_defaults(func=_calibration_cmd)
     for name, module, text in (

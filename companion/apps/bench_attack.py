@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from companion.apps.argtypes import non_negative_float, positive_float
 from companion.apps.run import Companion
 from companion.config import load_config
 from companion.mavlink import MAV_CMD_SET_MESSAGE_INTERVAL, Message
@@ -390,10 +391,10 @@ def main(argv: list[str] | None = None) -> int:
                                 description=__doc__.split("\n")[0])
     p.add_argument("--attack", action="append", choices=list(ATTACKS),
                    help="attack to run (repeatable; default all)")
-    p.add_argument("--duration", type=float, default=30.0, help="seconds per attack run")
-    p.add_argument("--attack-at", type=float, default=10.0, help="attack starts (s)")
-    p.add_argument("--attack-for", type=float, default=12.0, help="attack lasts (s)")
-    p.add_argument("--flood-rate", type=float, default=FLOOD_RATE, help="messages/s")
+    p.add_argument("--duration", type=positive_float, default=30.0, help="seconds per attack run")
+    p.add_argument("--attack-at", type=non_negative_float, default=10.0, help="attack starts (s)")
+    p.add_argument("--attack-for", type=positive_float, default=12.0, help="attack lasts (s)")
+    p.add_argument("--flood-rate", type=positive_float, default=FLOOD_RATE, help="messages/s")
     p.add_argument("--verbose", action="store_true", help="the counters of each run too")
     if argv and argv[0] == "--":
         argv = argv[1:]

@@ -52,6 +52,7 @@ from typing import Any
 
 import numpy as np
 
+from companion.apps.argtypes import positive_float
 from companion.apps.run import Companion
 from companion.config import load_config
 from companion.io.transport import Received
@@ -320,9 +321,10 @@ def print_pauses(seed: int = 1) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="heightfuse bench live", description=__doc__.split("\n")[0])
-    p.add_argument("--duration", type=float, default=30.0, help="measured seconds (default 30)")
+    p.add_argument("--duration", type=positive_float, default=30.0,
+                   help="measured seconds (default 30)")
     p.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink")
-    p.add_argument("--rate", type=float, default=30.0, help="output rate, Hz (default 30)")
+    p.add_argument("--rate", type=positive_float, default=30.0, help="output rate, Hz (default 30)")
     p.add_argument("--decoder", choices=(*DECODERS, "both"), default="both",
                    help="UDP frame decoder(s) measured (default both, in the same call)")
     p.add_argument("--no-read-as-they-come", dest="read_as_they_come", action="store_false",

@@ -32,6 +32,7 @@ from typing import Any, TypeVar
 
 from pymavlink import mavutil
 
+from companion.apps.argtypes import positive_float, positive_int, positive_int_list
 from companion.apps.replay import replay_file, replay_fleet
 from companion.io.tlog import TlogReader
 from companion.pipeline import Pipeline
@@ -142,12 +143,12 @@ def bench_log(path: Path, out_dir: Path, repeat: int = 1) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="heightfuse bench replay", description=__doc__)
     ap.add_argument("logs", nargs="*", type=Path)
-    ap.add_argument("--synthetic-minutes", type=float, default=10.0,
+    ap.add_argument("--synthetic-minutes", type=positive_float, default=10.0,
                     help="length of the synthetic log when no LOG is given")
-    ap.add_argument("--repeat", type=int, default=1, help="best of N runs")
-    ap.add_argument("--jobs", default="",
+    ap.add_argument("--repeat", type=positive_int, default=1, help="best of N runs")
+    ap.add_argument("--jobs", type=positive_int_list, default=[],
                     help="directory replay scaling: comma-separated worker counts, e.g. 1,2")
-    ap.add_argument("--fleet", type=int, default=4,
+    ap.add_argument("--fleet", type=positive_int, default=4,
                     help="copies of the (first) log in the --jobs directory")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
@@ -171,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"{r['fast_read_s']:.2f} | {r['read_ratio']:.1f} | {r['replay_s']:.2f} | "
                   f"{r['msgs_per_s']:.0f} | {r['x_realtime']:.0f} | "
                   f"{r['replay_ratio']:.3f}× | {r['peak_mb']:.0f} |")
-        jobs = [int(x) for x in args.jobs.split(",") if x.strip()]
+        jobs = args.jobs
         if jobs:
             print(f"\ndirectory replay, {args.fleet} copies of {logs[0].name} "
                   f"({os.cpu_count()} cores):\n")

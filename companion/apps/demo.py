@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from companion.apps.argtypes import positive_float
 from companion.apps.run import Companion
 from companion.config import load_config
 from companion.errors import UsageError
@@ -82,8 +83,6 @@ def plot(sim: SimAutopilot, path: Path) -> Path | None:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    if not args.duration > 0:
-        raise UsageError("--duration must be positive")
     if not 0.1 <= args.speed <= 10.0:
         raise UsageError("--speed must be between 0.1 and 10")
     try:
@@ -162,12 +161,12 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]
         description="Stream a simulated multicopter flight as MAVLink on 127.0.0.1, run the "
         "companion against it, watch the height live, plot it at the end.",
     )
-    p.add_argument("--duration", type=float, default=60.0, metavar="S",
+    p.add_argument("--duration", type=positive_float, default=60.0, metavar="S",
                    help="seconds of flight (default 60)")
     p.add_argument("--speed", type=float, default=1.0, help="time factor (default 1: real time)")
     p.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
     p.add_argument("--output", choices=("odometry", "vision", "distance"), default=None)
-    p.add_argument("--rate", type=float, default=None, metavar="HZ")
+    p.add_argument("--rate", type=positive_float, default=None, metavar="HZ")
     p.add_argument("--config", action="append", default=None, metavar="FILE")
     p.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink")
     p.add_argument("--seed", type=int, default=1)

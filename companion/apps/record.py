@@ -14,6 +14,7 @@ import logging
 import sys
 from pathlib import Path
 
+from companion.apps.argtypes import positive_float
 from companion.apps.run import Companion
 from companion.config import load_config
 from companion.simulated.autopilot import SimAutopilot
@@ -61,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
                                 description=__doc__.splitlines()[0])
     add_scenario_args(p)
     p.add_argument("--out", required=True, help="sitl_fixtures/<name>")
-    p.add_argument("--rate", type=float, default=None)
+    p.add_argument("--rate", type=positive_float, default=None)
     p.add_argument("--config", action="append", default=None)
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")

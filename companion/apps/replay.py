@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from companion import mavlink
+from companion.apps.argtypes import positive_int
 from companion.apps.progress import ByteProgress, Progress, items
 from companion.config import AppConfig, load_config
 from companion.errors import UsageError
@@ -492,7 +493,7 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]
                    help="the reference barometer's system id (default: any other system)")
     p.add_argument("--no-reference", action="store_true",
                    help="ignore any reference barometer")
-    p.add_argument("--jobs", type=int, metavar="N",
+    p.add_argument("--jobs", type=positive_int, metavar="N",
                    help="parallel processes for a directory (default: all cores)")
     p.add_argument("--dask", metavar="ADDRESS",
                    help="run a directory's logs on this Dask scheduler (tcp://host:8786)")

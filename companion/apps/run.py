@@ -44,6 +44,7 @@ from dataclasses import asdict
 from types import FrameType
 from typing import Any, TextIO
 
+from companion.apps.argtypes import positive_float
 from companion.config import AppConfig, LinkConfig, load_config
 from companion.errors import UsageError
 from companion.io.connect import BACKENDS, is_can_url, make_backend
@@ -534,7 +535,7 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]
     p.add_argument("--config", action="append", default=None, metavar="FILE",
                    help="TOML config (repeatable; later files win)")
     p.add_argument("--backend", choices=BACKENDS, default="pymavlink")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
+    p.add_argument("--duration", type=positive_float, default=None, metavar="S",
                    help="stop after S seconds (default: run until SIGINT/SIGTERM)")
     p.set_defaults(func=cmd_run)
     return p
