@@ -57,6 +57,7 @@ from companion.io.tlog import TlogReader
 from companion.link import Link
 from companion.mavlink import IMU_TYPES, Message
 from companion.output.calibration import calibration_toml, format_report
+from companion.output.files import check_distinct, check_writable
 from companion.pipeline.authority import Identity
 from fusion.atmosphere import G0, normal_gravity
 from fusion.calibration import (
@@ -463,6 +464,9 @@ def run_live(args: argparse.Namespace) -> int:
 def run(args: argparse.Namespace) -> int:
     if (args.log is None) == (args.connect is None):
         raise _usage_error("give a LOG file or --connect URL (one of them)")
+    if args.out:  # before the work: not the log itself, and writable
+        check_distinct([("--out", args.out)], [args.log] if args.log else [])
+        check_writable(args.out, "--out")
     return run_live(args) if args.connect else run_log(args)
 
 

@@ -45,7 +45,12 @@ from companion.io.logs import DATAFLASH, TLOG, ULOG, detect_kind, find_logs
 from companion.io.tlog import ReadStats, TlogReader
 from companion.io.ulog import ULogError, read_ulog
 from companion.output import plots, report
-from companion.output.files import check_directory, check_writable, write_error
+from companion.output.files import (
+    check_directory,
+    check_distinct,
+    check_writable,
+    write_error,
+)
 from companion.output.report import ReplayResult
 from companion.output.track import CsvWriter, TrackRecorder
 from companion.pipeline import Pipeline
@@ -183,8 +188,11 @@ def run_pipeline_dataflash(path: str | Path, pipe: Pipeline, bar: Progress | Non
     return stats
 
 
-def check_outputs(out: str | Path | None, plot: str | Path | None) -> None:
-    """The CSV and the plot can be written (UsageError, one line, before any work)."""
+def check_outputs(out: str | Path | None, plot: str | Path | None,
+                  inputs: Sequence[str | Path] = ()) -> None:
+    """The CSV and the plot can be written, and neither is an input nor the other
+    (UsageError, one line, before any work)."""
+    check_distinct([("--out", out), ("--plot", plot)], inputs)
     if out is not None:
         check_writable(out, "--out", make_parent=True)
     if plot is not None:
@@ -243,7 +251,7 @@ def replay_file(
     foreign LOG, a log without the data replay needs, an output that cannot be written."""
     t0 = time.perf_counter()
     p = Path(path)
-    check_outputs(out, plot)
+    check_outputs(out, plot, [p])
     kind = detect_kind(p)
     cfg = load_app_config(config_files, use_reference)
     # the whole track is kept only for what needs it; else it streams into the CSV

@@ -6,7 +6,9 @@ tries the path the way the writer will use it, without blocking and without leav
 behind: a missing or read-only directory, a path that is a directory, ``/proc``, a FIFO
 without a reader and a full device (``/dev/full``) are refused with one line naming the
 option and the reason. :func:`write_error` turns an error met while writing later (a disk
-that filled up meanwhile) into the same kind of line.
+that filled up meanwhile) into the same kind of line. :func:`check_distinct` refuses an
+output that is one of the inputs, or another output (``replay LOG --out LOG`` would have
+written the CSV over the log).
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import contextlib
 import errno
 import os
 import stat
+from collections.abc import Iterable
 from pathlib import Path
 
 from companion.errors import UsageError
@@ -22,6 +25,36 @@ from companion.errors import UsageError
 
 def _why(exc: OSError) -> str:
     return exc.strerror or errno.errorcode.get(exc.errno or 0, "") or str(exc)
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    """Whether ``a`` and ``b`` name one file: a hard link, a symlink or another spelling of
+    an existing file, or the same path once resolved."""
+    with contextlib.suppress(OSError):
+        if a.exists() and b.exists():
+            return os.path.samefile(a, b)
+    return a.resolve() == b.resolve()
+
+
+def check_distinct(outputs: Iterable[tuple[str, str | Path | None]],
+                   inputs: Iterable[str | Path] = ()) -> None:
+    """UsageError (one line, before any work) when an output (``(option, path)``; None:
+    not written) is one of the ``inputs`` or the same file as an earlier output."""
+    ins = [Path(x) for x in inputs]
+    seen: list[tuple[str, Path]] = []
+    for option, path in outputs:
+        if path is None:
+            continue
+        p = Path(path)
+        if p.exists() and not p.is_file():
+            continue  # a device or a pipe (/dev/null, /dev/stdout): nothing there to lose
+        for q in ins:
+            if _same_file(p, q):
+                raise UsageError(f"{option} {p}: is the input {q} (it would be overwritten)")
+        for other, q in seen:
+            if _same_file(p, q):
+                raise UsageError(f"{option} {p}: is {other} too (give each its own file)")
+        seen.append((option, p))
 
 
 def write_error(option: str, path: str | Path, exc: OSError) -> UsageError:

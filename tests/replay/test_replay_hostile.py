@@ -116,6 +116,43 @@ def test_unwritable_outputs_fail_before_the_work(
     assert target in err
 
 
+@pytest.mark.parametrize("how", ["same", "spelled", "symlink", "hardlink", "plot",
+                                 "plot_is_out"])
+def test_an_output_never_overwrites_the_log(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                            how: str) -> None:
+    """``replay LOG --out LOG`` wrote the CSV over the log (and ``--plot LOG`` would have
+    written a PNG over it): an output that is the input — by another spelling, a symlink
+    or a hard link too — or the other output is a one-line error, and the log is intact."""
+    log = write(tmp_path / "f.bin", ardupilot_dataflash(5.0))
+    before = log.read_bytes()
+    other = tmp_path / "o.csv"
+    alias = {"same": log, "spelled": tmp_path / "." / ".." / tmp_path.name / "f.bin",
+             "symlink": tmp_path / "l.csv", "hardlink": tmp_path / "h.csv"}
+    if how == "symlink":
+        alias["symlink"].symlink_to(log)
+    elif how == "hardlink":
+        os.link(log, alias["hardlink"])
+    if how == "plot":
+        args = [str(log), "--out", str(other), "--plot", str(log)]
+    elif how == "plot_is_out":
+        args = [str(log), "--out", str(other), "--plot", str(other)]
+    else:
+        args = [str(log), "--out", str(alias[how])]
+    code, _, err = run(args, capsys)
+    one_line_error(code, err)
+    assert "is the input" in err or "is --out too" in err
+    assert log.read_bytes() == before
+
+
+def test_calibrate_never_overwrites_its_log(tmp_path: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    log = write(tmp_path / "f.bin", ardupilot_dataflash(5.0))
+    before = log.read_bytes()
+    assert main(["calibrate", str(log), "--out", str(log)]) == 2
+    assert "is the input" in capsys.readouterr().err
+    assert log.read_bytes() == before
+
+
 def test_output_written_to_a_pipe_device(tmp_path: Path,
                                          capsys: pytest.CaptureFixture[str]) -> None:
     """/dev/null takes the CSV (a device that accepts writes is fine)."""
