@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import tomllib
 import types
 import typing
@@ -20,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.errors import ConfigError
+from companion.io.files import open_regular
 from fusion.config import EstimatorConfig
 from fusion.imu_model import AccelCalibration
 
@@ -193,17 +195,31 @@ def check_app(cfg: AppConfig) -> None:
     check_output(cfg.output)
 
 
+MAX_CONFIG_BYTES = 1 << 20
+"""A configuration is a few kilobytes: a larger file is something else named by mistake."""
+
+
 def read_toml(path: str | Path) -> dict[str, Any]:
+    """The tables of a TOML file. ConfigError (one line) for a file that is missing, not a
+    regular file (a FIFO, ``/dev/zero`` or a terminal would block or never end: refused
+    before any read), larger than :data:`MAX_CONFIG_BYTES`, not UTF-8 text or not TOML."""
     p = Path(path)
+    if not p.exists():
+        raise ConfigError(f"config file not found: {p}")
+    fd = open_regular(p, ConfigError)
     try:
-        with p.open("rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError as exc:
-        raise ConfigError(f"config file not found: {p}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: not valid TOML: {exc}") from exc
+        with os.fdopen(fd, "rb") as fh:
+            raw = fh.read(MAX_CONFIG_BYTES + 1)
     except OSError as exc:
         raise ConfigError(f"{p}: cannot read: {exc}") from exc
+    if len(raw) > MAX_CONFIG_BYTES:
+        raise ConfigError(f"{p}: larger than {MAX_CONFIG_BYTES >> 20} MB: not a configuration")
+    try:
+        return tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{p}: not valid TOML (not UTF-8 text at byte {exc.start})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: not valid TOML: {exc}") from exc
 
 
 def load_config(

@@ -3,6 +3,7 @@ errors; later files and CLI overrides win."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -109,6 +110,32 @@ def test_ids_built_in_code_are_checked_where_they_are_used(
     argv = ["replay", "nosuch.tlog", "--out", "x.csv", "--vehicle-sysid", "999"]
     assert main(argv) == 2  # before the log is even looked at
     assert "link.vehicle_sysid = 999" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("what", ["binary", "huge", "directory", "device", "fifo"])
+def test_what_is_no_config_file_is_refused_at_once(tmp_path: Path, what: str) -> None:
+    """A log named as the config was a UnicodeDecodeError traceback, ``--config /dev/zero``
+    read for ever: each is a one-line ConfigError now, before or instead of the read."""
+    p = tmp_path / "c.toml"
+    match = {"binary": "not UTF-8 text at byte 1", "huge": "larger than 1 MB",
+             "directory": "not a regular file", "device": "not a regular file",
+             "fifo": "not a regular file"}[what]
+    if what == "binary":
+        p.write_bytes(b"a\xfe\xff = 1\n")
+    elif what == "huge":
+        p.write_text("# padding\n" * 200_000)
+    elif what == "directory":
+        p.mkdir()
+    elif what == "device":
+        if not Path("/dev/zero").exists():
+            pytest.skip("needs /dev/zero")
+        p = Path("/dev/zero")
+    else:
+        if not hasattr(os, "mkfifo"):
+            pytest.skip("needs FIFOs")
+        os.mkfifo(p)  # nobody writes it: a read would block
+    with pytest.raises(ConfigError, match=match):
+        load_config(p)
 
 
 def test_missing_file() -> None:
