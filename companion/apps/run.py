@@ -46,11 +46,11 @@ from typing import Any, TextIO
 
 from companion.apps.argtypes import positive_float
 from companion.config import AppConfig, LinkConfig, load_config
-from companion.errors import UsageError
+from companion.errors import ConfigError, UsageError
 from companion.io.connect import BACKENDS, is_can_url, make_backend
 from companion.io.signing import signing_state
 from companion.io.transport import Arrival, Backend
-from companion.io.udp_transport import DECODERS
+from companion.io.udp_transport import DECODERS, is_udp_url, parse_udp_url
 from companion.link import Link
 from companion.link.reference import ReferenceLink
 from companion.link.streams import RateMeter
@@ -100,6 +100,7 @@ class Companion:
                                                           lc.signing_timestamp_file))
         self.ref_backend: Backend | None = None
         if lc.reference:
+            check_separate_links(lc.connect, lc.reference)
             self.ref_backend = make_backend(
                 backend_name, lc.reference, lc.source_system or 1, lc.source_component,
                 decoder=lc.decoder,
@@ -453,6 +454,24 @@ class Companion:
 
 
 # --------------------------------------------------------------------------------------------
+def check_separate_links(connect: str, reference: str) -> None:
+    """ConfigError when ``--reference`` would listen where ``--connect`` does: the same
+    connection string, or two UDP listeners on one port whose addresses overlap (the
+    kernel would hand each datagram to one of the two sockets, so the autopilot's traffic
+    would go missing from the main link)."""
+    if not (is_udp_url(connect) and is_udp_url(reference)):
+        if connect.strip() == reference.strip():  # one serial port, one TCP peer
+            raise ConfigError(f"link.reference {reference!r} is link.connect too: give the "
+                              "reference its own connection")
+        return
+    m1, h1, p1 = parse_udp_url(connect)  # port 0: each socket gets a free one of its own
+    m2, h2, p2 = parse_udp_url(reference)
+    wild = ("0.0.0.0", "", "::")
+    if m1 == m2 == "udpin" and p1 == p2 != 0 and (h1 == h2 or h1 in wild or h2 in wild):
+        raise ConfigError(f"link.reference {reference!r} listens on the port of link.connect "
+                          f"{connect!r}: give the reference its own port")
+
+
 # CLI
 # --------------------------------------------------------------------------------------------
 def config_from_args(args: argparse.Namespace) -> AppConfig:

@@ -11,6 +11,7 @@ from conftest import CONFIG
 
 from companion.api import HeightFuse
 from companion.apps.cli import main
+from companion.apps.run import check_separate_links
 from companion.config import AppConfig, LinkConfig, load_config
 from companion.configdoc import render
 from companion.errors import ConfigError
@@ -136,6 +137,33 @@ def test_what_is_no_config_file_is_refused_at_once(tmp_path: Path, what: str) ->
         os.mkfifo(p)  # nobody writes it: a read would block
     with pytest.raises(ConfigError, match=match):
         load_config(p)
+
+
+@pytest.mark.parametrize(("connect", "reference", "refused"), [
+    ("udpin:127.0.0.1:14560", "udpin:127.0.0.1:14560", True),
+    ("udpin:0.0.0.0:14560", "udpin:127.0.0.1:14560", True),
+    ("udp:127.0.0.1:14560", "udpin::14560", True),
+    ("udpin:127.0.0.1:14560", "udpin:127.0.0.1:14561", False),
+    ("udpin:127.0.0.1:14560", "udpout:127.0.0.1:14560", False),  # sends there, binds none
+    ("udpin:127.0.0.2:14560", "udpin:127.0.0.1:14560", False),
+    ("/dev/ttyACM0", "/dev/ttyACM0", True),
+    ("udpin:127.0.0.1:14560", "can:virtual:0", False),
+    ("udpin:127.0.0.1:0", "udpin:127.0.0.1:0", False),  # each its own free port
+])
+def test_a_reference_that_listens_where_the_autopilot_does_is_refused(
+        connect: str, reference: str, refused: bool,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """Two sockets on one UDP port (the kernel hands each datagram to one of them) or one
+    connection string twice: the main link would lose the autopilot's traffic. Before,
+    ``run`` started with both and stayed silent."""
+    if refused:
+        with pytest.raises(ConfigError, match=r"link\.reference"):
+            check_separate_links(connect, reference)
+    else:
+        check_separate_links(connect, reference)
+    if refused and connect.startswith("udp"):
+        assert main(["run", "--connect", connect, "--reference", reference]) == 2
+        assert "link.reference" in capsys.readouterr().err
 
 
 def test_missing_file() -> None:
