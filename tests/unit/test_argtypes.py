@@ -5,6 +5,7 @@ zero or a traceback later."""
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import pytest
 
@@ -37,7 +38,7 @@ def test_the_types_refuse_the_rest(fn: object, text: str) -> None:
 
 
 @pytest.mark.parametrize(("argv", "says"), [
-    (["replay", "sitl_fixtures", "--out", "o", "--jobs", "0"], "argument --jobs"),
+    (["replay", "sitl_fixtures", "--out", "{tmp}/o", "--jobs", "0"], "argument --jobs"),
     (["run", "--duration", "nan"], "argument --duration"),
     (["run", "--duration", "-1"], "argument --duration"),
     (["bench", "live", "--duration", "-1"], "argument --duration"),
@@ -47,13 +48,13 @@ def test_the_types_refuse_the_rest(fn: object, text: str) -> None:
     (["bench", "accuracy", "--population", "0"], "argument --population"),
     (["demo", "--duration", "inf"], "argument --duration"),
 ])
-def test_bad_numbers_are_usage_errors(argv: list[str], says: str,
+def test_bad_numbers_are_usage_errors(argv: list[str], says: str, tmp_path: Path,
                                       capsys: pytest.CaptureFixture[str]) -> None:
     """Before, these ran (for no time, the scenarios instead of a population of 0, jobs of
     0 or −3, a synthetic log of −1 minutes), divided by zero (``bench live``) or ended in a
     traceback (``--repeat 0``, ``--jobs 1,x``, ``demo --duration inf``)."""
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
+    with pytest.raises(SystemExit) as exc:  # outputs, were it to run, under tmp_path
+        main([a.format(tmp=tmp_path) for a in argv])
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert says in err[-1] and "expected" in err[-1]

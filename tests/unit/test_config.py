@@ -98,7 +98,7 @@ def test_ids_from_the_command_line_are_checked_too() -> None:
 
 
 def test_ids_built_in_code_are_checked_where_they_are_used(
-        capsys: pytest.CaptureFixture[str]) -> None:
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """``heightfuse calibrate`` builds its link from flags, the API takes an AppConfig made
     in code: both meet the same checks (a one-line error, a ValueError)."""
     argv = ["calibrate", "--connect", "udpin:127.0.0.1:0", "--source-system", "300"]
@@ -108,7 +108,8 @@ def test_ids_built_in_code_are_checked_where_they_are_used(
                    "1 … 255"]
     with pytest.raises(ValueError, match=r"link\.source_component"):
         HeightFuse(AppConfig(link=LinkConfig(source_component=0)))
-    argv = ["replay", "nosuch.tlog", "--out", "x.csv", "--vehicle-sysid", "999"]
+    argv = ["replay", str(tmp_path / "nosuch.tlog"), "--out", str(tmp_path / "x.csv"),
+            "--vehicle-sysid", "999"]
     assert main(argv) == 2  # before the log is even looked at
     assert "link.vehicle_sysid = 999" in capsys.readouterr().err
 
