@@ -40,6 +40,11 @@ def positive_int(text: str) -> int:
     return int(_number(text, int, "an integer ≥ 1", lambda x: x >= 1))
 
 
+def non_negative_int(text: str) -> int:
+    """An integer ≥ 0 (a random seed)."""
+    return int(_number(text, int, "an integer ≥ 0", lambda x: x >= 0))
+
+
 def positive_int_list(text: str) -> list[int]:
     """Comma-separated integers ≥ 1 (``--jobs 1,2``); empty: none."""
     return [positive_int(part.strip()) for part in text.split(",") if part.strip()]

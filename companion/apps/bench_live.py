@@ -52,7 +52,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.apps.argtypes import positive_float
+from companion.apps.argtypes import non_negative_int, positive_float
 from companion.apps.run import Companion
 from companion.config import load_config
 from companion.io.transport import Received
@@ -335,7 +335,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="also the pauses: input stalls, stream hiccups and loop stalls of "
                         "0.2-0.8 s against each autopilot's timing rules (~4 minutes)")
     p.add_argument("--pauses-only", action="store_true", help="only the pauses")
-    p.add_argument("--seed", type=int, default=1, help="the pauses' draw (default 1)")
+    p.add_argument("--seed", type=non_negative_int, default=1, help="the pauses' draw (default 1)")
     if argv and argv[0] == "--":  # `heightfuse bench live -- --duration 20`
         argv = argv[1:]
     args = p.parse_args(argv)

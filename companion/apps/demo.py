@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.apps.argtypes import positive_float
+from companion.apps.argtypes import non_negative_int, positive_float
 from companion.apps.run import Companion
 from companion.config import load_config
 from companion.errors import UsageError
@@ -169,7 +169,7 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]
     p.add_argument("--rate", type=positive_float, default=None, metavar="HZ")
     p.add_argument("--config", action="append", default=None, metavar="FILE")
     p.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink")
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seed", type=non_negative_int, default=1)
     p.add_argument("--no-reference", action="store_true", help="no ground reference barometer")
     p.add_argument("--fault", action="append", metavar="KIND@START[+DUR][=VALUE]",
                    help="inject a fault: link_drop, reboot, reference_silence, imu_drop, "

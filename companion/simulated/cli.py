@@ -15,6 +15,7 @@ import sys
 
 import numpy as np
 
+from companion.apps.argtypes import non_negative_int, positive_float
 from companion.mavlink import AUTOPILOTS, PX4
 from companion.simulated.autopilot import SimAutopilot
 from companion.simulated.scenario import Fault, load_scenario
@@ -24,9 +25,9 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
     """The options that pick and shape what the simulated autopilot streams."""
     p.add_argument("--scenario", default="multicopter")
     p.add_argument("--flavour", choices=AUTOPILOTS, default=PX4)
-    p.add_argument("--speed", type=float, default=1.0)
-    p.add_argument("--seed", type=int, default=None)
-    p.add_argument("--duration", type=float, default=None)
+    p.add_argument("--speed", type=positive_float, default=1.0)
+    p.add_argument("--seed", type=non_negative_int, default=None)
+    p.add_argument("--duration", type=positive_float, default=None)
     p.add_argument("--no-reference", dest="reference", action="store_false")
     p.add_argument("--fault", action="append", help="kind@start[+duration][=value]")
 
