@@ -45,14 +45,18 @@ pass ``time_usec`` yourself.
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import time
 from typing import Any
 
 from companion.config import AppConfig, check_app
-from companion.io.mavsdk_json import MavlinkDirectMessage, message_from_fields
+from companion.io.mavsdk_json import (
+    MavlinkDirectMessage,
+    integer,
+    message_from_fields,
+    message_from_json,
+)
 from companion.mavlink import Message
 from companion.output.encode import Encoded, EncodeError
 from companion.output.gate import OutputGate
@@ -66,16 +70,11 @@ log = logging.getLogger(__name__)
 
 
 def _mavlink_id(value: object) -> int:
-    """A system or component id given with a dict: an integer 0–255, else ValueError."""
-    why = f"id {value!r} is not a MAVLink id (an integer 0–255)"
-    if isinstance(value, bool) or not isinstance(value, int | float | str):
-        raise ValueError(why)
-    try:
-        i = int(value)
-    except (ValueError, OverflowError) as exc:
-        raise ValueError(why) from exc
-    if not 0 <= i <= 255 or (isinstance(value, float) and value != i):
-        raise ValueError(why)
+    """A system or component id given with a dict or JSON: an integer 0–255, else
+    ValueError."""
+    i = integer(value)
+    if not 0 <= i <= 255:
+        raise ValueError(f"id {value!r} is not a MAVLink id (an integer 0–255)")
     return i
 
 
@@ -162,15 +161,15 @@ class HeightFuse:
                   t: float | None = None) -> Estimate | None:
         """A message as MAVSDK's MavlinkDirect delivers it: name, JSON fields, ids."""
         try:
-            data = json.loads(fields_json) if fields_json else {}
-        except (json.JSONDecodeError, RecursionError):  # Recursion: nesting thousands deep
+            if not isinstance(name, str):
+                raise ValueError(f"message name {name!r} is not a string")
+            msg = message_from_json(name.upper(), _mavlink_id(sysid), _mavlink_id(compid),
+                                    fields_json)
+        except ValueError as exc:
             self.undecodable += 1
+            log.debug("undecodable %s: %s", name, exc)
             return None
-        if not isinstance(data, dict):
-            self.undecodable += 1
-            return None
-        data["message_name"] = name
-        return self.feed(data, t, sysid=sysid, compid=compid)
+        return self.feed(msg, t)
 
     def feed_mavsdk(self, message: MavlinkDirectMessage, t: float | None = None
                     ) -> Estimate | None:

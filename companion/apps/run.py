@@ -466,7 +466,7 @@ def check_separate_links(connect: str, reference: str) -> None:
         return
     m1, h1, p1 = parse_udp_url(connect)  # port 0: each socket gets a free one of its own
     m2, h2, p2 = parse_udp_url(reference)
-    wild = ("0.0.0.0", "", "::")
+    wild = ("0.0.0.0", "::")  # parse_udp_url gives an empty host as 0.0.0.0
     if m1 == m2 == "udpin" and p1 == p2 != 0 and (h1 == h2 or h1 in wild or h2 in wild):
         raise ConfigError(f"link.reference {reference!r} listens on the port of link.connect "
                           f"{connect!r}: give the reference its own port")

@@ -143,14 +143,27 @@ def _in_converters(name: str) -> tuple[type, tuple[tuple[str, Callable[[Any], An
     return cls, tuple((s.name, _in_converter(s)) for s in specs)
 
 
+def integer(value: Any) -> int:
+    """An id given as JSON or a dict: an int, a float without a fraction or a numeric
+    string → int; ValueError for anything else (a bool, a fraction, ±inf, NaN, a list)."""
+    why = f"expected an integer, got {value!r}"
+    if isinstance(value, bool) or not isinstance(value, int | float | str):
+        raise ValueError(why)
+    try:
+        i = int(value)
+    except (ValueError, OverflowError) as exc:
+        raise ValueError(why) from exc
+    if isinstance(value, float) and value != i:
+        raise ValueError(why)
+    return i
+
+
 def _message_id(value: Any) -> int:
     """The ``message_id`` key (only a :class:`DirectMessage` keeps it): an integer in
     MAVLink's 24-bit range, else -1 (absent, or not an id at all)."""
-    if isinstance(value, bool):
-        return -1
     try:
-        i = int(value)
-    except (TypeError, ValueError, OverflowError):
+        i = integer(value)
+    except ValueError:
         return -1
     return i if 0 <= i < 1 << 24 else -1
 
