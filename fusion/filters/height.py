@@ -17,6 +17,8 @@ State ``x`` (index, name, unit)::
    11  r    reference offset: the reference's apparent height minus the weather (m)
    12  a    GNSS datum: GNSS altitude of the datum (m)
    13  e    GNSS slow error (m)
+   14  l    the height at the output's datum instant (m): a copy of h taken when the
+            output's zero is set (:meth:`HeightFilter.latch_height`), refined since
 
 The accelerometer bias is a vector fixed in the body: the vertical acceleration measured
 through the attitude's down row ρ (:func:`fusion.frames.down_row_from_euler`) carries its
@@ -28,7 +30,7 @@ Continuous model, input ``a_m`` = measured vertical (kinematic) acceleration::
 
     ḣ = v        v̇ = a_m − ρ(t)·b + w_a   ḃ = w_b (each axis)
     ḋ = ḋ + w_d  (ḋ)˙ = w_ḋ               ẇ = ẇ + w_w   (ẇ)˙ = w_ẇ
-    k̇ = w_k      ċ = w_c      ṙ = w_r     ȧ = 0         ė = −e/T_e + w_e
+    k̇ = w_k      ċ = w_c      ṙ = w_r     ȧ = 0         ė = −e/T_e + w_e     l̇ = 0
 
 with white noises of PSD q_a, q_b, q_d, q_ḋ, q_w, q_ẇ, q_k, q_c, q_r and q_e = 2σ_e²/T_e (e
 is a first-order Gauss-Markov process of stationary variance σ_e²). The drift and the
@@ -46,6 +48,17 @@ accumulated at the IMU rate (exact for a piecewise-constant attitude) and φ = e
          on (d, ḋ):  q_d·[[τ, 0], [0, 0]] + q_ḋ·[[τ³/3, τ²/2], [τ²/2, τ]]
          on (w, ẇ):  q_w·[[τ, 0], [0, 0]] + q_ẇ·[[τ³/3, τ²/2], [τ²/2, τ]]
          k: q_k·τ    c: q_c·τ    r: q_r·τ    a: 0    e: σ_e²(1 − φ²)
+
+The last state, l, is the fixed-point smoother of the output's datum, in its augmented
+form (Gelb, *Applied Optimal Estimation*, 1974, §5.2; Simon, *Optimal State Estimation*,
+2006, §9.2): when the output's zero is set at t_L (:meth:`HeightFilter.latch_height`), l
+becomes a copy of h — its mean and its covariance with every state — and, having no
+dynamics and no process noise, is refined by every later measurement through that
+correlation, so that its mean is E[h(t_L) | the data so far]. A height sent relative to the
+datum, h − l, then does not carry the error h had at t_L (a start transient, the first
+samples' noise) for ever, and its variance, ``Var(h) + Var(l) − 2 Cov(h, l)``
+(:meth:`MeanPath.relative_height_var`), is that of the height relative to the datum.
+Before the latch l is outside the covariance and its mean is 0.
 
 For a constant attitude this is exact (Van Loan in closed form): Φ(τ₁+τ₂) = Φ(τ₂)Φ(τ₁) and
 Q(τ₁+τ₂) = Φ(τ₂)Q(τ₁)Φ(τ₂)ᵀ + Q(τ₂), so propagating the covariance once over many IMU
@@ -99,12 +112,12 @@ from typing import NamedTuple
 
 import numpy as np
 
-N_STATES = 14
-H_, V_, BX_, BY_, BZ_, D_, DD_, W_, WD_, K_, C_, R_, GA_, GE_ = range(N_STATES)
+N_STATES = 15
+H_, V_, BX_, BY_, BZ_, D_, DD_, W_, WD_, K_, C_, R_, GA_, GE_, L_ = range(N_STATES)
 B_ = (BX_, BY_, BZ_)
-STATE_NAMES = ("h", "v", "bx", "by", "bz", "d", "dd", "w", "wd", "k", "c", "r", "a", "e")
+STATE_NAMES = ("h", "v", "bx", "by", "bz", "d", "dd", "w", "wd", "k", "c", "r", "a", "e", "l")
 LEVEL = (0.0, 0.0, 1.0)  # the down row of a level vehicle
-LAZY_STATES = (C_, R_, GA_, GE_)
+LAZY_STATES = (C_, R_, GA_, GE_, L_)
 """States that may start outside the covariance (see the module docstring)."""
 _N_FIXED = K_ + 1  # h … k: always carried, at compact positions equal to their indices
 
@@ -294,10 +307,11 @@ class MeanPath:
     the bias share in between propagations (from :meth:`block`)."""
 
     __slots__ = ("_i1x", "_i1y", "_i1z", "_i2x", "_i2y", "_i2z", "_tau", "bx", "by", "bz",
-                 "h", "noise", "row", "v")
+                 "h", "latched", "noise", "row", "v")
 
     def __init__(self, noise: HeightNoise) -> None:
         self.noise = noise
+        self.latched = False  # l holds the height at a datum instant (latch_height)
         self.h = self.v = self.bx = self.by = self.bz = 0.0
         self.row = LEVEL  # the attitude's down row of the last prediction
         self._tau = 0.0  # time accumulated since the covariance was last propagated
@@ -417,6 +431,35 @@ class MeanPath:
                 - 2.0 * (x * phx + y * phy + z * phz) - 2.0 * tau * (x * pvx + y * pvy + z * pvz)
                 + ibb + n.q_accel * t2 * tau / 3.0 + n.q_bias * rr * t2 * t2 * tau / 20.0)
 
+    def latched_cov(self) -> tuple[float, float, float, float, float, float] | None:
+        """(P_hl, P_vl, P_bₓl, P_byl, P_bzl, P_ll) as of the last flush, or None before
+        :meth:`latch_height`."""
+        raise NotImplementedError  # pragma: no cover - provided by each form
+
+    def relative_height_var(self, extra: float = 0.0) -> float:
+        """Var(h − l): the height's variance relative to the datum instant (the module
+        docstring), now or ``extra`` seconds ahead; Var(h) before a latch. With
+        h' = h + τ·v − I₂·b over the pending interval and l constant,
+        Cov(h', l) = P_hl + τ·P_vl − I₂·P_bl."""
+        var = self.height_var(extra)
+        c = self.latched_cov()
+        return var if c is None else self._relative_var(var, c, extra)
+
+    def output_height_var(self, extra: float = 0.0) -> float:
+        """The variance reported with the output's height h − l: Var(h), or Var(h − l)
+        where that is larger (once a height reset has cut the correlation with l). Var(h)
+        is kept where it is larger — mostly — because the autopilot reads the height in its
+        own frame, whose own error at the datum instant Var(h − l) leaves out."""
+        var = self.height_var(extra)
+        c = self.latched_cov()
+        return var if c is None else max(var, self._relative_var(var, c, extra))
+
+    def _relative_var(self, var: float, c: tuple[float, float, float, float, float, float],
+                      extra: float) -> float:
+        hl, vl, xl, yl, zl, ll = c
+        tau, _, _, _, x, y, z = self._pending(extra)
+        return var + ll - 2.0 * (hl + tau * vl - (x * xl + y * yl + z * zl))
+
     def velocity_var(self, extra: float = 0.0) -> float:
         """Var(v) now (or ``extra`` seconds ahead), without propagating (plain floats)."""
         (_, _, pvv, _, _, _, pvx, pvy, pvz,
@@ -490,6 +533,7 @@ class HeightFilter(MeanPath):
         "_layout",
         "_lazy_m",
         "_lazy_v",
+        "_lblk",
         "_pe",
         "_phi_idx",
         "_pos",
@@ -540,6 +584,7 @@ class HeightFilter(MeanPath):
         # a row's states → (their columns, True when all are carried), per layout
         self._cols: dict[tuple[int, ...], tuple[FloatArray, tuple[int, ...] | None]] = {}
         self._blk: Block | None = None
+        self._lblk: tuple[float, float, float, float, float, float] | None = None
         self._layout += 1
         pairs = [(H_, H_), (H_, V_), (V_, H_), (V_, V_)]
         for b in B_:
@@ -576,7 +621,30 @@ class HeightFilter(MeanPath):
         b = self._blk
         if b is None:
             b = self._blk = block_of(self._P)
+            pl = self._pos[L_]
+            self._lblk = None if pl < 0 else (*self._P[:5, pl].tolist(), float(self._P[pl, pl]))
         return b
+
+    def latched_cov(self) -> tuple[float, float, float, float, float, float] | None:
+        if self._blk is None:
+            self.block()
+        return self._lblk
+
+    def latch_height(self) -> None:
+        """Set l to a copy of h now, mean and covariance (the datum's fixed-point smoother,
+        module docstring); again after a later call."""
+        if self._pos[L_] < 0:
+            self._activate(L_)
+        self.flush()
+        self._store_fast(self._x)
+        ph, pl = self._pos[H_], self._pos[L_]
+        self._x[pl] = self._x[ph]
+        p = self._P
+        p[pl, :] = p[ph, :]
+        p[:, pl] = p[:, ph]
+        p[pl, pl] = p[ph, ph]
+        self.latched = True
+        self._blk = None
 
     # ---------------------------------------------------------------- covariance
     def set_noise(self, noise: HeightNoise) -> None:

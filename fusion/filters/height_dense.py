@@ -21,6 +21,8 @@ from fusion.filters.height import (
     D_,
     DD_,
     GE_,
+    H_,
+    L_,
     N_STATES,
     W_,
     WD_,
@@ -55,6 +57,22 @@ class DenseHeightFilter(MeanPath):
         if self._blk is None:
             self._blk = block_of(self.p)
         return self._blk
+
+    def latched_cov(self) -> tuple[float, float, float, float, float, float] | None:
+        if not self.latched:
+            return None
+        c = self.p[:5, L_].tolist()
+        return (c[0], c[1], c[2], c[3], c[4], float(self.p[L_, L_]))
+
+    def latch_height(self) -> None:
+        self.flush()
+        self._store_fast(self.x)
+        self.x[L_] = self.x[H_]
+        self.p[L_, :] = self.p[H_, :]
+        self.p[:, L_] = self.p[:, H_]
+        self.p[L_, L_] = self.p[H_, H_]
+        self.latched = True
+        self._blk = None
 
     def set_noise(self, noise: HeightNoise) -> None:
         self.flush()

@@ -30,6 +30,7 @@ from fusion.filters.height import (
     GE_,
     H_,
     K_,
+    L_,
     LAZY_STATES,
     N_STATES,
     R_,
@@ -191,10 +192,25 @@ def _run_height_sequence(seed: int, kind: str = "fast", n_steps: int = 1500) -> 
                 kf.P[:, i] = 0.0
                 kf.P[i, i] = v
             _close(flt.covariance(), kf.P, f"covariance after injection, seed {seed}")
+        elif u < 0.15:  # the output's datum set: l becomes a copy of h
+            flt.latch_height()
+            kf.x[L_, 0] = kf.x[H_, 0]
+            kf.P[L_, :] = kf.P[H_, :]
+            kf.P[:, L_] = kf.P[:, H_]
+            kf.P[L_, L_] = kf.P[H_, H_]
+            assert flt.relative_height_var() == pytest.approx(0.0, abs=TOL * kf.P[0, 0])
+            _close(flt.state(), kf.x.ravel(), f"state after a latch, seed {seed}")
+            _close(flt.covariance(), kf.P, f"covariance after a latch, seed {seed}")
         else:
             # between updates: the closed-form variances and the lazily propagated state
             assert flt.height_var() == pytest.approx(kf.P[0, 0], rel=TOL, abs=TOL)
             assert flt.velocity_var() == pytest.approx(kf.P[1, 1], rel=TOL, abs=TOL)
+            if flt.latched:
+                rel = kf.P[H_, H_] + kf.P[L_, L_] - 2.0 * kf.P[H_, L_]
+                scale = kf.P[H_, H_] + kf.P[L_, L_]
+                assert flt.relative_height_var() == pytest.approx(rel, abs=TOL * scale)
+                assert flt.output_height_var() == pytest.approx(max(rel, kf.P[0, 0]),
+                                                                abs=TOL * scale)
             if u > 0.97:
                 _close(flt.state(), kf.x.ravel(), f"state between updates, seed {seed}")
                 _close(flt.covariance(), kf.P, f"covariance between updates, seed {seed}")
@@ -206,6 +222,45 @@ def _run_height_sequence(seed: int, kind: str = "fast", n_steps: int = 1500) -> 
 def test_height_filter_matches_filterpy(seed: int, kind: str) -> None:
     n_upd = _run_height_sequence(seed, kind)
     assert n_upd > 50
+
+
+@pytest.mark.parametrize("kind", list(MAKERS))
+def test_the_datum_state_is_the_fixed_point_smoother(kind: str) -> None:
+    """l, latched at step L and refined since, is the RTS smoother's h at step L
+    (filterpy's, run over the same sequence without any latch): mean and variance. And
+    Var(h − l) is the smoother's own cross term at the end."""
+    rng = np.random.default_rng(5)
+    noise = _random_noise(rng)
+    x0 = rng.normal(0.0, 0.5, N_STATES)
+    x0[L_] = 0.0
+    p0 = _random_p0(rng)
+    flt = MAKERS[kind](noise, x0=x0, p0_diag=p0)
+    kf = _kf(x0, p0)
+    n, at = 600, 150
+    xs, ps, fs, qs = [], [], [], []
+    for k in range(n):
+        dt = rng.uniform(0.003, 0.012)
+        f, _, q = height_matrices(dt, noise)
+        kf.predict(F=f, Q=q)  # no input: filterpy's smoother leaves the input out
+        flt.predict(dt, 0.0)
+        if k % 5 == 0:
+            row, pred, r = _measurement(rng, flt)
+            z = pred + rng.normal(0.0, math.sqrt(r))
+            off = pred - float(row.dense() @ flt.state())
+            kf.update(np.array([[z - off]]), R=np.array([[r]]), H=row.dense().reshape(1, -1))
+            assert flt.fuse(flt.innovate(row, pred, z, r))
+        if k == at:
+            flt.latch_height()
+        xs.append(kf.x.copy())
+        ps.append(kf.P.copy())
+        fs.append(f)
+        qs.append(q)
+    xs_s, ps_s, _, _ = kf.rts_smoother(np.array(xs), np.array(ps), np.array(fs), np.array(qs))
+    p_end = flt.covariance()
+    assert flt.state()[L_] == pytest.approx(float(xs_s[at][H_, 0]), rel=1e-7, abs=1e-7)
+    assert p_end[L_, L_] == pytest.approx(float(ps_s[at][H_, H_]), rel=1e-7)
+    # the smoothing helped: l is better known than h was when it was latched
+    assert p_end[L_, L_] < ps[at][H_, H_]
 
 
 @pytest.mark.parametrize("kind", list(MAKERS))

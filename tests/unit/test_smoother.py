@@ -35,7 +35,7 @@ from fusion.smoother import EpochRecorder, rts_reference, smooth_track
 from fusion.sources.zero_velocity.fusion import ZUPT_ROW
 
 N = N_STATES
-P0 = (0.25, 0.09, 0.25, 0.25, 0.04, 1e-4, 1e-3, 1e-4, 2.5e-3, 2.5e-3, 0.04, 1.0, 1.0, 1.0)
+P0 = (0.25, 0.09, 0.25, 0.25, 0.04, 1e-4, 1e-3, 1e-4, 2.5e-3, 2.5e-3, 0.04, 1.0, 1.0, 1.0, 1.0)
 
 
 def _noise(k: int) -> HeightNoise:
