@@ -79,6 +79,7 @@ from fusion.filters.height import (
     GE_,
     H_,
     K_,
+    L_,
     LAZY_STATES,
     LEVEL,
     N_STATES,
@@ -364,11 +365,25 @@ class Estimator:
         self.rest.set_armed(armed)
 
     def set_datum(self, height_m: float) -> None:
-        """Shift our zero so that the current height reads ``height_m``."""
-        if self.filter is None:
-            self._datum = height_m
-        else:
-            self._datum = height_m - self.filter.h
+        """Shift our zero so that the current height reads ``height_m``. Once the filter
+        runs, the height now is latched into its datum state l (the fixed-point smoother
+        of :mod:`fusion.filters.height`) and the output becomes ``height_m + h − l``: later
+        data that correct what h was at this instant correct the datum with it, instead
+        of the error h had now staying in every height sent after. Before the filter runs
+        its h is relative to its own start already."""
+        self._datum = height_m
+        if self.filter is not None:
+            # propagated first, as at every change outside an update; only l changes, which
+            # the smoother leaves out (fusion.smoother), so nothing is recorded for it
+            self._propagate_noise()
+            self.filter.latch_height()
+
+    @property
+    def _offset(self) -> float:
+        """What turns the filter's h into the output's height: the datum set, less the
+        filter's estimate of h at the datum instant (0 before a latch)."""
+        flt = self.filter
+        return self._datum - flt.mean(L_) if flt is not None else self._datum
 
     # ---------------------------------------------------------------- IMU: the hot path
     def imu(
@@ -1048,7 +1063,7 @@ class Estimator:
     # ================================================================ outputs
     @property
     def height(self) -> float:
-        return self.filter.h + self._datum if self.filter is not None else math.nan
+        return self.filter.h + self._offset if self.filter is not None else math.nan
 
     @property
     def vz(self) -> float:
@@ -1057,7 +1072,8 @@ class Estimator:
     @property
     def height_std(self) -> float:
         return (
-            math.sqrt(max(self.filter.height_var(), 0.0)) if self.filter is not None else math.inf
+            math.sqrt(max(self.filter.output_height_var(), 0.0)) if self.filter is not None
+            else math.inf
         )
 
     @property
@@ -1096,7 +1112,7 @@ class Estimator:
 
     @property
     def baro_height(self) -> float:
-        return self._baro_h + self._datum
+        return self._baro_h + self._offset
 
     @property
     def reference_correction(self) -> float:
@@ -1221,11 +1237,11 @@ class Estimator:
         """What the replayed track records at every IMU sample, in one pass:
         (t, height, vz, Var(h), baro_height, reference_correction, accel_bias, baro_bias,
         health as an int, innovation) — exactly the properties' values (:attr:`height`,
-        :attr:`vz`, ``filter.height_var()``, ... :attr:`health`), without building the
+        :attr:`vz`, ``filter.output_height_var()``, ... :attr:`health`), without building the
         full state vector or reading σ_h twice. Only once the filter runs."""
         flt = self.filter
         assert flt is not None
-        var = flt.height_var()
+        var = flt.output_height_var()
         # the barometer's drift and the weather now, as ``filter.state()`` brings them
         d, w = flt.mean(D_), flt.mean(W_)
         tau = flt.pending
@@ -1234,7 +1250,8 @@ class Estimator:
             w += flt.mean(WD_) * tau
         v = self.baro_ctl.status.innovation
         t = self.t
-        return (t, flt.h + self._datum, flt.v, var, self._baro_h + self._datum, -w, flt.ba,
+        off = self._offset
+        return (t, flt.h + off, flt.v, var, self._baro_h + off, -w, flt.ba,
                 d + w, self._health_bits(t, math.sqrt(max(var, 0.0))),
                 v if math.isfinite(v) else 0.0)
 
@@ -1266,7 +1283,8 @@ class Estimator:
         sp = self.config.filter.pause_accel_std_mps2
         e.t = t
         e.height_m = e.height_m + flt.v * tau
-        e.height_std_m = math.sqrt(max(flt.height_var(tau), 0.0) + (0.5 * sp * tau * tau) ** 2)
+        e.height_std_m = math.sqrt(max(flt.output_height_var(tau), 0.0)
+                                   + (0.5 * sp * tau * tau) ** 2)
         e.vz_std_mps = math.sqrt(max(flt.velocity_var(tau), 0.0) + (sp * tau) ** 2)
         e.health = self.health_at(t)
         return e
@@ -1305,7 +1323,8 @@ class Estimator:
         sm = smooth_track(self._recorder, self.filter)
         return {
             "t": np.array(self._rec_t),
-            "height": np.array(self._rec_h) + sm["corr_h"] + self._datum,
+            # l has no dynamics: its smoothed mean at every instant is the last one
+            "height": np.array(self._rec_h) + sm["corr_h"] + self._offset,
             "vz": np.array(self._rec_v) + sm["corr_v"],
             "height_std": sm["height_std"],
         }

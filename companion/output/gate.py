@@ -39,7 +39,9 @@ One gate for ``heightfuse run`` and the library API (:class:`companion.api.Heigh
 * **The datum**: before the first message, and again after every new epoch of the vehicle
   clock (a reboot restarts the autopilot's own height), our zero is the autopilot's own
   LOCAL_POSITION_NED height when it is fresh (``output.datum_from_autopilot``), so the
-  autopilot sees no step.
+  autopilot sees no step. What is aligned is the filter's height at that instant, refined
+  by every sample since (:meth:`fusion.estimator.Estimator.set_datum`): a first send in
+  the filter's start transient does not leave that transient's error in the heights after.
 * **Per-autopilot encoding** (:mod:`companion.output.encode`): the message configured or
   the autopilot's default, stamped with the estimate's time on the receive clock — the clock
   of our TIMESYNC replies — and never later than its IMU sample's arrival; x, y echoed from

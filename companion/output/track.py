@@ -122,7 +122,7 @@ def reference_row(pipe: Pipeline, recv_t: float) -> tuple[float, ...]:
     est = pipe.est
     flt = est.filter
     assert flt is not None
-    return (est.t, est.height, est.vz, flt.height_var(), est.baro_height,
+    return (est.t, est.height, est.vz, flt.output_height_var(), est.baro_height,
             est.reference_correction, est.accel_bias, est.baro_bias, int(est.health),
             est.innovation, recv_t, est.height_resets)
 

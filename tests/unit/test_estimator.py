@@ -347,6 +347,58 @@ def test_set_datum_shifts_output() -> None:
     assert est.height == pytest.approx(100.0, abs=0.1)
 
 
+def test_a_datum_set_in_the_start_transient_is_refined_by_later_data() -> None:
+    """The live gate sets the datum at its first send, while the filter is still
+    settling (a noisy barometer, a speed not yet known, an uncalibrated bias). The datum is
+    the filter's estimate of the height *at that instant*, refined by every sample since
+    (the fixed-point smoother): at rest the output comes back to the datum, where a
+    datum fixed at the instant's estimate kept that estimate's error for the whole flight.
+    """
+    tr = track(rest(30.0))
+    est = Estimator()
+    seen: dict[str, float] = {}
+
+    def probe(i: int, t: float, e: Estimator) -> None:
+        if "h" not in seen and e.filter is not None and t >= 1.5:
+            seen["h"], seen["sd"] = e.filter.h, e.height_std
+            e.set_datum(0.0)
+
+    out = run(est, tr, seed=3, bias_z=0.15, baro_noise_m=0.8, probe=probe)
+    moved = est.filter.h - seen["h"]  # what the filter's h moved since, at rest
+    assert abs(moved) > 0.05  # there was a transient to refine
+    late = tr.t > 10.0
+    assert np.max(np.abs(out["h"][late])) < 0.3 * abs(moved)
+    # the output's σ covers its error at the datum's instant
+    assert np.all(np.abs(out["h"][late]) < 3.0 * out["s"][late])
+
+
+@pytest.mark.parametrize("at", [300, 301])  # at a barometer update, and between two
+def test_smoothing_through_a_datum_set_mid_record(at: int) -> None:
+    """The library API records for smoothing while the gate sets the datum: the latched
+    copy of h (perfectly correlated with it) must not reach the smoother's inverse, and
+    the latch is no change of the states smoothed. The smoothed track is the one without
+    a datum, shifted by a constant."""
+    a = np.concatenate([rest(10.0), np.full(200, 0.5), np.full(200, -0.5), rest(10.0)])
+    tr = track(a)
+    runs = []
+    for latch in (False, True):
+        est = Estimator(record=True)
+
+        def probe(i: int, t: float, e: Estimator, latch: bool = latch) -> None:
+            if latch and i == at:
+                e.set_datum(5.0)
+
+        run(est, tr, seed=3, bias_z=0.15, baro_noise_m=0.3, probe=probe)
+        runs.append(est.smooth())
+    plain, latched = runs
+    assert np.all(np.isfinite(latched["height"])) and np.all(np.isfinite(latched["height_std"]))
+    shift = latched["height"] - plain["height"]
+    assert np.ptp(shift) < 1e-6  # the extra propagation point: rounding only
+    assert float(np.mean(shift)) == pytest.approx(5.0, abs=0.5)
+    np.testing.assert_allclose(latched["height_std"], plain["height_std"], atol=1e-6)
+    assert np.max(np.abs(plain["height"] - np.interp(plain["t"], tr.t, tr.h))) < 0.05
+
+
 def test_set_datum_before_start() -> None:
     est = Estimator()
     est.set_datum(12.5)
