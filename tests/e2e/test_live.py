@@ -101,6 +101,22 @@ def test_px4_heights_frames_covariance_and_bounds(px4):
     check_heights(px4.sim)
 
 
+def test_px4_heights_on_the_ground_stay_at_the_datum(px4):
+    """Our zero is aligned with PX4's own height at the first send, in the filter's start
+    transient, so the first height sent is PX4's. While the vehicle still sits on the
+    ground, once the filter has settled, what is sent stays there: a datum fixed at the
+    first send's estimate kept the transient's error (0.05–0.2 m here) in every height
+    after it, and the autopilot saw its vehicle sink while it sat."""
+    recs = px4.sim.checker.accepted
+    assert any("datum from autopilot" in t for t in px4.sim.stats.statustext)
+    first = recs[0]
+    moved = next(r.t_vehicle for r in recs if abs(r.truth_m - first.truth_m) > 1e-3)
+    ground = [r.height_m - first.height_m for r in recs
+              if first.t_vehicle + 3.0 < r.t_vehicle < moved]
+    assert len(ground) > 20
+    assert abs(float(np.mean(ground))) < 0.03, f"{np.mean(ground):+.3f} m from the datum"
+
+
 def test_px4_clock_time_usec_on_the_timesync_clock(px4):
     """After PX4's TIMESYNC has converged every time_usec maps into [now − 0.5 s, now]."""
     recs = px4.sim.checker.accepted
