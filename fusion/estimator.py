@@ -845,6 +845,8 @@ class Estimator:
         consider = self._scale_consider(t)
         if not flt.fuse(inn, consider):
             return False
+        if self._recorder is not None:
+            self._recorder.fused()
         if not consider:
             self._constrain_scale(flt)
         return True
@@ -1002,7 +1004,8 @@ class Estimator:
         """A known air temperature observes the scale error directly: z = k."""
         flt = self.filter
         assert flt is not None
-        flt.fuse(flt.innovate(_SCALE_ROW, flt.mean(K_), k, var))
+        if flt.fuse(flt.innovate(_SCALE_ROW, flt.mean(K_), k, var)) and self._recorder is not None:
+            self._recorder.fused()
         self._constrain_scale(flt)
 
     # ---------------------------------------------------------------- GNSS

@@ -55,6 +55,7 @@ class EpochRecorder:
         self.i1: list[np.ndarray] = []  # the attitude integrals of each interval
         self.i2: list[np.ndarray] = []
         self.open = True  # the posterior of the current epoch is still to be taken
+        self.updated = False  # a measurement was fused at the current epoch
         self.sample_epoch: list[int] = []
         self.sample_tau: list[float] = []
         self.sample_i1: list[np.ndarray] = []
@@ -81,12 +82,20 @@ class EpochRecorder:
         self.i1.append(integrals[0])
         self.i2.append(integrals[1])
         self.open = True
+        self.updated = False
+
+    def fused(self) -> None:
+        """Called after every measurement fused."""
+        self.updated = True
 
     def modified(self, flt: HeightFilter) -> None:
         """Called after the estimator changed the flushed state outside an update
-        (injected variance, a re-initialised state) between :meth:`prior` and the epoch's
-        update: the change is part of that epoch's prior."""
-        if self.open and self.prior_p:
+        (injected variance, a re-initialised state). Between :meth:`prior` and the epoch's
+        update the change is part of that epoch's prior; after an update at the epoch it is
+        part of the epoch's posterior, which :meth:`posterior` takes as it is then (taking
+        the prior again there would put the update's result in place of the prior, and the
+        backward pass would lose what that update said)."""
+        if self.open and self.prior_p and not self.updated:
             self.prior_x[-1] = flt.state()
             self.prior_p[-1] = flt.p.copy()
 

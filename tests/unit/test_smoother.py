@@ -198,7 +198,8 @@ def _drive(seed: int, pattern: str, n: int = 1200):
         if due and kind == "zupt":
             propagate(new_noise)
             z, r = rng.normal(0.0, 0.02), 0.02**2
-            flt.fuse(flt.innovate(ZUPT_ROW, flt.v, z, r))
+            assert flt.fuse(flt.innovate(ZUPT_ROW, flt.v, z, r))
+            rec.fused()
             ref.update(ZUPT_ROW.dense(), z, r)
         rec_h.append(flt.h)
         rec_v.append(flt.v)
@@ -220,12 +221,25 @@ def _drive(seed: int, pattern: str, n: int = 1200):
                     pp[:, i] = 0.0
                     pp[i, i] = var
                 z += rng.uniform(-3.0, 3.0)
-            flt.fuse(flt.innovate(hrow, float(hvec @ flt.state()), z, r))
+            assert flt.fuse(flt.innovate(hrow, float(hvec @ flt.state()), z, r))
+            rec.fused()
             ref.update(hvec, z, r)
             if rng.uniform() < 0.3:  # a second barometer sample at the same IMU time
                 z2 = z + rng.normal(0.0, 0.5)
-                flt.fuse(flt.innovate(hrow, float(hvec @ flt.state()), z2, r))
+                assert flt.fuse(flt.innovate(hrow, float(hvec @ flt.state()), z2, r))
+                rec.fused()
                 ref.update(hvec, z2, r)
+            if pattern == "mixed" and rng.uniform() < 0.1:
+                # a state set afresh after the epoch's update (a reset the update decided):
+                # part of the epoch's posterior, the update's prior kept
+                var = rng.uniform(0.5, 9.0)
+                i = int(rng.integers(0, N))
+                flt.reset_state(i, float(flt.state()[i]), var)
+                rec.modified(flt)
+                for pp in (ref.p, ref.post_p[-1]):
+                    pp[i, :] = 0.0
+                    pp[:, i] = 0.0
+                    pp[i, i] = var
     propagate(None)  # what Estimator.smooth() does: close the last interval
     return flt, rec, ref, np.array(rec_h), np.array(rec_v)
 
