@@ -211,6 +211,13 @@ def _run_height_sequence(seed: int, kind: str = "fast", n_steps: int = 1500) -> 
                 assert flt.relative_height_var() == pytest.approx(rel, abs=TOL * scale)
                 assert flt.output_height_var() == pytest.approx(max(rel, kf.P[0, 0]),
                                                                 abs=TOL * scale)
+                # ahead (the gate's prediction through a pause): propagated with filterpy's
+                ahead = rng.uniform(0.01, 1.0)
+                f, _, q = height_matrices(ahead, noise)
+                pa = f @ kf.P @ f.T + q
+                rel = pa[H_, H_] + pa[L_, L_] - 2.0 * pa[H_, L_]
+                scale = pa[H_, H_] + pa[L_, L_]
+                assert flt.relative_height_var(ahead) == pytest.approx(rel, abs=TOL * scale)
             if u > 0.97:
                 _close(flt.state(), kf.x.ravel(), f"state between updates, seed {seed}")
                 _close(flt.covariance(), kf.P, f"covariance between updates, seed {seed}")
