@@ -62,6 +62,11 @@ MIN_TILT_COSINE = 0.5  # beyond 60° of tilt a slant range means nothing: not se
 NAN = float("nan")
 
 
+HEIGHT_LIMIT_M = 1e5
+"""No height farther than this from the origin (ours or the autopilot's) is sent or taken
+as a datum: 100 km is beyond any vehicle this serves, and a float32 field can claim 3e38."""
+
+
 class EncodeError(ValueError):
     """The estimate cannot be encoded safely (non-finite value, impossible geometry)."""
 
@@ -143,6 +148,8 @@ def _check_estimate(est: Estimate) -> tuple[float, float]:
     h, s = float(est.height_m), float(est.height_std_m)
     if not math.isfinite(h):
         raise EncodeError(f"non-finite height {h}")
+    if not abs(h) <= HEIGHT_LIMIT_M:
+        raise EncodeError(f"height {h:.6g} m beyond ±{HEIGHT_LIMIT_M:.0f} m")
     if not (math.isfinite(s) and s > 0.0):
         raise EncodeError(f"non-finite or non-positive height σ {s}")
     return h, s

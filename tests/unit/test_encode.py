@@ -120,7 +120,8 @@ def test_distance_covariance_fits_uint8():
     assert E.encode_distance(est(3.0, 0.5), 0, E.VehicleContext()).fields["covariance"] == 255
 
 
-@pytest.mark.parametrize("h,s", [(math.nan, 0.2), (1.0, math.nan), (math.inf, 0.2), (1.0, 0.0)])
+@pytest.mark.parametrize("h,s", [(math.nan, 0.2), (1.0, math.nan), (math.inf, 0.2), (1.0, 0.0),
+                                 (1e30, 0.2), (-1.0001e5, 0.2)])
 def test_non_finite_estimates_are_refused(h, s):
     for out in E.OUTPUTS:
         with pytest.raises(E.EncodeError):
