@@ -371,6 +371,8 @@ class Estimator:
         data that correct what h was at this instant correct the datum with it, instead
         of the error h had now staying in every height sent after. Before the filter runs
         its h is relative to its own start already."""
+        if not -1e7 < height_m < 1e7:
+            raise ValueError(f"a datum must be a finite height, not {height_m!r}")
         self._datum = height_m
         if self.filter is not None:
             # propagated first, as at every change outside an update; only l changes, which

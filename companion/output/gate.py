@@ -56,7 +56,14 @@ from dataclasses import dataclass, replace
 
 from companion.config import OutputConfig
 from companion.mavlink import ARDUPILOT, AUTOPILOTS, PX4
-from companion.output.encode import OUTPUTS, Encoded, VehicleContext, default_output, encode
+from companion.output.encode import (
+    HEIGHT_LIMIT_M,
+    OUTPUTS,
+    Encoded,
+    VehicleContext,
+    default_output,
+    encode,
+)
 from companion.pipeline import Pipeline
 from companion.pipeline.authority import Epoch
 from fusion.samples import Estimate, Health
@@ -277,7 +284,10 @@ class OutputGate:
         est = self.pipeline.est
         peer = self.pipeline.peer
         if self.config.datum_from_autopilot and peer is not None \
-                and abs(est.t - peer[0]) <= DATUM_MAX_AGE_S and math.isfinite(peer[1]):
+                and abs(est.t - peer[0]) <= DATUM_MAX_AGE_S:
+            if not abs(peer[1]) <= HEIGHT_LIMIT_M:  # our zero kept: no height sent from there
+                log.warning("autopilot height %r m is no datum: our own zero kept", peer[1])
+                return None
             est.set_datum(peer[1])
             log.info("datum from autopilot: %.2f m", peer[1])
             return peer[1]

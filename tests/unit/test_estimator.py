@@ -399,6 +399,16 @@ def test_smoothing_through_a_datum_set_mid_record(at: int) -> None:
     assert np.max(np.abs(plain["height"] - np.interp(plain["t"], tr.t, tr.h))) < 0.05
 
 
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf, 1e300])
+def test_a_datum_that_is_no_height_is_refused(bad: float) -> None:
+    est = Estimator()
+    run(est, track(rest(2.0)), seed=1)
+    h = est.height
+    with pytest.raises(ValueError, match="finite height"):
+        est.set_datum(bad)
+    assert est.height == h and not est.filter.latched
+
+
 def test_set_datum_before_start() -> None:
     est = Estimator()
     est.set_datum(12.5)

@@ -270,3 +270,20 @@ def test_gate_summary_names_what_happened_and_omits_what_did_not() -> None:
     text = gate_summary(st)
     assert "bridged 2" in text and "held by the step guard 1" in text
     assert "resets with reset_counter 1" in text and "glided" not in text
+
+
+def test_an_autopilot_height_that_is_no_height_is_no_datum() -> None:
+    """LOCAL_POSITION_NED's z is a float32 that may claim anything (a corrupt or hostile
+    frame that passed the CRC): beyond ±100 km it is no datum, and our own zero is kept —
+    not 10³⁰ m sent as the first height."""
+    for z in (-1e30, float("inf"), float("nan"), 2e5):
+        hf = HeightFuse()
+        last = OFFSET
+        for r, msg in stream(12.0, offset=OFFSET):
+            if msg.get_type() == "LOCAL_POSITION_NED":
+                msg.z = z
+            hf.feed(msg, r)
+            last = r
+        out = sent(hf.gate.next(last))
+        assert abs(out.encoded.fields["z"]) < 1.0, z  # our height at rest near its start
+        assert not hf.pipeline.est.filter.latched
