@@ -64,7 +64,8 @@ NAN = float("nan")
 
 HEIGHT_LIMIT_M = 1e5
 """No height farther than this from the origin (ours or the autopilot's) is sent or taken
-as a datum: 100 km is beyond any vehicle this serves, and a float32 field can claim 3e38."""
+as a datum, and no x, y farther is echoed: 100 km is beyond any vehicle this serves, and a
+float32 field can claim 3e38."""
 
 
 class EncodeError(ValueError):
@@ -131,8 +132,9 @@ def pose_covariance(autopilot: str, sigma_m: float) -> list[float]:
 
 def _finite_xy(ctx: VehicleContext) -> tuple[float, float]:
     x, y = float(ctx.x), float(ctx.y)
-    if not (math.isfinite(x) and math.isfinite(y)):
-        return 0.0, 0.0  # never NaN x, y: the autopilot would drop z with them
+    if not (abs(x) <= HEIGHT_LIMIT_M and abs(y) <= HEIGHT_LIMIT_M):
+        # never NaN x, y (the autopilot would drop z with them), nor 1e30 echoed back
+        return 0.0, 0.0
     return x, y
 
 

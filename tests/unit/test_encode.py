@@ -77,8 +77,9 @@ def test_px4_refuses_frames_and_estimators_ekf2_ignores():
 
 @pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
 @pytest.mark.parametrize("output", ["odometry", "vision"])
-def test_xy_always_finite(autopilot, output):
-    ctx = E.VehicleContext(x=math.nan, y=math.inf, attitude=None)
+@pytest.mark.parametrize("xy", [(math.nan, math.inf), (1e30, 2.0), (3.0, -2e5)])
+def test_xy_always_finite(autopilot, output, xy):
+    ctx = E.VehicleContext(x=xy[0], y=xy[1], attitude=None)
     enc = E.encode(est(), autopilot, output, 10, ctx)
     assert (enc.fields["x"], enc.fields["y"]) == (0.0, 0.0)
 
