@@ -421,13 +421,21 @@ class Estimator:
             return False
         c = self._clip
         stats = self.stats
-        if not (-c < ax < c and -c < ay < c and -c < az < c):
+        clipped = not (-c < ax < c and -c < ay < c and -c < az < c)
+        b, k = self._bias, self._gain_inv
+        if clipped:
+            # at or beyond the sensor's range on an axis: the sample bounds the acceleration,
+            # it does not measure it (an impact, or an integer field at its limit). The
+            # previous acceleration is held, and the speed change a sample at the range can
+            # hide, clip × dt, enters the speed's variance below; no rest is assumed from it.
             self._last_clip_t = t
             stats.imu_clipped += 1
-        b, k = self._bias, self._gain_inv
-        fx, fy, fz = (ax - b[0]) * k[0], (ay - b[1]) * k[1], (az - b[2]) * k[2]
-        f_down = row[0] * fx + row[1] * fy + row[2] * fz
-        a_up = -(f_down + self.gravity)
+            a_up = self._accel_up
+            fx = fy = fz = f_down = 0.0  # (unused: no horizontal force from it)
+        else:
+            fx, fy, fz = (ax - b[0]) * k[0], (ay - b[1]) * k[1], (az - b[2]) * k[2]
+            f_down = row[0] * fx + row[1] * fy + row[2] * fz
+            a_up = -(f_down + self.gravity)
         self._accel_up = a_up
         self.t = t
         self._last_imu_t = t
@@ -446,7 +454,8 @@ class Estimator:
         else:
             x2 = math.nan
         # horizontal specific force: an inclination error θ leaks θ·|f_h| into a_up
-        self._fh2 += alpha * (fx * fx + fy * fy + fz * fz - f_down * f_down - self._fh2)
+        if not clipped:
+            self._fh2 += alpha * (fx * fx + fy * fy + fz * fz - f_down * f_down - self._fh2)
         flt = self.filter
         if flt is None:
             self._imu_dt = min(max(dt, 1e-4), 0.05)
@@ -469,6 +478,10 @@ class Estimator:
             e = a_up - flt.ba
         else:
             self._imu_dt += 0.01 * (dt - self._imu_dt)
+            if clipped:
+                hidden = c * dt
+                self._modify(lambda f: f.add_variance(V_, hidden * hidden))
+                self.rest.release()
             e = flt.predict(dt, a_up, row)
             self._dr_h += (self._dr_v + 0.5 * e * dt) * dt
             self._dr_v += e * dt

@@ -189,6 +189,30 @@ def test_lasting_baro_step_with_the_imu_clipping_is_taken() -> None:
     assert est.estimate().height_resets == 1
 
 
+@pytest.mark.parametrize("az", [-321.3, 321.3, 160.0])  # int16 mG at its limits; 16 g
+def test_a_sample_at_the_sensor_range_bounds_the_acceleration_not_measures_it(
+        az: float) -> None:
+    """One sample at or beyond the accelerometer's range (an impact, or SCALED_IMU's zacc
+    at −32768 mG) says the acceleration was at least that, not what it was: integrated
+    as measured, 5 ms of −32 g was 1.6 m/s and a 1 m excursion of a vehicle at rest. The
+    previous acceleration is held and the speed it could hide is uncertainty instead."""
+    tr = track(rest(12.0))
+    est = Estimator()
+    after: dict[str, float] = {}
+
+    def probe(i: int, t: float, e: Estimator) -> None:
+        if i == 1600:  # at 8 s, the sample after this one: clipped
+            e.imu(t + DT / 2, 0.0, 0.0, az)
+            after["vz_std"] = e.vz_std
+
+    out = run(est, tr, seed=4, probe=probe)
+    assert est.stats.imu_clipped == 1
+    assert after["vz_std"] > 0.3  # what the clipped sample may hide, said
+    late = tr.t > 8.0
+    assert np.max(np.abs(out["h"][late])) < 0.1
+    assert np.all(np.abs(out["h"][late]) < 3.0 * out["s"][late] + 0.02)
+
+
 def _at_rest(est: Estimator, rng: np.random.Generator, n: int,
              gnss_every: int = 0, accel_noise: float = 0.02) -> float:
     """``n`` IMU samples level and still at height 0 (accelerometer noise
