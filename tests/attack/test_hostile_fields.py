@@ -37,15 +37,18 @@ def _hdr(m: Any, sysid: int = 1) -> Any:
     return m
 
 
-def stream(seconds: float) -> Iterator[tuple[float, Any]]:
-    """A PX4 vehicle at rest: HIGHRES_IMU 200 Hz, ATTITUDE 100 Hz, SCALED_PRESSURE 50 Hz,
-    LOCAL_POSITION_NED 10 Hz, GPS_RAW_INT 5 Hz, HEARTBEAT 1 Hz; a ground reference
-    barometer (system 2) at 5 Hz; arrival = vehicle time + OFFSET + 1 ms."""
+def stream(seconds: float, flavour: str = "px4") -> Iterator[tuple[float, Any]]:
+    """A vehicle at rest: PX4's HIGHRES_IMU 200 Hz, ATTITUDE 100 Hz, SCALED_PRESSURE 50 Hz
+    (ArduPilot's: SCALED_IMU 200 Hz and RAW_IMU 50 Hz, ATTITUDE_QUATERNION 100 Hz,
+    SCALED_PRESSURE2 50 Hz), LOCAL_POSITION_NED 10 Hz, GPS_RAW_INT 5 Hz, HEARTBEAT 1 Hz;
+    a ground reference barometer (system 2) at 5 Hz; arrival = vehicle time + OFFSET + 1 ms."""
+    px4 = flavour == "px4"
     for k in range(int(seconds * 200)):
         t = k / 200.0
         r = OFFSET + t + 0.001
+        ms = int(t * 1e3)
         if k % 200 == 0:
-            yield r, _hdr(mav.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3))
+            yield r, _hdr(mav.MAVLink_heartbeat_message(2, 12 if px4 else 3, 0, 0, 3, 3))
         if k % 40 == 0:
             yield r, _hdr(mav.MAVLink_gps_raw_int_message(
                 int(t * 1e6), 3, 473977420, 85455940, 584000 + 2000, 80, 120, 0, 0, 12,
@@ -57,35 +60,48 @@ def stream(seconds: float) -> Iterator[tuple[float, Any]]:
         if k % 20 == 0:
             yield r, _hdr(mav.MAVLink_local_position_ned_message(int(t * 1e3), 0.5, -0.25,
                                                                  -HEIGHT_M, 0.0, 0.0, 0.0))
-        if k % 2 == 0:
-            yield r, _hdr(mav.MAVLink_attitude_message(int(t * 1e3), 0.01, -0.02, 0.5, 0.0,
-                                                       0.0, 0.0))
         if k % 4 == 0:
             p = 1013.25 + 0.003 * math.sin(0.7 * k)
-            yield r, _hdr(mav.MAVLink_scaled_pressure_message(int(t * 1e3), p, 20.0, 2000, 0))
-        yield r, _hdr(mav.MAVLink_highres_imu_message(int(t * 1e6), 0.0, 0.0, -9.80665, 0.0,
-                                                      0.0, 0.0, 0.2, 0.0, 0.4, 1013.25, 0.0,
-                                                      0.0, 20.0, 0x1FFF, 0))
+            make = mav.MAVLink_scaled_pressure_message if px4 \
+                else mav.MAVLink_scaled_pressure2_message
+            yield r, _hdr(make(ms, p, 20.0, 2000, 0))
+        if px4:
+            if k % 2 == 0:
+                yield r, _hdr(mav.MAVLink_attitude_message(ms, 0.01, -0.02, 0.5, 0.0, 0.0,
+                                                           0.0))
+            yield r, _hdr(mav.MAVLink_highres_imu_message(
+                int(t * 1e6), 0.0, 0.0, -9.80665, 0.0, 0.0, 0.0, 0.2, 0.0, 0.4, 1013.25, 0.0,
+                0.0, 20.0, 0x1FFF, 0))
+            continue
+        if k % 2 == 0:
+            yield r, _hdr(mav.MAVLink_attitude_quaternion_message(
+                ms, 0.99996, 0.005, -0.01, 0.0, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0]))
+        if k % 4 == 1:
+            yield r, _hdr(mav.MAVLink_raw_imu_message(int(t * 1e6), 0, 0, -1000, 0, 0, 0,
+                                                      200, 0, 400, 0, 2000))
+        yield r, _hdr(mav.MAVLink_scaled_imu_message(ms, 0, 0, -1000, 0, 0, 0, 200, 0, 400,
+                                                     2000))
 
 
-def cases() -> list[tuple[str, str, object]]:
-    """(message, field, value) for every numeric field of the streamed messages."""
+def cases() -> list[tuple[str, str, str, object]]:
+    """(flavour, message@system, field, value) for every numeric field of the streams."""
     out = []
-    samples = {f"{m.get_type()}@{m.get_srcSystem()}": m for _, m in stream(0.2)}
-    for name, msg in sorted(samples.items()):
-        for field, ftype in zip(msg.fieldnames, msg.fieldtypes, strict=True):
-            if ftype == "float":
-                out += [(name, field, v) for v in FLOAT_VALUES]
-            elif ftype in INT_LIMITS:
-                out += [(name, field, v) for v in INT_LIMITS[ftype]]
+    for flavour in ("px4", "ardupilot"):
+        samples = {f"{m.get_type()}@{m.get_srcSystem()}": m for _, m in stream(0.2, flavour)}
+        for name, msg in sorted(samples.items()):
+            for field, ftype in zip(msg.fieldnames, msg.fieldtypes, strict=True):
+                if ftype == "float":
+                    out += [(flavour, name, field, v) for v in FLOAT_VALUES]
+                elif ftype in INT_LIMITS:
+                    out += [(flavour, name, field, v) for v in INT_LIMITS[ftype]]
     return out
 
 
 CASES = cases()
 
 
-def run_with(name: str, field: str, value: object, at_s: float, seconds: float,
-             until_s: float | None = None) -> None:
+def run_with(flavour: str, name: str, field: str, value: object, at_s: float,
+             seconds: float, until_s: float | None = None) -> None:
     """The stream with ``field`` of the first ``name`` at or after ``at_s`` set to
     ``value`` (of every one until ``until_s``, when given); the output asked for at 30 Hz
     throughout; every message sent checked: near the vehicle's 2 m, or near 0 where the
@@ -94,7 +110,7 @@ def run_with(name: str, field: str, value: object, at_s: float, seconds: float,
     done = False
     next_out = OFFSET
     sent = 0
-    for r, msg in stream(seconds):
+    for r, msg in stream(seconds, flavour):
         if f"{msg.get_type()}@{msg.get_srcSystem()}" == name and r >= OFFSET + at_s and not (
                 done and (until_s is None or r >= OFFSET + until_s)):
             setattr(msg, field, value)
@@ -108,34 +124,37 @@ def run_with(name: str, field: str, value: object, at_s: float, seconds: float,
                 f = out.encoded.fields
                 z, s = float(f["z"]), out.estimate.height_std_m
                 near = min(abs(z + HEIGHT_M), abs(z))
-                assert math.isfinite(z) and near < 1.0, (name, field, value, z)
-                assert math.isfinite(s) and s > 0.0, (name, field, value, s)
+                assert math.isfinite(z) and near < 1.0, (flavour, name, field, value, z)
+                assert math.isfinite(s) and s > 0.0, (flavour, name, field, value, s)
                 assert math.isfinite(float(f["x"])) and math.isfinite(float(f["y"]))
                 assert abs(float(f["x"])) < 1e5 and abs(float(f["y"])) < 1e5
     assert done
-    assert sent > 0, (name, field, value, hf.why_silent(next_out))
+    assert sent > 0, (flavour, name, field, value, hf.why_silent(next_out))
 
 
-@pytest.mark.parametrize("name,field,value", CASES,
-                         ids=[f"{n}.{f}={v!r}" for n, f, v in CASES])
-def test_one_hostile_field_before_the_first_send(name: str, field: str, value: object) -> None:
-    run_with(name, field, value, at_s=0.5, seconds=4.5)
+IDS = [f"{a}:{n}.{f}={v!r}" for a, n, f, v in CASES]
+
+
+@pytest.mark.parametrize("flavour,name,field,value", CASES, ids=IDS)
+def test_one_hostile_field_before_the_first_send(flavour: str, name: str, field: str,
+                                                 value: object) -> None:
+    run_with(flavour, name, field, value, at_s=0.5, seconds=4.5)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name,field,value", CASES,
-                         ids=[f"{n}.{f}={v!r}" for n, f, v in CASES])
-def test_one_hostile_field_while_sending(name: str, field: str, value: object) -> None:
-    run_with(name, field, value, at_s=3.0, seconds=6.0)
+@pytest.mark.parametrize("flavour,name,field,value", CASES, ids=IDS)
+def test_one_hostile_field_while_sending(flavour: str, name: str, field: str,
+                                         value: object) -> None:
+    run_with(flavour, name, field, value, at_s=3.0, seconds=6.0)
 
 
-AUTOPILOT_HEIGHT = [c for c in CASES if c[0] == "LOCAL_POSITION_NED@1"]
+AUTOPILOT_HEIGHT = [c for c in CASES if c[1] == "LOCAL_POSITION_NED@1"]
 
 
-@pytest.mark.parametrize("name,field,value", AUTOPILOT_HEIGHT,
-                         ids=[f"{n}.{f}={v!r}" for n, f, v in AUTOPILOT_HEIGHT])
-def test_a_hostile_autopilot_height_when_the_datum_is_taken(name: str, field: str,
-                                                            value: object) -> None:
+@pytest.mark.parametrize("flavour,name,field,value", AUTOPILOT_HEIGHT,
+                         ids=[f"{a}:{n}.{f}={v!r}" for a, n, f, v in AUTOPILOT_HEIGHT])
+def test_a_hostile_autopilot_height_when_the_datum_is_taken(flavour: str, name: str,
+                                                            field: str, value: object) -> None:
     """Every LOCAL_POSITION_NED around the first send carries the value: the datum is
     taken from one of them (a z of 3.4e38 was every height sent, at 9c60cca)."""
-    run_with(name, field, value, at_s=1.0, seconds=4.5, until_s=2.5)
+    run_with(flavour, name, field, value, at_s=1.0, seconds=4.5, until_s=2.5)
