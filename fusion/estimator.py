@@ -67,6 +67,7 @@ from typing import ClassVar
 import numpy as np
 
 from fusion.atmosphere import G0, local_gravity
+from fusion.attitude_check import AttitudeCheck
 from fusion.config import EstimatorConfig
 from fusion.filters.height import (
     BX_,
@@ -182,6 +183,7 @@ class EstimatorStats:
     height_resets: int = 0  # height re-initialised (long gap) or reset to the barometer
     attitude_used: int = 0
     attitude_invalid: int = 0
+    attitude_jumps: int = 0  # refused: farther from the last than a rotation goes (once)
     baro_used: int = 0
     baro_rejected: int = 0
     baro_downweighted: int = 0
@@ -333,14 +335,14 @@ class Estimator:
         self.height_resets = 0
         self.last_reset_m = 0.0
         self.last_reset_t = -math.inf
+        self._attitude_check = AttitudeCheck()
 
     # ================================================================ inputs
     def attitude(self, t: float, roll: float, pitch: float, yaw: float = 0.0) -> bool:
-        if not (-7.0 < roll < 7.0 and -7.0 < pitch < 7.0):
+        if not (-7.0 < roll < 7.0 and -7.0 < pitch < 7.0 and -1e12 < t < 1e12):
             self.stats.attitude_invalid += 1
             return False
-        self._set_row(down_row_from_euler(roll, pitch))
-        return True
+        return self._set_row(t, down_row_from_euler(roll, pitch))
 
     def attitude_quaternion(self, t: float, w: float, x: float, y: float, z: float) -> bool:
         try:
@@ -348,15 +350,20 @@ class Estimator:
         except ValueError:
             self.stats.attitude_invalid += 1
             return False
-        if not all(math.isfinite(v) for v in row):
+        if not (all(math.isfinite(v) for v in row) and -1e12 < t < 1e12):
             self.stats.attitude_invalid += 1
             return False
-        self._set_row(row)
-        return True
+        return self._set_row(t, row)
 
-    def _set_row(self, row: tuple[float, float, float]) -> None:
+    def _set_row(self, t: float, row: tuple[float, float, float]) -> bool:
+        """Use the attitude's down row from now on, unless it is farther from the last
+        one than a rotation goes in the time between (:mod:`fusion.attitude_check`)."""
+        if not self._attitude_check.take(t, row):
+            self.stats.attitude_jumps += 1
+            return False
         self._row = row
         self.stats.attitude_used += 1
+        return True
 
     def set_armed(self, t: float, armed: bool) -> None:
         if armed and not self._armed and self.filter is not None:

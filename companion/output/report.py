@@ -116,7 +116,7 @@ def format_report(res: ReplayResult) -> str:
         "reference_ignored", "reference_before_clock", "reference_rejected", "reference_revoked",
         "reference_bad_time", "time_dropped", "undecodable"]))
     lines.append("estimator     " + _fmt_counts(est, [
-        "imu_nonfinite", "imu_backwards", "imu_no_attitude", "attitude_invalid",
+        "imu_nonfinite", "imu_backwards", "imu_no_attitude", "attitude_invalid", "attitude_jumps",
         "baro_early", "reference_used", "reference_invalid", "reference_out_of_order",
         "reference_regained", "zupt_updates"]))
     f = res.final or {}
