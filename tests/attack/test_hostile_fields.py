@@ -101,11 +101,11 @@ CASES = cases()
 
 
 def run_with(flavour: str, name: str, field: str, value: object, at_s: float,
-             seconds: float, until_s: float | None = None) -> None:
+             seconds: float, until_s: float | None = None, bound_m: float = 1.0) -> None:
     """The stream with ``field`` of the first ``name`` at or after ``at_s`` set to
     ``value`` (of every one until ``until_s``, when given); the output asked for at 30 Hz
-    throughout; every message sent checked: near the vehicle's 2 m, or near 0 where the
-    autopilot's height was no datum and our own zero was kept."""
+    throughout; every message sent checked: within ``bound_m`` of the vehicle's 2 m, or of
+    0 where the autopilot's height was no datum and our own zero was kept."""
     hf = HeightFuse(reference_sysid=2)
     done = False
     next_out = OFFSET
@@ -124,7 +124,7 @@ def run_with(flavour: str, name: str, field: str, value: object, at_s: float,
                 f = out.encoded.fields
                 z, s = float(f["z"]), out.estimate.height_std_m
                 near = min(abs(z + HEIGHT_M), abs(z))
-                assert math.isfinite(z) and near < 1.0, (flavour, name, field, value, z)
+                assert math.isfinite(z) and near < bound_m, (flavour, name, field, value, z)
                 assert math.isfinite(s) and s > 0.0, (flavour, name, field, value, s)
                 assert math.isfinite(float(f["x"])) and math.isfinite(float(f["y"]))
                 assert abs(float(f["x"])) < 1e5 and abs(float(f["y"])) < 1e5
@@ -158,3 +158,20 @@ def test_a_hostile_autopilot_height_when_the_datum_is_taken(flavour: str, name: 
     """Every LOCAL_POSITION_NED around the first send carries the value: the datum is
     taken from one of them (a z of 3.4e38 was every height sent, at 9c60cca)."""
     run_with(flavour, name, field, value, at_s=1.0, seconds=4.5, until_s=2.5)
+
+
+WRONG_ATTITUDES = [("px4", "ATTITUDE@1", "roll", math.pi), ("px4", "ATTITUDE@1", "roll", -1.0),
+                   ("px4", "ATTITUDE@1", "pitch", 1.5), ("px4", "ATTITUDE@1", "pitch", -0.8),
+                   ("ardupilot", "ATTITUDE_QUATERNION@1", "q1", 0.0),
+                   ("ardupilot", "ATTITUDE_QUATERNION@1", "q2", 1.0),
+                   ("ardupilot", "ATTITUDE_QUATERNION@1", "q3", -0.7)]
+
+
+@pytest.mark.parametrize("flavour,name,field,value", WRONG_ATTITUDES,
+                         ids=[f"{a}:{n}.{f}={v!r}" for a, n, f, v in WRONG_ATTITUDES])
+def test_one_attitude_no_rotation_reaches(flavour: str, name: str, field: str,
+                                          value: object) -> None:
+    """A well-formed attitude that no rotation reaches from the last one in 10 ms (upside
+    down, at rest): the vertical through it would be 2 g wrong until the next sample —
+    0.8 m sent with σ 0.03 m at 9c60cca. It is refused (fusion.attitude_check)."""
+    run_with(flavour, name, field, value, at_s=3.0, seconds=6.0, bound_m=0.1)
