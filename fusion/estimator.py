@@ -377,7 +377,8 @@ class Estimator:
         of :mod:`fusion.filters.height`) and the output becomes ``height_m + h − l``: later
         data that correct what h was at this instant correct the datum with it, instead
         of the error h had now staying in every height sent after. Before the filter runs
-        its h is relative to its own start already."""
+        its h is relative to its own start already. A datum that is no height (not finite,
+        beyond ±10⁷ m) is a ValueError."""
         if not -1e7 < height_m < 1e7:
             raise ValueError(f"a datum must be a finite height, not {height_m!r}")
         self._datum = height_m
