@@ -125,26 +125,29 @@ its own is its last filtered value (it has no dynamics) — while its perfect co
 with h at the latch would make that epoch's prior covariance singular."""
 
 
-def _states(a: np.ndarray) -> np.ndarray:
-    """``a`` (…, N) or (…, N, N) restricted to :data:`_SMOOTHED`."""
-    if a.ndim >= 2 and a.shape[-2] == N_STATES:
-        return a[..., _SMOOTHED[:, None], _SMOOTHED]
+def _vec(a: np.ndarray) -> np.ndarray:
+    """State vectors (…, N) restricted to :data:`_SMOOTHED`."""
     return a[..., _SMOOTHED]
+
+
+def _mat(a: np.ndarray) -> np.ndarray:
+    """State matrices (…, N, N) restricted to :data:`_SMOOTHED`."""
+    return a[..., _SMOOTHED[:, None], _SMOOTHED]
 
 
 def smooth_track(rec: EpochRecorder, flt: HeightFilter) -> dict[str, np.ndarray]:
     """Smoothed height, speed and height σ at every recorded IMU sample."""
     n_s = len(_SMOOTHED)
     m = len(rec.prior_x)  # completed intervals
-    post_x = _states(np.array(rec.post_x[:m], dtype=float).reshape(m, N_STATES))
-    post_p = _states(np.array(rec.post_p[:m], dtype=float).reshape(m, N_STATES, N_STATES))
-    prior_x = _states(np.array(rec.prior_x, dtype=float).reshape(m, N_STATES))
-    prior_p = _states(np.array(rec.prior_p, dtype=float).reshape(m, N_STATES, N_STATES))
+    post_x = _vec(np.array(rec.post_x[:m], dtype=float).reshape(m, N_STATES))
+    post_p = _mat(np.array(rec.post_p[:m], dtype=float).reshape(m, N_STATES, N_STATES))
+    prior_x = _vec(np.array(rec.prior_x, dtype=float).reshape(m, N_STATES))
+    prior_p = _mat(np.array(rec.prior_p, dtype=float).reshape(m, N_STATES, N_STATES))
     tau = np.array(rec.tau, dtype=float)
     i1 = np.array(rec.i1, dtype=float).reshape(m, 3)
     i2 = np.array(rec.i2, dtype=float).reshape(m, 3)
     na = noise_arrays(rec.noise[:m])
-    phis = _states(transition_batch(tau, na["gnss_tau"], i1, i2))
+    phis = _mat(transition_batch(tau, na["gnss_tau"], i1, i2))
     try:
         prior_inv = np.linalg.inv(prior_p)
     except np.linalg.LinAlgError:  # a state never excited (no noise, no prior)
@@ -155,8 +158,8 @@ def smooth_track(rec: EpochRecorder, flt: HeightFilter) -> dict[str, np.ndarray]
     xs = np.empty((m + 1, n_s))
     ps = np.empty((m + 1, n_s, n_s))
     if m and flt.pending <= 0.0:
-        xs[m] = _states(flt.state())
-        ps[m] = _states(flt.p)
+        xs[m] = _vec(flt.state())
+        ps[m] = _mat(flt.p)
     else:
         xs[m] = prior_x[m - 1] if m else np.zeros(n_s)
         ps[m] = prior_p[m - 1] if m else np.eye(n_s)
@@ -181,15 +184,15 @@ def smooth_track(rec: EpochRecorder, flt: HeightFilter) -> dict[str, np.ndarray]
         tau_s = ts[idx]
         a1, a2 = si1[idx], si2[idx]
         nj = {k: v[je] for k, v in na.items()}
-        f_s = _states(transition_batch(tau_s, nj["gnss_tau"], a1, a2))
+        f_s = _mat(transition_batch(tau_s, nj["gnss_tau"], a1, a2))
         safe = np.where(tau_s > 0.0, tau_s, 1.0)[:, None]
         p_s = np.einsum("nij,njk,nlk->nil", f_s, post_p[je], f_s) \
-            + _states(process_noise_batch(tau_s, nj, a1 / safe))
+            + _mat(process_noise_batch(tau_s, nj, a1 / safe))
         # from the sample to the end of its interval: the integrals of the rest
         tau_r = tau[je] - tau_s
         r1 = i1[je] - a1
         r2 = i2[je] - a2 - a1 * tau_r[:, None]
-        phi_rest = _states(transition_batch(tau_r, nj["gnss_tau"], r1, r2))
+        phi_rest = _mat(transition_batch(tau_r, nj["gnss_tau"], r1, r2))
         c_s = np.einsum("nij,nkj,nkl->nil", p_s, phi_rest, prior_inv[je])
         dx = xs[je + 1] - prior_x[je]
         dp = ps[je + 1] - prior_p[je]

@@ -244,9 +244,11 @@ def _drive(seed: int, pattern: str, n: int = 1200):
     return flt, rec, ref, np.array(rec_h), np.array(rec_v)
 
 
-@pytest.mark.parametrize("pattern", ["baro", "zupt", "mixed", "tilt"])
-def test_smooth_track_matches_per_step_rts(pattern: str) -> None:
-    flt, rec, ref, rec_h, rec_v = _drive(11, pattern)
+@pytest.mark.parametrize("pattern,n", [("baro", 1200), ("zupt", 1200), ("mixed", 1200),
+                                       ("tilt", 1200),
+                                       ("baro", 71)])  # 15 epochs: as many as states
+def test_smooth_track_matches_per_step_rts(pattern: str, n: int) -> None:
+    flt, rec, ref, rec_h, rec_v = _drive(11, pattern, n)
     # the forward fast filter equals the per-step textbook filter at the end
     np.testing.assert_allclose(flt.state(), ref.x, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(flt.covariance(), ref.p, rtol=1e-9, atol=1e-9)
