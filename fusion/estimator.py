@@ -393,7 +393,7 @@ class Estimator:
         """What turns the filter's h into the output's height: the datum set, less the
         filter's estimate of h at the datum instant (0 before a latch)."""
         flt = self.filter
-        return self._datum - flt.mean(L_) if flt is not None else self._datum
+        return self._datum - flt.mean(L_) if flt is not None and flt.latched else self._datum
 
     # ---------------------------------------------------------------- IMU: the hot path
     def imu(
@@ -439,11 +439,13 @@ class Estimator:
             self._last_clip_t = t
             stats.imu_clipped += 1
             a_up = self._accel_up
-            fx = fy = fz = f_down = 0.0  # (unused: no horizontal force from it)
         else:
             fx, fy, fz = (ax - b[0]) * k[0], (ay - b[1]) * k[1], (az - b[2]) * k[2]
             f_down = row[0] * fx + row[1] * fy + row[2] * fz
             a_up = -(f_down + self.gravity)
+            # horizontal specific force: an inclination error θ leaks θ·|f_h| into a_up
+            self._fh2 += self._alpha * (fx * fx + fy * fy + fz * fz - f_down * f_down
+                                        - self._fh2)
         self._accel_up = a_up
         self.t = t
         self._last_imu_t = t
@@ -461,9 +463,6 @@ class Estimator:
             self._acc_var = _accel_noise_step(self._acc_var, x2, self._acc_n, alpha)
         else:
             x2 = math.nan
-        # horizontal specific force: an inclination error θ leaks θ·|f_h| into a_up
-        if not clipped:
-            self._fh2 += alpha * (fx * fx + fy * fy + fz * fz - f_down * f_down - self._fh2)
         flt = self.filter
         if flt is None:
             self._imu_dt = min(max(dt, 1e-4), 0.05)

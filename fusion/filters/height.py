@@ -442,8 +442,7 @@ class MeanPath:
         h' = h + τ·v − I₂·b over the pending interval and l constant,
         Cov(h', l) = P_hl + τ·P_vl − I₂·P_bl."""
         var = self.height_var(extra)
-        c = self.latched_cov()
-        return var if c is None else self._relative_var(var, c, extra)
+        return self._relative_var(var, extra) if self.latched else var
 
     def output_height_var(self, extra: float = 0.0) -> float:
         """The variance reported with the output's height h − l: Var(h), or Var(h − l)
@@ -451,11 +450,11 @@ class MeanPath:
         is kept where it is larger — mostly — because the autopilot reads the height in its
         own frame, whose own error at the datum instant Var(h − l) leaves out."""
         var = self.height_var(extra)
-        c = self.latched_cov()
-        return var if c is None else max(var, self._relative_var(var, c, extra))
+        return max(var, self._relative_var(var, extra)) if self.latched else var
 
-    def _relative_var(self, var: float, c: tuple[float, float, float, float, float, float],
-                      extra: float) -> float:
+    def _relative_var(self, var: float, extra: float) -> float:
+        c = self.latched_cov()
+        assert c is not None
         hl, vl, xl, yl, zl, ll = c
         tau, _, _, _, x, y, z = self._pending(extra)
         return var + ll - 2.0 * (hl + tau * vl - (x * xl + y * yl + z * zl))
